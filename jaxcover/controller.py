@@ -1,0 +1,61 @@
+"""The classical coverage controller of Chacon, Chen and Fetecau (paper, eqn:fi).
+
+    a^i = -a_h grad U_h(p^i) - a_I sum_j grad U_I(p^{ij}) - c v^i,   |a^i| <= a_max
+
+with grad U_h = ([[d]] + l_d/2)_+ grad [[d]] and grad [[d]] the outward unit normal I(p) d/|d|,
+grad_i U_I = (|p^{ij}| - l_d)_- p^{ij}/|p^{ij}|. The paper uses unit gains (a_h = a_I = 1); the
+original MATLAB code uses a_h = 2. The controller reads only the agent's own observation, so it
+is decentralised and has the signature of a learned policy: ``policy(key, obs, params) -> a``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+
+from jaxcover import geometry
+from jaxcover.env import EnvParams, Observation, clip_norm
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Gains of eqn:fi. Defaults from bench/calibrate_controller.py (see README)."""
+
+    c: float = 0.5  # velocity damping
+    a_h: float = 1.0  # boundary gain (paper: 1, MATLAB code: 2)
+    a_i: float = 1.0  # interaction gain
+    noise: float = 0.0  # std of Gaussian symmetry-breaking noise added to the action
+    obs_direction: str = "paper"  # must match EnvConfig.obs_direction
+
+
+def controller_action(obs: Observation, params: EnvParams, cfg: ControllerConfig, key=None):
+    """Acceleration (A, 2) from the observation alone (eqn:fi), norm-clipped to a_max."""
+    own = obs.own
+    vel = own[:, 2:4]
+    unit, dist, ind = own[:, 4:6], own[:, 6], own[:, 7]
+    signed = ind * dist
+    # Outward normal grad [[d]]: I * d/|d| for the paper's direction; the inward unit is -normal.
+    normal = ind[:, None] * unit if cfg.obs_direction == "paper" else -unit
+    l_d = params.l_d
+    f_h = -cfg.a_h * jax.nn.relu(signed + 0.5 * l_d)[:, None] * normal
+    rel = obs.others  # (A, A-1, 2), p^i - p^j
+    r = geometry.safe_norm(rel)
+    coef = jnp.where(obs.others_mask, jax.nn.relu(l_d - r) / jnp.maximum(r, 1e-9), 0.0)
+    f_i = cfg.a_i * jnp.sum(coef[..., None] * rel, axis=1)
+    a = f_h + f_i - cfg.c * vel
+    if cfg.noise > 0 and key is not None:
+        a = a + cfg.noise * jax.random.normal(key, a.shape)
+    a = clip_norm(a, params.a_max)
+    return jnp.where(obs.agent_mask[:, None], a, 0.0)
+
+
+def make_controller_policy(cfg: ControllerConfig | None = None):
+    """The controller as ``policy(key, obs, params) -> action``."""
+    cfg = cfg or ControllerConfig()
+
+    def policy(key, obs: Observation, params: EnvParams):
+        return controller_action(obs, params, cfg, key)
+
+    return policy

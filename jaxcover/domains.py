@@ -1,0 +1,190 @@
+"""Coverage domains: the square, regular polygons and seeded random non-convex polygons.
+
+Sizes follow the authors' released code (REFERENCE.md): square of side 10, regular pentagon of
+circumradius 4.5, regular hexagon of edge 5, regular heptagon of circumradius 5. Random domains
+are star-shaped 24-gons with jittered angles and radii, non-convex and non-symmetric, scaled to an
+area drawn from the released range (74 to 253).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+
+from jaxcover.geometry import Polygon, make_polygon, polygon_area_np, validate_vertices
+
+MAX_VERTICES = 24  # every built-in domain fits; user domains may need more
+
+
+@dataclass(frozen=True)
+class Domain:
+    """A named polygon domain (vertices as a float64 NumPy array, counter-clockwise)."""
+
+    name: str
+    vertices: np.ndarray
+
+    @property
+    def area(self) -> float:
+        return abs(polygon_area_np(self.vertices))
+
+    def polygon(self, max_vertices: int = MAX_VERTICES) -> Polygon:
+        return make_polygon(self.vertices, max(max_vertices, len(self.vertices)))
+
+
+def _ccw(v: np.ndarray) -> np.ndarray:
+    return v if polygon_area_np(v) > 0 else v[::-1].copy()
+
+
+def square(side: float = 10.0) -> Domain:
+    h = side / 2
+    return Domain("square", np.array([[-h, -h], [h, -h], [h, h], [-h, h]], dtype=np.float64))
+
+
+def regular_polygon(
+    k: int, circumradius: float | None = None, edge: float | None = None, name: str | None = None
+) -> Domain:
+    """Regular k-gon centred at the origin with a horizontal bottom edge."""
+    if (circumradius is None) == (edge is None):
+        raise ValueError("give exactly one of circumradius or edge")
+    r = circumradius if circumradius is not None else edge / (2 * np.sin(np.pi / k))
+    ang = -np.pi / 2 + np.pi / k + 2 * np.pi * np.arange(k) / k
+    v = np.stack([r * np.cos(ang), r * np.sin(ang)], axis=-1)
+    return Domain(name or f"regular{k}", v)
+
+
+def pentagon() -> Domain:
+    return regular_polygon(5, circumradius=4.5, name="pentagon")
+
+
+def hexagon() -> Domain:
+    return regular_polygon(6, edge=5.0, name="hexagon")
+
+
+def heptagon() -> Domain:
+    return regular_polygon(7, circumradius=5.0, name="heptagon")
+
+
+def _is_convex(v: np.ndarray) -> bool:
+    e = np.roll(v, -1, axis=0) - v
+    cross = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
+    return bool(np.all(cross >= 0) or np.all(cross <= 0))
+
+
+def random_polygon(
+    seed: int,
+    n_vertices: int = 24,
+    area: float | None = None,
+    radius_jitter: float = 0.3,
+    angle_jitter: float = 0.35,
+    smooth: int = 1,
+    name: str | None = None,
+) -> Domain:
+    """A seeded random star-shaped, non-convex, simple polygon.
+
+    Angles are evenly spaced with jitter (a fraction of the spacing, kept strictly increasing);
+    radii are 1 + uniform noise, circularly smoothed ``smooth`` times so the boundary has lobes
+    rather than needles; the result is scaled to ``area`` (drawn from [75, 250] if None),
+    validated simple, and re-drawn if it happens to be convex.
+    """
+    rng = np.random.default_rng(seed)
+    for _ in range(100):
+        base = 2 * np.pi * np.arange(n_vertices) / n_vertices
+        ang = base + angle_jitter * (2 * np.pi / n_vertices) * rng.uniform(-0.5, 0.5, n_vertices)
+        ang += rng.uniform(0, 2 * np.pi)
+        rad = 1.0 + radius_jitter * rng.uniform(-1, 1, n_vertices)
+        for _ in range(smooth):
+            rad = 0.5 * rad + 0.25 * (np.roll(rad, 1) + np.roll(rad, -1))
+        rad *= 1.0 + radius_jitter * 0.6 * rng.uniform(-1, 1, n_vertices)
+        v = np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=-1)
+        target = float(area) if area is not None else float(rng.uniform(75.0, 250.0))
+        v *= np.sqrt(target / abs(polygon_area_np(v)))
+        v -= v.mean(axis=0)
+        if _is_convex(v):
+            continue
+        try:
+            v = validate_vertices(_ccw(v))
+        except ValueError:
+            continue
+        return Domain(name or f"random{seed}", v)
+    raise RuntimeError(f"could not draw a valid non-convex polygon for seed {seed}")
+
+
+# --------------------------------------------------------------------------------------------
+# Named sets
+# --------------------------------------------------------------------------------------------
+
+TRAIN_RANDOM_SEEDS = (101, 102, 103, 104, 105, 106, 107, 108)
+HELDOUT_RANDOM_SEEDS = (9001, 9002, 9003, 9004, 9005, 9006, 9007, 9008)
+
+
+def train_domains() -> list[Domain]:
+    """The 12 training domains: square, pentagon, hexagon, heptagon and 8 random polygons."""
+    regular = [square(), pentagon(), hexagon(), heptagon()]
+    return regular + [random_polygon(s, name=f"train_random{s}") for s in TRAIN_RANDOM_SEEDS]
+
+
+def heldout_domains() -> list[Domain]:
+    """Unseen random polygons (different seeds) for generalisation tests."""
+    return [random_polygon(s, name=f"heldout_random{s}") for s in HELDOUT_RANDOM_SEEDS]
+
+
+def regular_domains() -> list[Domain]:
+    return [square(), pentagon(), hexagon(), heptagon()]
+
+
+_BUILTIN = {
+    "square": lambda: [square()],
+    "pentagon": lambda: [pentagon()],
+    "hexagon": lambda: [hexagon()],
+    "heptagon": lambda: [heptagon()],
+    "regular": regular_domains,
+    "train": train_domains,
+    "heldout": heldout_domains,
+}
+
+
+def domain_by_name(name: str) -> Domain:
+    for d in train_domains() + heldout_domains():
+        if d.name == name:
+            return d
+    raise ValueError(f"unknown domain {name!r}")
+
+
+def load_domains(spec: str) -> list[Domain]:
+    """Resolve a domain spec: a set name (train, heldout, regular, square, ...), a single
+    domain name, a comma-separated list of those, or a JSON file holding a list of vertex lists
+    (or of {"name": ..., "vertices": ...} objects)."""
+    if spec.endswith(".json"):
+        try:
+            with open(spec) as f:
+                data = json.load(f)
+        except (OSError, json.JSONDecodeError) as e:
+            raise ValueError(f"cannot read domains file {spec!r}: {e}") from None
+        if not isinstance(data, list) or not data:
+            raise ValueError(f"domains file {spec!r} must hold a non-empty JSON list of polygons")
+        out = []
+        for k, item in enumerate(data):
+            name, verts = f"user{k}", item
+            if isinstance(item, dict):
+                name, verts = item.get("name", name), item.get("vertices")
+            try:
+                out.append(Domain(name, _ccw(validate_vertices(verts))))
+            except ValueError as e:
+                raise ValueError(f"domains file {spec!r}, polygon {k}: {e}") from None
+        return out
+    out = []
+    for part in spec.split(","):
+        part = part.strip()
+        if part in _BUILTIN:
+            out.extend(_BUILTIN[part]())
+        else:
+            try:
+                out.append(domain_by_name(part))
+            except ValueError:
+                known = ", ".join(sorted(_BUILTIN))
+                raise ValueError(
+                    f"unknown domain set {part!r}: use one of {known}, a domain name, or a .json file"
+                ) from None
+    return out
