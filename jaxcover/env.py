@@ -62,7 +62,9 @@ class EnvConfig:
         if self.reward not in ("paper", "released"):
             raise ValueError(f"reward must be 'paper' or 'released', got {self.reward!r}")
         if self.obs_direction not in ("paper", "inward"):
-            raise ValueError(f"obs_direction must be 'paper' or 'inward', got {self.obs_direction!r}")
+            raise ValueError(
+                f"obs_direction must be 'paper' or 'inward', got {self.obs_direction!r}"
+            )
 
 
 @struct.dataclass
@@ -117,7 +119,9 @@ def make_params(
     """Build the (unbatched) task for one domain and agent count, with validation."""
     n = int(n_agents)
     if not 1 <= n <= config.max_agents:
-        raise ValueError(f"wrong agent count {n_agents}: must be in 1..max_agents={config.max_agents}")
+        raise ValueError(
+            f"wrong agent count {n_agents}: must be in 1..max_agents={config.max_agents}"
+        )
     area = float(geometry.polygon_area(polygon))
     if not area > 0:
         raise ValueError("bad polygon: zero area")
@@ -301,9 +305,7 @@ class CoverageEnv:
         pos, vel = self.dynamics(state.pos, state.vel, action, mask, params)
         obs, feats = self._observe(pos, vel, mask, params)
         phi_i = potentials(pos, mask, feats.signed, params.l_d)
-        reward = jnp.where(
-            feats.inside, -params.inside_scale * phi_i, -params.outside_penalty
-        )
+        reward = jnp.where(feats.inside, -params.inside_scale * phi_i, -params.outside_penalty)
         reward = jnp.where(mask, reward, 0.0)
         t = state.t + 1
         new_state = EnvState(pos=pos, vel=vel, t=t, agent_mask=mask)

@@ -247,7 +247,9 @@ def boundary_features(polygon: Polygon, points) -> BoundaryFeatures:
         inside = odd & (dist > 0)
         ind = jnp.where(inside, -1.0, 1.0)
         unit = d / jnp.where(dist > 0, dist, 1.0)
-        return BoundaryFeatures(d=d, dist=dist, inside=inside, indicator=ind, signed=ind * dist, unit=unit)
+        return BoundaryFeatures(
+            d=d, dist=dist, inside=inside, indicator=ind, signed=ind * dist, unit=unit
+        )
 
     return _map_points(one, polygon, points)
 

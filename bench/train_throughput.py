@@ -1,0 +1,83 @@
+"""Training-loop throughput: env-steps/s of rollout + update, and the split between them.
+
+    python bench/train_throughput.py [--config configs/paper.yaml] [--iters 3] [--set k=v ...]
+
+One env-step = one environment advancing one step with all its agents. Prints a Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+
+from jaxcover import ppo
+from jaxcover.config import load_config
+
+
+def measure(config_path, overrides, iters):
+    cfg = load_config(config_path, list(overrides) + ["bc.enabled=false"])
+    tr = ppo.make_train(cfg)
+    rs = jax.jit(tr.init_bc_free)(jax.random.PRNGKey(0))
+    n_env = jax.tree.leaves(tr.task)[0].shape[0]
+    steps = n_env * cfg.env.max_steps
+    upd = jax.jit(tr.update)
+    t0 = time.perf_counter()
+    rs, m = upd(rs)
+    jax.block_until_ready(m)
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(iters):
+        rs, m = upd(rs)
+    jax.block_until_ready(m)
+    it_s = (time.perf_counter() - t0) / iters
+    roll = jax.jit(lambda rs: tr.collect(rs.actor_params, rs.key))
+    jax.block_until_ready(roll(rs))
+    t0 = time.perf_counter()
+    for _ in range(iters):
+        out = roll(rs)
+    jax.block_until_ready(out)
+    roll_s = (time.perf_counter() - t0) / iters
+    return {
+        "config": config_path or "defaults",
+        "envs": n_env,
+        "env_steps_per_iter": steps,
+        "compile_s": compile_s,
+        "iter_s": it_s,
+        "rollout_s": roll_s,
+        "update_s": it_s - roll_s,
+        "env_steps_per_s": steps / it_s,
+        "rollout_env_steps_per_s": steps / roll_s,
+    }
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--config", action="append", default=None)
+    ap.add_argument("--iters", type=int, default=3)
+    ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--json")
+    a = ap.parse_args()
+    rows = [
+        measure(c, a.set, a.iters)
+        for c in (a.config or ["configs/smoke.yaml", "configs/paper.yaml"])
+    ]
+    print(f"device: {jax.devices()[0].device_kind} x{jax.device_count()}")
+    print(
+        "| config | envs | env-steps/iter | iter s | rollout s | update s | env-steps/s | rollout env-steps/s | compile s |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(
+            f"| {r['config']} | {r['envs']} | {r['env_steps_per_iter']} | {r['iter_s']:.2f} | {r['rollout_s']:.2f} "
+            f"| {r['update_s']:.2f} | {r['env_steps_per_s']:.0f} | {r['rollout_env_steps_per_s']:.0f} | {r['compile_s']:.1f} |"
+        )
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump({"rows": rows}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

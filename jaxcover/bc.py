@@ -1,0 +1,148 @@
+"""Behaviour-cloning pre-training of actor and critic from the classical controller.
+
+The expert data set D_E holds whole controller trajectories generated in JAX (vmapped
+rollouts). Only states are stored (positions and velocities, plus each trajectory's task);
+observations and expert actions are recomputed per minibatch, since the controller is a
+deterministic function of the observation. That keeps 10,000 trajectories at ~0.5 GB.
+
+Actor: L^BC = mean ||a_hat - mu_theta(o)||^2 (eqn:bc_loss, Algorithm 1 line 1).
+Critic: MSE against the agents' individual Monte-Carlo returns (Sec. IV-E).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from jaxcover import losses
+from jaxcover.controller import ControllerConfig, controller_action
+from jaxcover.env import CoverageEnv, EnvParams
+from jaxcover.networks import Actor, Critic, NetworkConfig
+
+
+@struct.dataclass
+class ExpertData:
+    pos: jax.Array  # (N, T, A, 2) state before each step
+    vel: jax.Array  # (N, T, A, 2)
+    returns: jax.Array  # (N, T, A) individual discounted returns of scaled rewards
+    task: EnvParams  # batched (N,)
+
+
+def discounted_returns(rewards, gamma):
+    """G_t = r_t + gamma G_{t+1} along axis 0 (no bootstrap at the time limit)."""
+
+    def body(g, r):
+        g = r + gamma * g
+        return g, g
+
+    _, out = jax.lax.scan(body, jnp.zeros_like(rewards[0]), rewards, reverse=True)
+    return out
+
+
+def generate_expert_data(
+    env: CoverageEnv,
+    ctrl: ControllerConfig,
+    key,
+    task: EnvParams,
+    gamma: float,
+    reward_scale: float,
+) -> ExpertData:
+    """Roll the controller out on every task in the batch (one trajectory each)."""
+
+    def one(k, params):
+        k_reset, k_run = jax.random.split(k)
+        state, obs = env.reset(k_reset, params)
+
+        def body(carry, kk):
+            state, obs = carry
+            a = controller_action(obs, params, ctrl, kk)
+            new_state, obs, r, _, _ = env.step(state, a, params)
+            return (new_state, obs), (state.pos, state.vel, r)
+
+        ks = jax.random.split(k_run, env.config.max_steps)
+        _, (pos, vel, rew) = jax.lax.scan(body, (state, obs), ks)
+        return pos, vel, discounted_returns(rew * reward_scale, gamma)
+
+    n = jax.tree.leaves(task)[0].shape[0]
+    pos, vel, ret = jax.vmap(one)(jax.random.split(key, n), task)
+    return ExpertData(pos=pos, vel=vel, returns=ret, task=task)
+
+
+def sample_batch(env: CoverageEnv, ctrl: ControllerConfig, data: ExpertData, key, batch_size):
+    """A minibatch of states: observations, expert actions, return targets."""
+    n, t = data.pos.shape[:2]
+    k1, k2 = jax.random.split(key)
+    i = jax.random.randint(k1, (batch_size,), 0, n)
+    j = jax.random.randint(k2, (batch_size,), 0, t)
+    task = jax.tree.map(lambda x: x[i], data.task)
+    pos, vel = data.pos[i, j], data.vel[i, j]
+    mask = jax.vmap(env.agent_mask)(task)
+    obs = jax.vmap(lambda p, v, m, pr: env._observe(p, v, m, pr)[0])(pos, vel, mask, task)
+    expert = jax.vmap(lambda o, pr: controller_action(o, pr, ctrl))(obs, task)
+    return obs, expert, data.returns[i, j], task.l_d
+
+
+def make_bc_run(env, ctrl, net: NetworkConfig, actor_tx, critic_tx, batch_size, train_critic=True):
+    """``run(actor_params, critic_params, data, key, steps)``: ``steps`` BC updates in a scan."""
+    actor, critic = Actor(net), Critic(net)
+
+    def run(pa, pc, data: ExpertData, key, steps):
+        def step(carry, k):
+            pa, pc, oa, oc = carry
+            obs, expert, ret, l_d = sample_batch(env, ctrl, data, k, batch_size)
+            mask = obs.agent_mask
+
+            def la(p):
+                mean, _ = actor.apply(p, obs.own, obs.others, obs.others_mask, l_d[:, None])
+                return losses.bc_loss(mean, expert, mask)
+
+            def lc(p):
+                return losses.value_loss(critic.apply(p, obs.own, mask, l_d), ret, mask)
+
+            loss_a, ga = jax.value_and_grad(la)(pa)
+            ua, oa = actor_tx.update(ga, oa, pa)
+            pa = optax.apply_updates(pa, ua)
+            loss_c = jnp.zeros(())
+            if train_critic:
+                loss_c, gc = jax.value_and_grad(lc)(pc)
+                uc, oc = critic_tx.update(gc, oc, pc)
+                pc = optax.apply_updates(pc, uc)
+            return (pa, pc, oa, oc), (loss_a, loss_c)
+
+        carry = (pa, pc, actor_tx.init(pa), critic_tx.init(pc))
+        (pa, pc, _, _), (loss_a, loss_c) = jax.lax.scan(step, carry, jax.random.split(key, steps))
+        return pa, pc, loss_a, loss_c
+
+    return run
+
+
+def pretrain(
+    env: CoverageEnv,
+    ctrl: ControllerConfig,
+    net: NetworkConfig,
+    bc_cfg,
+    task: EnvParams,
+    key,
+    actor_params,
+    critic_params,
+    gamma: float,
+    reward_scale: float,
+):
+    """Generate D_E on ``task`` (one trajectory per entry) and fit actor and critic to it.
+
+    Returns (actor_params, critic_params, actor_loss_curve, critic_loss_curve). Jit-able.
+    """
+    k_data, k_fit = jax.random.split(key)
+    data = generate_expert_data(env, ctrl, k_data, task, gamma, reward_scale)
+    run = make_bc_run(
+        env,
+        ctrl,
+        net,
+        optax.adam(bc_cfg.actor_lr),
+        optax.adam(bc_cfg.critic_lr),
+        bc_cfg.batch_size,
+        bc_cfg.critic,
+    )
+    return run(actor_params, critic_params, data, k_fit, bc_cfg.steps)

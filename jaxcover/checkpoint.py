@@ -1,0 +1,102 @@
+"""Checkpoints and policy files (flax msgpack serialization, atomic writes).
+
+A checkpoint is the whole :class:`~jaxcover.ppo.RunnerState` (parameters, optimiser states, RNG
+key, iteration). A policy file holds the actor parameters plus the configuration needed to
+rebuild the network and its environment (sizes, max_agents, a_max, observation convention).
+Writes go to a temporary file that is then renamed, so a killed run never leaves a broken file
+under the final name.
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+import re
+
+import jax
+import numpy as np
+from flax import serialization
+
+POLICY_FORMAT = "jaxcover-policy-v1"
+
+
+def atomic_write(path: str, data: bytes) -> None:
+    d = os.path.dirname(path) or "."
+    os.makedirs(d, exist_ok=True)
+    tmp = f"{path}.tmp-{os.getpid()}"
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def save_checkpoint(run_dir: str, state, iteration: int) -> str:
+    path = os.path.join(run_dir, "checkpoints", f"ckpt_{iteration:06d}.msgpack")
+    atomic_write(path, serialization.to_bytes(jax.device_get(state)))
+    return path
+
+
+def list_checkpoints(run_dir: str) -> list[tuple[int, str]]:
+    out = []
+    for p in glob.glob(os.path.join(run_dir, "checkpoints", "ckpt_*.msgpack")):
+        m = re.match(r"ckpt_(\d+)\.msgpack$", os.path.basename(p))
+        if m:
+            out.append((int(m.group(1)), p))
+    return sorted(out)
+
+
+def load_checkpoint(path: str, template):
+    """Restore a state with the structure of ``template``; clear error if unreadable."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+        return serialization.from_bytes(template, data)
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"unreadable checkpoint {path!r}: {e}") from None
+    except Exception as e:  # msgpack raises its own exception types
+        raise ValueError(f"unreadable checkpoint {path!r}: {type(e).__name__}: {e}") from None
+
+
+def latest_checkpoint(run_dir: str, template):
+    """(iteration, state) of the newest readable checkpoint, or None. Broken ones are skipped."""
+    for it, path in reversed(list_checkpoints(run_dir)):
+        try:
+            return it, load_checkpoint(path, template)
+        except ValueError as e:
+            print(f"warning: skipping {e}")
+    return None
+
+
+def save_policy(path: str, actor_params, config_dict: dict, extra: dict | None = None) -> None:
+    payload = {
+        "format": POLICY_FORMAT,
+        "config": json.dumps(config_dict),
+        "extra": json.dumps(extra or {}),
+        "actor_params": serialization.to_state_dict(jax.device_get(actor_params)),
+    }
+    atomic_write(path, serialization.msgpack_serialize(payload))
+
+
+def load_policy(path: str):
+    """Read a policy file (or a run directory holding ``policy.msgpack``).
+
+    Returns (actor_params, TrainConfig, extra).
+    """
+    from jaxcover.config import from_dict, TrainConfig  # noqa: I001  (avoid an import cycle)
+
+    if os.path.isdir(path):
+        path = os.path.join(path, "policy.msgpack")
+    try:
+        with open(path, "rb") as f:
+            payload = serialization.msgpack_restore(f.read())
+    except OSError as e:
+        raise ValueError(f"cannot read policy file {path!r}: {e}") from None
+    except Exception as e:
+        raise ValueError(f"unreadable policy file {path!r}: {type(e).__name__}: {e}") from None
+    if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
+        raise ValueError(f"{path!r} is not a jaxcover policy file (format {POLICY_FORMAT})")
+    cfg = from_dict(TrainConfig, json.loads(payload["config"]))
+    params = jax.tree.map(np.asarray, payload["actor_params"])
+    return params, cfg, json.loads(payload.get("extra", "{}"))

@@ -1,0 +1,245 @@
+"""Typed configuration: frozen dataclasses, loaded from YAML with strict validation.
+
+Unknown keys, wrong types and bad values are errors that name the offending key. Dotted
+overrides (``--set ppo.iterations=10``) are parsed as YAML scalars/lists.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import yaml
+
+from jaxcover.controller import ControllerConfig
+from jaxcover.env import EnvConfig
+from jaxcover.networks import NetworkConfig
+
+
+class ConfigError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class BCConfig:
+    """Behaviour-cloning pre-training (Algorithm 1, line 1; eqn:bc_loss)."""
+
+    enabled: bool = True
+    trajectories: int = 10000  # expert trajectories from the classical controller
+    envs: tuple[str, ...] = ("square:6", "square:8", "square:9")  # "domain:agents"
+    steps: int = 20000  # minibatch SGD steps (actor and critic together)
+    batch_size: int = 512  # states per minibatch (all agents of each state)
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    critic: bool = True  # also pre-train the critic on individual MC returns
+
+    def __post_init__(self):
+        if self.trajectories <= 0 or self.steps < 0 or self.batch_size <= 0:
+            raise ConfigError("bc.trajectories and bc.batch_size must be positive, bc.steps >= 0")
+
+
+PAPER_ENVS = (
+    "square:9",
+    "train_random101:9",
+    "train_random102:9",
+    "train_random108:9",
+    "heptagon:8",
+    "train_random103:8",
+    "train_random106:8",
+    "train_random105:8",
+    "pentagon:6",
+    "hexagon:6",
+    "train_random104:6",
+    "train_random107:6",
+)
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """MAPPO with parameter sharing (Algorithm 1; eqn:clip, eqn:cli)."""
+
+    iterations: int = 500
+    envs: tuple[str, ...] = PAPER_ENVS  # one "domain:agents" per parallel environment
+    episodes_per_env: int = 4
+    actor_lr: float = 1e-4
+    critic_lr: float = 5e-4
+    clip_eps: float = 0.2
+    gamma: float = 0.99
+    epochs: int = 4
+    minibatches: int = 4
+    subsample: float = 1.0  # fraction of the collected states used in each epoch (random)
+    ent_coef: float = 0.01
+    actor_grad_clip: float = 200.0
+    critic_grad_clip: float = 500.0
+    advantage: Literal["mc", "gae"] = "mc"
+    gae_lambda: float = 0.95
+    normalize_advantage: bool = True
+    reward_scale: float = 0.01  # rewards are multiplied by this before returns are formed
+    anneal_lr: bool = False
+
+    def __post_init__(self):
+        if self.iterations < 0 or self.episodes_per_env <= 0 or self.epochs <= 0:
+            raise ConfigError("ppo.iterations >= 0, ppo.episodes_per_env and ppo.epochs > 0")
+        if self.minibatches <= 0:
+            raise ConfigError("ppo.minibatches must be positive")
+        if not 0 < self.subsample <= 1:
+            raise ConfigError(f"ppo.subsample must be in (0, 1], got {self.subsample}")
+        if not 0 < self.gamma <= 1:
+            raise ConfigError(f"ppo.gamma must be in (0, 1], got {self.gamma}")
+        if self.advantage not in ("mc", "gae"):
+            raise ConfigError(f"ppo.advantage must be 'mc' or 'gae', got {self.advantage!r}")
+        if not self.envs:
+            raise ConfigError("ppo.envs must list at least one 'domain:agents'")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    episodes: int = 1000
+    agents: tuple[int, ...] = (5, 6, 7, 8, 9)
+    domains: str = "train"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    seed: int = 0
+    env: EnvConfig = field(default_factory=EnvConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    bc: BCConfig = field(default_factory=BCConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    checkpoint_every: int = 25  # iterations between checkpoints (and host syncs)
+    log_every: int = 1
+
+    def __post_init__(self):
+        if self.network.a_max != self.env.a_max:
+            raise ConfigError(
+                f"network.a_max ({self.network.a_max}) must equal env.a_max ({self.env.a_max})"
+            )
+        if self.controller.obs_direction != self.env.obs_direction:
+            raise ConfigError("controller.obs_direction must equal env.obs_direction")
+        if self.checkpoint_every <= 0:
+            raise ConfigError("checkpoint_every must be positive")
+
+
+# --------------------------------------------------------------------------------------------
+# Conversion
+# --------------------------------------------------------------------------------------------
+
+
+def _coerce(tp, value, path: str):
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"config key {path!r} must be a mapping, got {value!r}")
+        return from_dict(tp, value, path)
+    if origin is Literal:
+        if value not in typing.get_args(tp):
+            raise ConfigError(
+                f"config key {path!r} must be one of {typing.get_args(tp)}, got {value!r}"
+            )
+        return value
+    if origin is tuple:
+        if isinstance(value, str) or not isinstance(value, list | tuple):
+            raise ConfigError(f"config key {path!r} must be a list, got {value!r}")
+        (elt,) = typing.get_args(tp)[:1]
+        return tuple(_coerce(elt, v, f"{path}[{i}]") for i, v in enumerate(value))
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None:
+            return None
+        return _coerce(args[0], value, path)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"config key {path!r} must be true/false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"config key {path!r} must be an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"config key {path!r} must be a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"config key {path!r} must be a string, got {value!r}")
+        return value
+    return value
+
+
+def from_dict(cls, data: dict[str, Any], path: str = ""):
+    """Build dataclass ``cls`` from a nested dict; unknown keys are errors."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for k in data:
+        if k not in names:
+            full = f"{path}.{k}" if path else k
+            raise ConfigError(f"unknown config key {full!r} (known: {', '.join(sorted(names))})")
+    kwargs = {k: _coerce(hints[k], v, f"{path}.{k}" if path else k) for k, v in data.items()}
+    try:
+        return cls(**kwargs)
+    except ConfigError:
+        raise
+    except (ValueError, TypeError) as e:
+        raise ConfigError(f"bad value in config section {path or 'top level'!r}: {e}") from None
+
+
+def to_dict(cfg) -> dict[str, Any]:
+    def conv(x):
+        if dataclasses.is_dataclass(x):
+            return {f.name: conv(getattr(x, f.name)) for f in dataclasses.fields(x)}
+        if isinstance(x, tuple):
+            return [conv(v) for v in x]
+        return x
+
+    return conv(cfg)
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """Apply ``a.b=value`` overrides (values parsed as YAML) to a nested dict."""
+    data = dict(data)
+    for item in overrides or []:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r} must look like key=value")
+        key, raw = item.split("=", 1)
+        value = yaml.safe_load(raw)
+        node = data
+        parts = key.strip().split(".")
+        for p in parts[:-1]:
+            node[p] = dict(node.get(p) or {})
+            node = node[p]
+        node[parts[-1]] = value
+    return data
+
+
+def load_config(path: str | None = None, overrides: list[str] | None = None) -> TrainConfig:
+    data: dict[str, Any] = {}
+    if path is not None:
+        try:
+            with open(path) as f:
+                data = yaml.safe_load(f) or {}
+        except OSError as e:
+            raise ConfigError(f"cannot read config file {path!r}: {e}") from None
+        except yaml.YAMLError as e:
+            raise ConfigError(f"config file {path!r} is not valid YAML: {e}") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"config file {path!r} must hold a mapping at the top level")
+    data = apply_overrides(data, overrides or [])
+    # a_max is shared by env and network unless set explicitly for the network
+    env_amax = (data.get("env") or {}).get("a_max")
+    if env_amax is not None and "a_max" not in (data.get("network") or {}):
+        data.setdefault("network", {})
+        data["network"] = {**data["network"], "a_max": env_amax}
+    env_dir = (data.get("env") or {}).get("obs_direction")
+    if env_dir is not None and "obs_direction" not in (data.get("controller") or {}):
+        data["controller"] = {**(data.get("controller") or {}), "obs_direction": env_dir}
+    return from_dict(TrainConfig, data)
+
+
+def save_config(cfg: TrainConfig, path: str) -> None:
+    with open(path, "w") as f:
+        yaml.safe_dump(to_dict(cfg), f, sort_keys=False)

@@ -1,0 +1,174 @@
+"""The paper's evaluation protocol (Sec. V-B, Table 1).
+
+For each agent count n, ``episodes`` simulations of 30 s are spread round-robin over the domains
+that admit an l_d-subcover at n (per :mod:`jaxcover.subcover`), all in one vmapped scan. Success
+is Phi < 0.15 before 30 s and staying below; the convergence time is averaged over successes.
+Beside each time, a physical lower bound: the double-integrator minimum time, from rest to rest
+under a_max and v_max, for the agent that must travel farthest to reach the domain shrunk by l_d/2.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxcover import geometry, metrics, tasks
+from jaxcover.domains import Domain
+from jaxcover.env import CoverageEnv, EnvParams
+from jaxcover.rollout import rollout
+
+
+@dataclass
+class EpisodeResults:
+    success: np.ndarray  # (N,)
+    time: np.ndarray  # (N,) NaN where failed
+    lower_bound: np.ndarray  # (N,)
+    final_phi: np.ndarray  # (N,)
+    domain_index: np.ndarray  # (N,)
+
+
+def min_time_rest_to_rest(dist, a_max, v_max):
+    """Minimum time to move a double integrator by ``dist`` from rest to rest.
+
+    Bang-bang when the peak speed sqrt(dist * a_max) stays under v_max, else accelerate, cruise
+    at v_max, decelerate.
+    """
+    dist = jnp.maximum(dist, 0.0)
+    t_bang = 2.0 * jnp.sqrt(dist / a_max)
+    t_cruise = dist / v_max + v_max / a_max
+    return jnp.where(jnp.sqrt(dist * a_max) <= v_max, t_bang, t_cruise)
+
+
+def travel_lower_bound(pos0, mask, params: EnvParams):
+    """Lower bound on the convergence time from the initial positions (A, 2).
+
+    Every agent must end at a point whose ball of radius l_d/2 lies in the domain, i.e. with
+    signed distance <= -l_d/2; its straight-line distance to that set is at least
+    signed_distance + l_d/2 (the shrunk set lies inside the offset region). The slowest agent
+    bounds the time from below.
+    """
+    sd = geometry.signed_distance(params.polygon, pos0)
+    need = jnp.where(mask, jnp.maximum(sd + 0.5 * params.l_d, 0.0), 0.0)
+    return min_time_rest_to_rest(jnp.max(need), params.a_max, params.v_max)
+
+
+def make_episode_fn(env: CoverageEnv, policy):
+    """jit-compiled ``f(key, params_batch) -> (phi curves, initial positions)``."""
+
+    def one(key, params):
+        traj = rollout(env, policy, key, params, record_positions=False)
+        pos0 = env.reset(jax.random.split(key)[0], params)[0].pos
+        lb = travel_lower_bound(pos0, env.agent_mask(params), params)
+        return traj.phi, lb
+
+    @jax.jit
+    def run(key, params):
+        n = jax.tree.leaves(params)[0].shape[0]
+        return jax.vmap(one)(jax.random.split(key, n), params)
+
+    return run
+
+
+def run_episodes(env, episode_fn, key, domain_list, n_agents, episodes) -> EpisodeResults:
+    """``episodes`` episodes at ``n_agents``, domain i % len(domain_list) for episode i."""
+    idx = np.arange(episodes) % len(domain_list)
+    params = tasks.params_for(env.config, [(domain_list[i], n_agents) for i in idx])
+    phi, lb = episode_fn(key, params)
+    succ, t = metrics.success_and_time(phi, env.config.dt)
+    return EpisodeResults(
+        success=np.asarray(succ),
+        time=np.asarray(t),
+        lower_bound=np.asarray(lb),
+        final_phi=np.asarray(phi[:, -1]),
+        domain_index=idx,
+    )
+
+
+def summarize_episodes(method: str, n_agents: int, res: EpisodeResults) -> dict:
+    row = {"method": method, "agents": n_agents}
+    row.update(metrics.summarize(res.success, res.time))
+    ok = res.success
+    lb_mean = float(np.mean(res.lower_bound[ok])) if ok.any() else float("nan")
+    row["lower_bound_mean"] = lb_mean
+    row["lower_bound_ratio"] = (
+        float(np.mean(res.time[ok] / np.maximum(res.lower_bound[ok], 1e-6)))
+        if ok.any()
+        else float("nan")
+    )
+    row["final_phi_median"] = float(np.median(res.final_phi))
+    return row
+
+
+def feasible_domains(domain_list: list[Domain], n_agents: int, table: dict | None):
+    """Domains on which an l_d-subcover exists at n (all, if no table is given)."""
+    if table is None:
+        return list(domain_list), []
+    keep, drop = [], []
+    for d in domain_list:
+        entry = table.get(f"{d.name}:{n_agents}")
+        (keep if entry is None or entry["feasible"] else drop).append(d)
+    return keep, drop
+
+
+def evaluate(env, policies: dict, domain_list, agent_counts, episodes, key, feasibility=None):
+    """Rows of the Table-1 comparison for several policies ({method: policy}).
+
+    All methods see the same episode keys (same initial conditions).
+    Returns (rows, excluded) where excluded lists the (domain, n) pairs left out as infeasible.
+    """
+    rows, excluded = [], []
+    fns = {m: make_episode_fn(env, p) for m, p in policies.items()}
+    for n in agent_counts:
+        keep, drop = feasible_domains(domain_list, n, feasibility)
+        excluded += [{"domain": d.name, "agents": n} for d in drop]
+        if not keep:
+            continue
+        k = jax.random.fold_in(key, n)
+        for method, fn in fns.items():
+            res = run_episodes(env, fn, k, keep, n, episodes)
+            row = summarize_episodes(method, n, res)
+            row["domains"] = len(keep)
+            rows.append(row)
+    return rows, excluded
+
+
+def format_table(rows) -> str:
+    """Markdown table, methods side by side per agent count."""
+    lines = [
+        "| agents | method | episodes | success | 95% CI | conv. time (s) | 95% CI | lower bound (s) | time/bound |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['agents']} | {r['method']} | {r['episodes']} | {100 * r['success_rate']:.1f}% "
+            f"| {100 * r['success_ci_low']:.1f}-{100 * r['success_ci_high']:.1f}% "
+            f"| {r['convergence_time_mean']:.2f} | {r['convergence_time_ci_low']:.2f}-{r['convergence_time_ci_high']:.2f} "
+            f"| {r['lower_bound_mean']:.2f} | {r['lower_bound_ratio']:.2f} |"
+        )
+    return "\n".join(lines)
+
+
+def write_results(rows, excluded, out_json=None, out_dir=None, extra=None):
+    payload = {"rows": rows, "excluded": excluded, **(extra or {})}
+    if out_json:
+        d = os.path.dirname(out_json)
+        if d:
+            os.makedirs(d, exist_ok=True)
+        with open(out_json, "w") as f:
+            json.dump(payload, f, indent=1, default=float)
+    if out_dir:
+        os.makedirs(out_dir, exist_ok=True)
+        with open(os.path.join(out_dir, "table.md"), "w") as f:
+            f.write(format_table(rows) + "\n")
+        with open(os.path.join(out_dir, "results.json"), "w") as f:
+            json.dump(payload, f, indent=1, default=float)
+        keys = list(rows[0].keys()) if rows else []
+        with open(os.path.join(out_dir, "results.csv"), "w") as f:
+            f.write(",".join(keys) + "\n")
+            for r in rows:
+                f.write(",".join(str(r[k]) for k in keys) + "\n")

@@ -1,0 +1,41 @@
+"""Losses: behaviour cloning (eqn:bc_loss), PPO clip (eqn:clip), critic MSE (eqn:cli).
+
+All losses average over real agents only (``mask``), so padded agents carry no weight.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from jaxcover.networks import gaussian_entropy, gaussian_log_prob
+
+
+def masked_mean(x, mask):
+    mask = mask.astype(x.dtype)
+    return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
+def bc_loss(mean, expert_action, mask):
+    """L^BC = mean ||a_hat - mu_theta(o)||^2 over real agents (eqn:bc_loss)."""
+    return masked_mean(jnp.sum(jnp.square(expert_action - mean), axis=-1), mask)
+
+
+def value_loss(values, targets, mask):
+    """L(phi) = mean (V_hat^i - V_phi(z^i))^2 over agents and samples (eqn:cli)."""
+    return masked_mean(jnp.square(targets - values), mask)
+
+
+def ppo_actor_loss(mean, log_std, action, old_logp, advantage, mask, clip_eps, ent_coef):
+    """Negative clipped surrogate J(theta) (eqn:clip) minus an entropy bonus.
+
+    Returns (loss, aux) with aux = (entropy, approx_kl, clip_fraction).
+    """
+    logp = gaussian_log_prob(mean, log_std, action)
+    log_ratio = logp - old_logp
+    ratio = jnp.exp(log_ratio)
+    surr = jnp.minimum(ratio * advantage, jnp.clip(ratio, 1 - clip_eps, 1 + clip_eps) * advantage)
+    entropy = masked_mean(gaussian_entropy(log_std), mask)
+    loss = -masked_mean(surr, mask) - ent_coef * entropy
+    approx_kl = masked_mean((ratio - 1) - log_ratio, mask)
+    clip_frac = masked_mean((jnp.abs(ratio - 1) > clip_eps).astype(jnp.float32), mask)
+    return loss, (entropy, approx_kl, clip_frac)

@@ -1,0 +1,167 @@
+"""Actor and critic networks (Flax linen), Sec. IV-C and IV-D of the paper.
+
+Actor (shared by all agents, parameter sharing): an LSTM reads the other agents' relative
+positions o~^i, sorted by descending norm (nearest last); padded entries leave the carry
+untouched. Its final hidden state h^i is embedded, concatenated with the internal state s^i and
+passed through an MLP to the mean of a Gaussian policy; the log-std is a learned vector.
+
+Critic: a linear embedding of every agent's internal state s^i, scaled dot-product self-attention
+(eqn:attention) with padded agents masked out as keys, residual + layer norm, a feed-forward
+block with residual + layer norm, and a shared MLP giving one value V_phi(z^i) per agent. The
+state value is their sum (value decomposition).
+
+The LSTM scans the sequence with the whole batch inside the cell (the input projection for all
+steps is one matmul), which on CPU is several times faster than vmapping per-sample scans.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import linen as nn
+
+from jaxcover.env import OWN_FEATURES
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    lstm_hidden: int = 32
+    lstm_embed: int = 32  # linear layer after the LSTM (released: 64)
+    actor_hidden: tuple[int, ...] = (128, 128)
+    critic_model: int = 32  # d_m
+    critic_key: int = 64  # d_k = d_v
+    critic_ff: int = 128
+    critic_head: int = 128
+    input_scale: float = 0.2  # positions/velocities/distances are O(10): scale to O(1)
+    init_log_std: float = -1.2  # std ~ 0.3
+    min_log_std: float = -4.6  # std >= 0.01
+    max_log_std: float = -0.69  # std <= 0.5 (released clamp)
+    a_max: float = 3.0  # action mean = a_max * tanh(.) per axis
+    use_ld: bool = False  # also feed l_d (an option beyond the paper)
+
+    def __post_init__(self):
+        for name in ("lstm_hidden", "lstm_embed", "critic_model", "critic_key", "critic_ff"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"network size {name} must be positive")
+
+
+class MaskedLSTM(nn.Module):
+    """One-layer LSTM over (..., L, D) with a (..., L) mask; returns the final hidden state."""
+
+    hidden: int
+
+    @nn.compact
+    def __call__(self, xs, mask):
+        h_dim = self.hidden
+        d = xs.shape[-1]
+        w_x = self.param("w_x", nn.initializers.lecun_normal(), (d, 4 * h_dim))
+        w_h = self.param("w_h", nn.initializers.orthogonal(), (h_dim, 4 * h_dim))
+        b = self.param("b", nn.initializers.zeros, (4 * h_dim,))
+        lead = xs.shape[:-2]
+        gx = jnp.einsum("...ld,dg->l...g", xs, w_x) + b  # (L, ..., 4H): time-major
+        m = jnp.moveaxis(mask, -1, 0)[..., None]  # (L, ..., 1)
+        zeros = jnp.zeros(lead + (h_dim,), xs.dtype)
+
+        def cell(carry, inp):
+            c, h = carry
+            g, mk = inp
+            g = g + h @ w_h
+            i, f, gg, o = jnp.split(g, 4, axis=-1)
+            c_new = nn.sigmoid(f + 1.0) * c + nn.sigmoid(i) * jnp.tanh(gg)
+            h_new = nn.sigmoid(o) * jnp.tanh(c_new)
+            return (jnp.where(mk, c_new, c), jnp.where(mk, h_new, h)), None
+
+        (_, h), _ = jax.lax.scan(cell, (zeros, zeros), (gx, m))
+        return h
+
+
+class Actor(nn.Module):
+    cfg: NetworkConfig
+
+    @nn.compact
+    def __call__(self, own, others, others_mask, l_d=None):
+        """own (..., 8), others (..., L, 2), others_mask (..., L) -> (mean, log_std) (..., 2)."""
+        c = self.cfg
+        s = c.input_scale
+        h = MaskedLSTM(c.lstm_hidden)(others * s, others_mask)
+        z = nn.Dense(c.lstm_embed)(h)
+        feats = [z, own * s]
+        if c.use_ld:
+            feats.append(jnp.broadcast_to(l_d * s, own.shape[:-1])[..., None])
+        x = jnp.concatenate(feats, axis=-1)
+        for k, width in enumerate(c.actor_hidden):
+            x = nn.Dense(width)(x)
+            x = nn.relu(x) if k == 0 else nn.hard_swish(x)
+        mean = c.a_max * jnp.tanh(nn.Dense(2, kernel_init=nn.initializers.orthogonal(0.01))(x))
+        log_std = self.param("log_std", nn.initializers.constant(c.init_log_std), (2,))
+        log_std = jnp.clip(log_std, c.min_log_std, c.max_log_std)
+        return mean, jnp.broadcast_to(log_std, mean.shape)
+
+
+class Critic(nn.Module):
+    cfg: NetworkConfig
+
+    @nn.compact
+    def __call__(self, own, agent_mask, l_d=None):
+        """own (..., A, 8), agent_mask (..., A) -> per-agent values V_phi(z^i) (..., A)."""
+        c = self.cfg
+        x = own * c.input_scale
+        if c.use_ld:
+            ld = jnp.broadcast_to(
+                jnp.asarray(l_d)[..., None, None] * c.input_scale, own.shape[:-1] + (1,)
+            )
+            x = jnp.concatenate([x, ld], axis=-1)
+        x = nn.relu(nn.Dense(c.critic_model)(x))
+        q = nn.Dense(c.critic_key)(x)
+        k = nn.Dense(c.critic_key)(x)
+        v = nn.Dense(c.critic_key)(x)
+        logits = jnp.einsum("...id,...jd->...ij", q, k) / np.sqrt(c.critic_key)
+        logits = jnp.where(agent_mask[..., None, :], logits, -1e9)
+        att = jnp.einsum("...ij,...jd->...id", jax.nn.softmax(logits, axis=-1), v)
+        x = nn.LayerNorm()(x + nn.Dense(c.critic_model)(att))
+        ff = nn.Dense(c.critic_model)(nn.relu(nn.Dense(c.critic_ff)(x)))
+        x = nn.LayerNorm()(x + ff)
+        val = nn.Dense(1)(nn.relu(nn.Dense(c.critic_head)(x)))[..., 0]
+        return jnp.where(agent_mask, val, 0.0)
+
+
+def gaussian_log_prob(mean, log_std, x):
+    """Log-density of a diagonal Gaussian, summed over the last axis."""
+    z = (x - mean) * jnp.exp(-log_std)
+    return jnp.sum(-0.5 * z * z - log_std - 0.5 * np.log(2 * np.pi), axis=-1)
+
+
+def gaussian_entropy(log_std):
+    return jnp.sum(log_std + 0.5 * np.log(2 * np.pi * np.e), axis=-1)
+
+
+def init_networks(cfg: NetworkConfig, key, max_agents: int):
+    """Initial (actor_params, critic_params) for agents padded to max_agents."""
+    actor, critic = Actor(cfg), Critic(cfg)
+    k1, k2 = jax.random.split(key)
+    own = jnp.zeros((1, max_agents, OWN_FEATURES))
+    others = jnp.zeros((1, max_agents, max_agents - 1, 2))
+    omask = jnp.ones((1, max_agents, max_agents - 1), bool)
+    amask = jnp.ones((1, max_agents), bool)
+    ld = jnp.ones((1,))
+    pa = actor.init(k1, own, others, omask, ld[:, None])
+    pc = critic.init(k2, own, amask, ld)
+    return pa, pc
+
+
+def make_actor_policy(cfg: NetworkConfig, actor_params, deterministic: bool = True):
+    """A trained actor as ``policy(key, obs, env_params) -> action`` (eval/rollouts)."""
+    actor = Actor(cfg)
+
+    def policy(key, obs, params):
+        mean, log_std = actor.apply(actor_params, obs.own, obs.others, obs.others_mask, params.l_d)
+        if deterministic:
+            a = mean
+        else:
+            a = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+        return jnp.where(obs.agent_mask[:, None], a, 0.0)
+
+    return policy

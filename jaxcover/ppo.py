@@ -1,0 +1,285 @@
+"""MAPPO training loop (Algorithm 1), PureJaxRL style: ``make_train(config) -> Trainer``.
+
+``trainer.train(key)`` runs BC pre-training and all PPO iterations inside one jit-able function,
+so ``jax.vmap(trainer.train)(keys)`` trains several seeds at once. The CLI drives the same pieces
+in chunks (``trainer.init`` then ``trainer.run(state, k)``) so that it can checkpoint between
+chunks; chunked and uninterrupted runs give the same parameters.
+
+One iteration: reset ``E * K`` environments (E tasks, K episodes each), roll the stochastic
+shared actor for ``max_steps`` steps in a ``lax.scan``, form the agents' individual Monte-Carlo
+returns (or GAE), individual advantages from the decomposed critic, then ``epochs`` passes of
+minibatch updates of the clipped surrogate (eqn:clip) and the critic MSE (eqn:cli).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from jaxcover import bc, losses, metrics, tasks
+from jaxcover.config import TrainConfig
+from jaxcover.env import CoverageEnv, EnvParams, Observation
+from jaxcover.networks import Actor, Critic, gaussian_log_prob, init_networks
+
+
+@struct.dataclass
+class RunnerState:
+    actor_params: dict
+    critic_params: dict
+    actor_opt: optax.OptState
+    critic_opt: optax.OptState
+    key: jax.Array
+    iteration: jax.Array
+    tag: jax.Array  # seed index (for logs of vmapped runs)
+
+
+@struct.dataclass
+class Batch:
+    own: jax.Array  # (N, A, 8)
+    others: jax.Array  # (N, A, A-1, 2)
+    others_mask: jax.Array  # (N, A, A-1)
+    agent_mask: jax.Array  # (N, A)
+    l_d: jax.Array  # (N,)
+    action: jax.Array  # (N, A, 2)
+    logp: jax.Array  # (N, A)
+    advantage: jax.Array  # (N, A)
+    target: jax.Array  # (N, A)
+
+
+class Trainer(NamedTuple):
+    config: TrainConfig
+    env: CoverageEnv
+    task: EnvParams  # batched (E * K,)
+    init: Callable  # key -> RunnerState (BC pre-training included)
+    init_bc_free: Callable  # key -> RunnerState without BC
+    pretrain: Callable  # (RunnerState, key) -> (RunnerState, bc_metrics)
+    collect: Callable  # (actor_params, key) -> (trajectory, phi0): one rollout
+    update: Callable  # RunnerState -> (RunnerState, metrics)
+    run: Callable  # (RunnerState, n_iterations) -> (RunnerState, stacked metrics)
+    train: Callable  # key -> (RunnerState, metrics)
+
+
+def _optimizer(lr, clip, anneal_steps=None):
+    sched = optax.linear_schedule(lr, 0.0, anneal_steps) if anneal_steps else lr
+    return optax.chain(optax.clip_by_global_norm(clip), optax.adam(sched, eps=1e-5))
+
+
+def make_train(config: TrainConfig, log_fn: Callable | None = None) -> Trainer:
+    """Build the training functions for ``config``.
+
+    ``log_fn(metrics: dict)``, if given, is called from inside jit (via ``jax.debug.callback``)
+    once per iteration with host NumPy values.
+    """
+    cfg_env, cfg_ppo, cfg_net, cfg_bc = config.env, config.ppo, config.network, config.bc
+    env = CoverageEnv(cfg_env)
+    task = tasks.params_from_specs(cfg_env, cfg_ppo.envs, repeat=cfg_ppo.episodes_per_env)
+    bc_task = None
+    if cfg_bc.enabled:
+        n_specs = len(cfg_bc.envs)
+        reps = -(-cfg_bc.trajectories // n_specs)
+        full = tasks.params_from_specs(cfg_env, cfg_bc.envs, repeat=reps)
+        bc_task = jax.tree.map(lambda x: x[: cfg_bc.trajectories], full)
+    actor, critic = Actor(cfg_net), Critic(cfg_net)
+    steps_per_iter = cfg_ppo.epochs * cfg_ppo.minibatches
+    anneal = cfg_ppo.iterations * steps_per_iter if cfg_ppo.anneal_lr else None
+    actor_tx = _optimizer(cfg_ppo.actor_lr, cfg_ppo.actor_grad_clip, anneal)
+    critic_tx = _optimizer(cfg_ppo.critic_lr, cfg_ppo.critic_grad_clip, anneal)
+    n_env = jax.tree.leaves(task)[0].shape[0]
+    T = cfg_env.max_steps
+
+    def init_bc_free(key):
+        k_net, k_run = jax.random.split(key)
+        pa, pc = init_networks(cfg_net, k_net, cfg_env.max_agents)
+        return RunnerState(
+            actor_params=pa,
+            critic_params=pc,
+            actor_opt=actor_tx.init(pa),
+            critic_opt=critic_tx.init(pc),
+            key=k_run,
+            iteration=jnp.zeros((), jnp.int32),
+            tag=jnp.zeros((), jnp.int32),
+        )
+
+    def pretrain(state: RunnerState, key):
+        pa, pc, la, lc = bc.pretrain(
+            env,
+            config.controller,
+            cfg_net,
+            cfg_bc,
+            bc_task,
+            key,
+            state.actor_params,
+            state.critic_params,
+            cfg_ppo.gamma,
+            cfg_ppo.reward_scale,
+        )
+        state = state.replace(
+            actor_params=pa,
+            critic_params=pc,
+            actor_opt=actor_tx.init(pa),
+            critic_opt=critic_tx.init(pc),
+        )
+        return state, {"bc_actor_loss": la, "bc_critic_loss": lc}
+
+    def init(key):
+        k_init, k_bc = jax.random.split(key)
+        state = init_bc_free(k_init)
+        if cfg_bc.enabled and cfg_bc.steps > 0:
+            state, _ = pretrain(state, k_bc)
+        return state
+
+    # ---------------------------------------------------------------- rollout
+    def policy_dist(pa, obs: Observation, l_d):
+        return actor.apply(pa, obs.own, obs.others, obs.others_mask, l_d)
+
+    def collect(pa, key):
+        k_reset, k_run = jax.random.split(key)
+        state, obs = jax.vmap(env.reset)(jax.random.split(k_reset, n_env), task)
+        phi0 = jax.vmap(env.potential)(state, task)
+        l_d = task.l_d[:, None]
+
+        def body(carry, k):
+            state, obs = carry
+            mean, log_std = policy_dist(pa, obs, l_d)
+            action = mean + jnp.exp(log_std) * jax.random.normal(k, mean.shape)
+            logp = gaussian_log_prob(mean, log_std, action)
+            state2, obs2, reward, _, info = jax.vmap(env.step)(state, action, task)
+            out = (obs.own, obs.others, obs.others_mask, action, logp, reward, info["phi"])
+            return (state2, obs2), out
+
+        (_, _), traj = jax.lax.scan(body, (state, obs), jax.random.split(k_run, T))
+        return traj, phi0
+
+    # ---------------------------------------------------------------- update
+    def update(rs: RunnerState):
+        key, k_roll, k_perm = jax.random.split(rs.key, 3)
+        (own, others, omask, action, logp, reward, phi), phi0 = collect(rs.actor_params, k_roll)
+        agent_mask = jnp.broadcast_to(jax.vmap(env.agent_mask)(task), reward.shape)  # (T, B, A)
+        l_d = jnp.broadcast_to(task.l_d, reward.shape[:2])
+        scaled = reward * cfg_ppo.reward_scale
+        values = critic.apply(rs.critic_params, own, agent_mask, l_d)  # (T, B, A)
+        if cfg_ppo.advantage == "mc":
+            target = bc.discounted_returns(scaled, cfg_ppo.gamma)
+            adv = target - values
+        else:
+            nxt = jnp.concatenate([values[1:], jnp.zeros_like(values[:1])])
+            delta = scaled + cfg_ppo.gamma * nxt - values
+
+            def gae(carry, d):
+                carry = d + cfg_ppo.gamma * cfg_ppo.gae_lambda * carry
+                return carry, carry
+
+            _, adv = jax.lax.scan(gae, jnp.zeros_like(delta[0]), delta, reverse=True)
+            target = adv + values
+        if cfg_ppo.normalize_advantage:
+            mu = losses.masked_mean(adv, agent_mask)
+            sd = jnp.sqrt(losses.masked_mean(jnp.square(adv - mu), agent_mask))
+            adv = (adv - mu) / (sd + 1e-8)
+
+        flat = lambda x: x.reshape((-1,) + x.shape[2:])
+        batch = Batch(
+            own=flat(own),
+            others=flat(others),
+            others_mask=flat(omask),
+            agent_mask=flat(agent_mask),
+            l_d=flat(l_d),
+            action=flat(action),
+            logp=flat(logp),
+            advantage=flat(adv),
+            target=flat(target),
+        )
+        n = batch.l_d.shape[0]
+        used = max(cfg_ppo.minibatches, int(n * cfg_ppo.subsample))  # states used per epoch
+        mb = used // cfg_ppo.minibatches
+
+        def minibatch_step(carry, mb_batch: Batch):
+            pa, pc, oa, oc = carry
+
+            def la(p):
+                mean, log_std = actor.apply(
+                    p, mb_batch.own, mb_batch.others, mb_batch.others_mask, mb_batch.l_d[:, None]
+                )
+                return losses.ppo_actor_loss(
+                    mean,
+                    log_std,
+                    mb_batch.action,
+                    mb_batch.logp,
+                    mb_batch.advantage,
+                    mb_batch.agent_mask,
+                    cfg_ppo.clip_eps,
+                    cfg_ppo.ent_coef,
+                )
+
+            def lc(p):
+                v = critic.apply(p, mb_batch.own, mb_batch.agent_mask, mb_batch.l_d)
+                return losses.value_loss(v, mb_batch.target, mb_batch.agent_mask)
+
+            (loss_a, aux), ga = jax.value_and_grad(la, has_aux=True)(pa)
+            loss_c, gc = jax.value_and_grad(lc)(pc)
+            ua, oa = actor_tx.update(ga, oa, pa)
+            uc, oc = critic_tx.update(gc, oc, pc)
+            pa, pc = optax.apply_updates(pa, ua), optax.apply_updates(pc, uc)
+            return (pa, pc, oa, oc), (loss_a, loss_c) + aux
+
+        def epoch(carry, k):
+            perm = jax.random.permutation(k, n)[: mb * cfg_ppo.minibatches]
+            shuffled = jax.tree.map(
+                lambda x: x[perm].reshape((cfg_ppo.minibatches, mb) + x.shape[1:]), batch
+            )
+            return jax.lax.scan(minibatch_step, carry, shuffled)
+
+        carry = (rs.actor_params, rs.critic_params, rs.actor_opt, rs.critic_opt)
+        carry, (l_a, l_c, ent, kl, cf) = jax.lax.scan(
+            epoch, carry, jax.random.split(k_perm, cfg_ppo.epochs)
+        )
+        pa, pc, oa, oc = carry
+        phi_curve = jnp.concatenate([phi0[None], phi], axis=0).T  # (B, T+1)
+        succ, ctime = metrics.success_and_time(phi_curve, cfg_env.dt)
+        m = {
+            "seed": rs.tag,
+            "iteration": rs.iteration + 1,
+            "episode_return": jnp.mean(jnp.sum(reward, axis=(0, 2))),
+            "final_phi": jnp.mean(phi[-1]),
+            "success_rate": jnp.mean(succ.astype(jnp.float32)),
+            "convergence_time": jnp.nanmean(ctime),
+            "actor_loss": l_a.mean(),
+            "critic_loss": l_c.mean(),
+            "entropy": ent.mean(),
+            "approx_kl": kl.mean(),
+            "clip_frac": cf.mean(),
+        }
+        if log_fn is not None:
+            jax.debug.callback(log_fn, m)
+        rs = rs.replace(
+            actor_params=pa,
+            critic_params=pc,
+            actor_opt=oa,
+            critic_opt=oc,
+            key=key,
+            iteration=rs.iteration + 1,
+        )
+        return rs, m
+
+    def run(rs: RunnerState, n_iterations: int):
+        return jax.lax.scan(lambda s, _: update(s), rs, None, length=n_iterations)
+
+    def train(key):
+        return run(init(key), cfg_ppo.iterations)
+
+    return Trainer(
+        config=config,
+        env=env,
+        task=task,
+        init=init,
+        init_bc_free=init_bc_free,
+        pretrain=pretrain,
+        collect=collect,
+        update=update,
+        run=run,
+        train=train,
+    )

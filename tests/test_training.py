@@ -1,0 +1,185 @@
+"""Trainer tests on a tiny setting: BC learns, PPO updates, vmap over seeds, resume == straight run."""
+
+import os
+import subprocess
+import sys
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxcover import checkpoint as ckpt
+from jaxcover import ppo
+from jaxcover.config import ConfigError, load_config
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+TINY = [
+    "env.max_agents=4",
+    "env.max_steps=20",
+    "network.lstm_hidden=8",
+    "network.lstm_embed=8",
+    "network.actor_hidden=[16, 16]",
+    "network.critic_model=8",
+    "network.critic_key=8",
+    "network.critic_ff=16",
+    "network.critic_head=16",
+    "bc.trajectories=16",
+    "bc.envs=[square:3, square:4]",
+    "bc.steps=60",
+    "bc.batch_size=32",
+    "bc.actor_lr=0.003",
+    "ppo.iterations=2",
+    "ppo.envs=[square:4, pentagon:3]",
+    "ppo.episodes_per_env=2",
+    "ppo.epochs=2",
+    "ppo.minibatches=2",
+    "checkpoint_every=1",
+]
+
+
+@pytest.fixture(scope="module")
+def trainer():
+    cfg = load_config(None, TINY)
+    return ppo.make_train(cfg)
+
+
+@pytest.fixture(scope="module")
+def jitted(trainer):
+    return {
+        "init": jax.jit(trainer.init_bc_free),
+        "pretrain": jax.jit(trainer.pretrain),
+        "update": jax.jit(trainer.update),
+        "run": jax.jit(trainer.run, static_argnums=1),
+    }
+
+
+def test_bc_loss_falls(jitted):
+    rs = jitted["init"](jax.random.PRNGKey(0))
+    _, m = jitted["pretrain"](rs, jax.random.PRNGKey(1))
+    la = np.asarray(m["bc_actor_loss"])
+    lc = np.asarray(m["bc_critic_loss"])
+    assert np.all(np.isfinite(la)) and np.all(np.isfinite(lc))
+    assert la[-10:].mean() < 0.7 * la[:10].mean()
+    assert lc[-10:].mean() < lc[:10].mean()
+
+
+def test_ppo_iteration_finite_and_changes_params(jitted):
+    rs = jitted["init"](jax.random.PRNGKey(0))
+    rs2, m = jitted["update"](rs)
+    for k, v in m.items():
+        if k != "convergence_time":  # NaN when no episode succeeds
+            assert np.all(np.isfinite(np.asarray(v))), k
+    chex.assert_trees_all_equal_shapes(rs.actor_params, rs2.actor_params)
+    diff = jax.tree.map(
+        lambda a, b: float(jnp.max(jnp.abs(a - b))), rs.actor_params, rs2.actor_params
+    )
+    assert max(jax.tree.leaves(diff)) > 0
+    assert int(rs2.iteration) == 1
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(rs2.critic_params))
+
+
+def test_vmap_over_two_seeds(trainer):
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    cfg = load_config(None, TINY + ["bc.steps=5", "ppo.iterations=1"])
+    tr = ppo.make_train(cfg)
+    rs, m = jax.jit(jax.vmap(tr.train))(keys)
+    assert m["episode_return"].shape == (2, 1)
+    a = jax.tree.leaves(rs.actor_params)
+    assert all(x.shape[0] == 2 for x in a)
+    assert any(float(jnp.max(jnp.abs(x[0] - x[1]))) > 0 for x in a)  # seeds differ
+
+
+def test_determinism_same_seed(jitted):
+    rs = jitted["init"](jax.random.PRNGKey(5))
+    a, _ = jitted["update"](rs)
+    b, _ = jitted["update"](rs)
+    chex.assert_trees_all_equal(a.actor_params, b.actor_params)
+
+
+def test_resume_equals_uninterrupted(jitted, tmp_path, trainer):
+    rs0 = jitted["init"](jax.random.PRNGKey(7))
+    straight, _ = jitted["run"](rs0, 2)
+    half, _ = jitted["run"](rs0, 1)
+    ckpt.save_checkpoint(str(tmp_path), half, 1)
+    it, restored = ckpt.latest_checkpoint(str(tmp_path), rs0)
+    assert it == 1
+    resumed, _ = jitted["run"](restored, 1)
+    chex.assert_trees_all_close(straight.actor_params, resumed.actor_params, atol=1e-6)
+    chex.assert_trees_all_close(straight.critic_params, resumed.critic_params, atol=1e-6)
+
+
+def test_broken_checkpoint_is_skipped(jitted, tmp_path):
+    rs0 = jitted["init"](jax.random.PRNGKey(7))
+    ckpt.save_checkpoint(str(tmp_path), rs0, 1)
+    bad = tmp_path / "checkpoints" / "ckpt_000002.msgpack"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="unreadable checkpoint"):
+        ckpt.load_checkpoint(str(bad), rs0)
+    it, _ = ckpt.latest_checkpoint(str(tmp_path), rs0)
+    assert it == 1
+
+
+def test_policy_file_roundtrip(jitted, tmp_path, trainer):
+    from jaxcover.config import to_dict
+
+    rs = jitted["init"](jax.random.PRNGKey(0))
+    p = tmp_path / "policy.msgpack"
+    ckpt.save_policy(str(p), rs.actor_params, to_dict(trainer.config))
+    params, cfg, _ = ckpt.load_policy(str(p))
+    assert cfg == trainer.config
+    chex.assert_trees_all_close(params, jax.device_get(rs.actor_params))
+    (tmp_path / "junk.msgpack").write_bytes(b"\x00\x01")
+    with pytest.raises(ValueError, match="policy file"):
+        ckpt.load_policy(str(tmp_path / "junk.msgpack"))
+    with pytest.raises(ValueError, match="cannot read policy"):
+        ckpt.load_policy(str(tmp_path / "missing.msgpack"))
+
+
+def test_config_errors(tmp_path):
+    with pytest.raises(ConfigError, match="unknown config key 'ppo.iterationz'"):
+        load_config(None, ["ppo.iterationz=3"])
+    with pytest.raises(ConfigError, match="ppo.gamma"):
+        load_config(None, ["ppo.gamma=2.0"])
+    with pytest.raises(ConfigError, match="must be an integer"):
+        load_config(None, ["ppo.iterations=abc"])
+    with pytest.raises(ConfigError, match="max_agents"):
+        load_config(None, ["env.max_agents=1"])
+    f = tmp_path / "c.yaml"
+    f.write_text("ppo: [1, 2]\n")
+    with pytest.raises(ConfigError, match="mapping"):
+        load_config(str(f))
+    with pytest.raises(ValueError, match="wrong agent count"):
+        ppo.make_train(load_config(None, ["env.max_agents=4", "ppo.envs=[square:9]"]))
+
+
+def test_shipped_configs_load():
+    for name in ("smoke", "fast", "paper"):
+        load_config(os.path.join(ROOT, "configs", f"{name}.yaml"))
+
+
+def test_train_cli_end_to_end(tmp_path):
+    """train.py on the tiny setting: run dir, metrics, policy; a second run refuses to clobber."""
+    out = tmp_path / "run"
+    args = [
+        sys.executable,
+        os.path.join(ROOT, "train.py"),
+        "--config",
+        os.path.join(ROOT, "configs", "smoke.yaml"),
+        "--out",
+        str(out),
+        "--no-eval",
+    ]
+    for s in TINY:
+        args += ["--set", s]
+    r = subprocess.run(args, capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert (out / "policy.msgpack").exists() and (out / "config.yaml").exists()
+    lines = (out / "metrics.jsonl").read_text().strip().splitlines()
+    assert len(lines) == 2
+    r2 = subprocess.run(args, capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert r2.returncode != 0 and "--resume" in (r2.stderr + r2.stdout)
+    r3 = subprocess.run(args + ["--resume"], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert r3.returncode == 0, r3.stderr[-3000:]

@@ -1,0 +1,195 @@
+"""Train a coverage policy: BC pre-training, then MAPPO (Algorithm 1).
+
+    python train.py --config configs/fast.yaml [--set ppo.iterations=50 ...] [--seeds K]
+                    [--out runs/NAME] [--resume] [--no-eval]
+
+Writes into the run directory: config.yaml, metrics.jsonl (one line per seed and iteration),
+bc_metrics.json, checkpoints/ (atomic, every ``checkpoint_every`` iterations), policy.msgpack
+(policy_seedK.msgpack for K > 0) and eval/ (the success/convergence table beside the
+controller). ``--resume`` continues from the newest readable checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+class Logger:
+    """Host side of the in-jit logging: JSONL metrics and a progress bar."""
+
+    def __init__(self, path, total, seeds, env_steps_per_iter, start=0):
+        from tqdm import tqdm
+
+        self.f = open(path, "a")
+        self.seeds = seeds
+        self.steps = env_steps_per_iter * seeds
+        self.bar = tqdm(total=total, initial=start, desc="ppo", unit="it", dynamic_ncols=True)
+        self.last = time.perf_counter()
+
+    def __call__(self, m):
+        m = {k: (float(v) if np.ndim(v) == 0 else np.asarray(v).tolist()) for k, v in m.items()}
+        m["seed"] = int(m["seed"])
+        m["iteration"] = int(m["iteration"])
+        now = time.perf_counter()
+        if m["seed"] == 0:
+            m["env_steps_per_s"] = self.steps / max(now - self.last, 1e-9)
+            self.last = now
+            self.bar.update(1)
+            self.bar.set_postfix(
+                ret=f"{m['episode_return']:.0f}",
+                phi=f"{m['final_phi']:.3f}",
+                succ=f"{m['success_rate']:.2f}",
+                sps=f"{m['env_steps_per_s']:.0f}",
+            )
+        m["time"] = time.time()
+        self.f.write(json.dumps(m) + "\n")
+        self.f.flush()
+
+    def close(self):
+        self.bar.close()
+        self.f.close()
+
+
+def parse_args(argv=None):
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--config", default="configs/fast.yaml", help="YAML config (default: configs/fast.yaml)"
+    )
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key"
+    )
+    ap.add_argument("--seeds", type=int, default=1, help="train K seeds at once with jax.vmap")
+    ap.add_argument("--out", default=None, help="run directory (default: runs/<config>-<seed>)")
+    ap.add_argument(
+        "--resume", action="store_true", help="continue from the newest checkpoint in --out"
+    )
+    ap.add_argument("--no-eval", action="store_true", help="skip the final evaluation table")
+    ap.add_argument("--eval-episodes", type=int, default=None, help="override eval.episodes")
+    return ap.parse_args(argv)
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    from jaxcover import checkpoint as ckpt
+    from jaxcover import ppo
+    from jaxcover.config import ConfigError, load_config, save_config, to_dict
+
+    try:
+        cfg = load_config(args.config, args.set)
+    except ConfigError as e:
+        sys.exit(f"config error: {e}")
+    if args.seeds < 1:
+        sys.exit("--seeds must be >= 1")
+    stem = os.path.splitext(os.path.basename(args.config))[0]
+    out = args.out or os.path.join("runs", f"{stem}-seed{cfg.seed}")
+    existing = ckpt.list_checkpoints(out)
+    if existing and not args.resume:
+        sys.exit(
+            f"run directory {out!r} already has checkpoints: pass --resume, or choose another --out"
+        )
+    os.makedirs(out, exist_ok=True)
+    cfg_path = os.path.join(out, "config.yaml")
+    if args.resume and os.path.exists(cfg_path):
+        saved = load_config(cfg_path)
+        if to_dict(saved) != to_dict(cfg):
+            sys.exit(
+                f"--resume: config differs from the one saved in {cfg_path}; resume with that config"
+            )
+    save_config(cfg, cfg_path)
+
+    K = args.seeds
+    n_env = len(cfg.ppo.envs) * cfg.ppo.episodes_per_env
+    steps_per_iter = n_env * cfg.env.max_steps
+    keys = (
+        jax.random.split(jax.random.PRNGKey(cfg.seed), K)
+        if K > 1
+        else jax.random.PRNGKey(cfg.seed)[None]
+    )
+    tags = jnp.arange(K, dtype=jnp.int32)
+
+    # Build once without a logger to size the state; the logger is attached after resume.
+    start = 0
+    trainer0 = ppo.make_train(cfg)
+    template = jax.vmap(lambda k, i: trainer0.init_bc_free(k).replace(tag=i))(keys, tags)
+    state = None
+    if args.resume:
+        found = ckpt.latest_checkpoint(out, template)
+        if found is not None:
+            start, state = found
+            print(f"resumed from iteration {start} ({out}/checkpoints)")
+    logger = Logger(
+        os.path.join(out, "metrics.jsonl"), cfg.ppo.iterations, K, steps_per_iter, start
+    )
+    trainer = ppo.make_train(cfg, log_fn=logger)
+    t_start = time.perf_counter()
+    if state is None:
+        t0 = time.perf_counter()
+        state = jax.jit(jax.vmap(lambda k, i: trainer.init_bc_free(k).replace(tag=i)))(keys, tags)
+        if cfg.bc.enabled and cfg.bc.steps > 0:
+            print(
+                f"behaviour cloning: {cfg.bc.trajectories} expert trajectories, {cfg.bc.steps} steps ..."
+            )
+            bc_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
+            state, bcm = jax.jit(jax.vmap(trainer.pretrain))(state, bc_keys)
+            bcm = jax.device_get(bcm)
+            la, lc = np.asarray(bcm["bc_actor_loss"]), np.asarray(bcm["bc_critic_loss"])
+            with open(os.path.join(out, "bc_metrics.json"), "w") as f:
+                json.dump({"actor_loss": la.tolist(), "critic_loss": lc.tolist()}, f)
+            print(
+                f"  done in {time.perf_counter() - t0:.0f}s; BC actor loss {la[:, :50].mean():.4f} -> "
+                f"{la[:, -50:].mean():.4f}, critic loss {lc[:, :50].mean():.3f} -> {lc[:, -50:].mean():.3f}"
+            )
+        ckpt.save_checkpoint(out, state, 0)
+    run = jax.jit(jax.vmap(trainer.run, in_axes=(0, None)), static_argnums=1)
+    it = start
+    try:
+        while it < cfg.ppo.iterations:
+            n = min(cfg.checkpoint_every, cfg.ppo.iterations - it)
+            state, _ = run(state, n)
+            jax.block_until_ready(state)
+            it += n
+            ckpt.save_checkpoint(out, state, it)
+    finally:
+        logger.close()
+    wall = time.perf_counter() - t_start
+    print(f"training finished: {it} iterations in {wall:.0f}s ({out})")
+    cfg_dict = to_dict(cfg)
+    for s in range(K):
+        actor = jax.tree.map(lambda x, s=s: x[s], state.actor_params)
+        name = "policy.msgpack" if s == 0 else f"policy_seed{s}.msgpack"
+        ckpt.save_policy(
+            os.path.join(out, name),
+            actor,
+            cfg_dict,
+            {"seed": cfg.seed, "seed_index": s, "iterations": it, "train_seconds": wall},
+        )
+    if not args.no_eval:
+        from jaxcover.evalcli import evaluate_policy_file
+        from jaxcover.evaluation import format_table
+
+        episodes = args.eval_episodes or cfg.eval.episodes
+        rows, excluded = evaluate_policy_file(
+            os.path.join(out, "policy.msgpack"),
+            episodes=episodes,
+            out_dir=os.path.join(out, "eval"),
+        )
+        print(format_table(rows))
+        if excluded:
+            print(
+                "excluded (no l_d-subcover): "
+                + ", ".join(f"{e['domain']}:{e['agents']}" for e in excluded)
+            )
+
+
+if __name__ == "__main__":
+    main()
