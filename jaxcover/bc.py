@@ -95,7 +95,8 @@ def make_bc_run(env, ctrl, net: NetworkConfig, actor_tx, critic_tx, batch_size, 
             mask = obs.agent_mask
 
             def la(p):
-                mean, _ = actor.apply(p, obs.own, obs.others, obs.others_mask, l_d[:, None])
+                base = expert if net.residual else None
+                mean, _ = actor.apply(p, obs.own, obs.others, obs.others_mask, l_d[:, None], base)
                 return losses.bc_loss(mean, expert, mask)
 
             def lc(p):

@@ -161,6 +161,11 @@ def _coerce(tp, value, path: str):
             raise ConfigError(f"config key {path!r} must be an integer, got {value!r}")
         return value
     if tp is float:
+        if isinstance(value, str):  # YAML 1.1 reads "1e-4" as a string
+            try:
+                value = float(value)
+            except ValueError:
+                pass
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"config key {path!r} must be a number, got {value!r}")
         return float(value)

@@ -88,6 +88,8 @@ def random_polygon(
     rather than needles; the result is scaled to ``area`` (drawn from [75, 250] if None),
     validated simple, and re-drawn if it happens to be convex.
     """
+    if n_vertices < 8:
+        raise ValueError(f"random_polygon needs n_vertices >= 8 to be non-convex, got {n_vertices}")
     rng = np.random.default_rng(seed)
     for _ in range(100):
         base = 2 * np.pi * np.arange(n_vertices) / n_vertices

@@ -74,7 +74,7 @@ def evaluate_methods(
 def load_policy_for_eval(path: str):
     """(policy fn, TrainConfig) for a policy file or run directory."""
     params, cfg, _ = ckpt.load_policy(path)
-    return make_actor_policy(cfg.network, params), cfg
+    return make_actor_policy(cfg.network, params, ctrl_cfg=cfg.controller), cfg
 
 
 def evaluate_policy_file(

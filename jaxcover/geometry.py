@@ -99,9 +99,9 @@ def validate_vertices(vertices) -> np.ndarray:
                 f"bad polygon: duplicate consecutive vertices at index {k} and {(k + 1) % m} "
                 f"({v[k].tolist()})"
             )
-    area = abs(polygon_area_np(v))
-    if area <= 1e-9 * scale * scale:
-        raise ValueError(f"bad polygon: zero (or near-zero) area {area:.3g}")
+    centred = v - v.mean(axis=0)
+    if np.linalg.svd(centred, compute_uv=False)[-1] <= 1e-9 * scale * np.sqrt(m):
+        raise ValueError("bad polygon: zero area (all vertices are collinear)")
     # Simple: no two non-adjacent edges touch; adjacent edges meet only at their shared vertex.
     oeps = 1e-12 * scale * scale
     for i in range(m):
@@ -125,6 +125,9 @@ def validate_vertices(vertices) -> np.ndarray:
                     f"bad polygon: not simple, edge {i} ({a.tolist()}->{b.tolist()}) intersects "
                     f"edge {j} ({c.tolist()}->{d.tolist()})"
                 )
+    area = abs(polygon_area_np(v))
+    if area <= 1e-9 * scale * scale:
+        raise ValueError(f"bad polygon: zero (or near-zero) area {area:.3g}")
     return v
 
 
@@ -244,7 +247,9 @@ def boundary_features(polygon: Polygon, points) -> BoundaryFeatures:
         q, d2, odd = _point_query(poly, p)
         d = p - q
         dist = safe_norm(d)
-        inside = odd & (dist > 0)
+        # Points within float32 rounding of an edge count as on the boundary (outside).
+        on_boundary = dist <= 1e-6 * (1.0 + jnp.max(jnp.abs(p)))
+        inside = odd & ~on_boundary
         ind = jnp.where(inside, -1.0, 1.0)
         unit = d / jnp.where(dist > 0, dist, 1.0)
         return BoundaryFeatures(

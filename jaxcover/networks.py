@@ -41,6 +41,10 @@ class NetworkConfig:
     max_log_std: float = -0.69  # std <= 0.5 (released clamp)
     a_max: float = 3.0  # action mean = a_max * tanh(.) per axis
     use_ld: bool = False  # also feed l_d (an option beyond the paper)
+    # Beyond the paper: the mean is the classical controller's action plus a learned correction
+    # residual_scale * tanh(.), so the initial policy is the controller itself.
+    residual: bool = False
+    residual_scale: float = 1.0
 
     def __post_init__(self):
         for name in ("lstm_hidden", "lstm_embed", "critic_model", "critic_key", "critic_ff"):
@@ -82,8 +86,11 @@ class Actor(nn.Module):
     cfg: NetworkConfig
 
     @nn.compact
-    def __call__(self, own, others, others_mask, l_d=None):
-        """own (..., 8), others (..., L, 2), others_mask (..., L) -> (mean, log_std) (..., 2)."""
+    def __call__(self, own, others, others_mask, l_d=None, base=None):
+        """own (..., 8), others (..., L, 2), others_mask (..., L) -> (mean, log_std) (..., 2).
+
+        ``base`` (..., 2) is the controller's action, used when ``cfg.residual``.
+        """
         c = self.cfg
         s = c.input_scale
         h = MaskedLSTM(c.lstm_hidden)(others * s, others_mask)
@@ -95,7 +102,8 @@ class Actor(nn.Module):
         for k, width in enumerate(c.actor_hidden):
             x = nn.Dense(width)(x)
             x = nn.relu(x) if k == 0 else nn.hard_swish(x)
-        mean = c.a_max * jnp.tanh(nn.Dense(2, kernel_init=nn.initializers.orthogonal(0.01))(x))
+        head = jnp.tanh(nn.Dense(2, kernel_init=nn.initializers.orthogonal(0.01))(x))
+        mean = base + c.residual_scale * head if c.residual else c.a_max * head
         log_std = self.param("log_std", nn.initializers.constant(c.init_log_std), (2,))
         log_std = jnp.clip(log_std, c.min_log_std, c.max_log_std)
         return mean, jnp.broadcast_to(log_std, mean.shape)
@@ -147,17 +155,30 @@ def init_networks(cfg: NetworkConfig, key, max_agents: int):
     omask = jnp.ones((1, max_agents, max_agents - 1), bool)
     amask = jnp.ones((1, max_agents), bool)
     ld = jnp.ones((1,))
-    pa = actor.init(k1, own, others, omask, ld[:, None])
+    base = jnp.zeros((1, max_agents, 2))
+    pa = actor.init(k1, own, others, omask, ld[:, None], base)
     pc = critic.init(k2, own, amask, ld)
     return pa, pc
 
 
-def make_actor_policy(cfg: NetworkConfig, actor_params, deterministic: bool = True):
+def base_action(cfg: NetworkConfig, ctrl_cfg, obs, params):
+    """The controller's action for residual actors (None otherwise)."""
+    if not cfg.residual:
+        return None
+    from jaxcover.controller import ControllerConfig, controller_action
+
+    return controller_action(obs, params, ctrl_cfg or ControllerConfig())
+
+
+def make_actor_policy(cfg: NetworkConfig, actor_params, deterministic: bool = True, ctrl_cfg=None):
     """A trained actor as ``policy(key, obs, env_params) -> action`` (eval/rollouts)."""
     actor = Actor(cfg)
 
     def policy(key, obs, params):
-        mean, log_std = actor.apply(actor_params, obs.own, obs.others, obs.others_mask, params.l_d)
+        base = base_action(cfg, ctrl_cfg, obs, params)
+        mean, log_std = actor.apply(
+            actor_params, obs.own, obs.others, obs.others_mask, params.l_d, base
+        )
         if deterministic:
             a = mean
         else:

@@ -5,6 +5,11 @@ so ``jax.vmap(trainer.train)(keys)`` trains several seeds at once. The CLI drive
 in chunks (``trainer.init`` then ``trainer.run(state, k)``) so that it can checkpoint between
 chunks; chunked and uninterrupted runs give the same parameters.
 
+Data parallelism: ``make_train(config, mesh=parallel.make_mesh())`` builds the same functions with
+sharding constraints (:mod:`jaxcover.parallel`): the ``E * K`` environments and the minibatches are
+split over the mesh's devices, parameters and optimiser states are replicated, and XLA inserts the
+gradient all-reduce. Under ``jit`` the result equals the single-device one to float tolerance.
+
 One iteration: reset ``E * K`` environments (E tasks, K episodes each), roll the stochastic
 shared actor for ``max_steps`` steps in a ``lax.scan``, form the agents' individual Monte-Carlo
 returns (or GAE), individual advantages from the decomposed critic, then ``epochs`` passes of
@@ -21,8 +26,9 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from jaxcover import bc, losses, metrics, tasks
+from jaxcover import bc, losses, metrics, parallel, tasks
 from jaxcover.config import TrainConfig
+from jaxcover.controller import controller_action
 from jaxcover.env import CoverageEnv, EnvParams, Observation
 from jaxcover.networks import Actor, Critic, gaussian_log_prob, init_networks
 
@@ -46,6 +52,7 @@ class Batch:
     agent_mask: jax.Array  # (N, A)
     l_d: jax.Array  # (N,)
     action: jax.Array  # (N, A, 2)
+    base: jax.Array  # (N, A, 2) controller action (residual actors), zeros otherwise
     logp: jax.Array  # (N, A)
     advantage: jax.Array  # (N, A)
     target: jax.Array  # (N, A)
@@ -62,18 +69,58 @@ class Trainer(NamedTuple):
     update: Callable  # RunnerState -> (RunnerState, metrics)
     run: Callable  # (RunnerState, n_iterations) -> (RunnerState, stacked metrics)
     train: Callable  # key -> (RunnerState, metrics)
+    mesh: object = None  # jax.sharding.Mesh of a data-parallel trainer, else None
 
 
-def _optimizer(lr, clip, anneal_steps=None):
+def _optimizer(lr, clip, anneal_steps=None, inject=False):
+    if inject:  # learning rate kept in the optimiser state (a traced, vmappable value)
+        return optax.inject_hyperparams(
+            lambda learning_rate: _optimizer(learning_rate, clip, anneal_steps)
+        )(learning_rate=lr)
     sched = optax.linear_schedule(lr, 0.0, anneal_steps) if anneal_steps else lr
     return optax.chain(optax.clip_by_global_norm(clip), optax.adam(sched, eps=1e-5))
 
 
-def make_train(config: TrainConfig, log_fn: Callable | None = None) -> Trainer:
+def set_learning_rates(rs: RunnerState, actor_lr=None, critic_lr=None) -> RunnerState:
+    """Replace the (base) learning rates held in the optimiser states; traceable and vmappable.
+
+    Needs a trainer built with ``make_train(..., inject_lr=True)``. With ``ppo.anneal_lr`` the
+    linear decay to zero starts from the new value.
+    """
+
+    def put(opt, lr):
+        if lr is None:
+            return opt
+        if not hasattr(opt, "hyperparams"):
+            raise ValueError("set_learning_rates needs make_train(config, inject_lr=True)")
+        old = opt.hyperparams["learning_rate"]
+        hp = {**opt.hyperparams, "learning_rate": jnp.asarray(lr, old.dtype)}
+        return opt._replace(hyperparams=hp)
+
+    return rs.replace(
+        actor_opt=put(rs.actor_opt, actor_lr), critic_opt=put(rs.critic_opt, critic_lr)
+    )
+
+
+def make_train(
+    config: TrainConfig,
+    log_fn: Callable | None = None,
+    mesh: jax.sharding.Mesh | None = None,
+    inject_lr: bool = False,
+) -> Trainer:
     """Build the training functions for ``config``.
 
     ``log_fn(metrics: dict)``, if given, is called from inside jit (via ``jax.debug.callback``)
     once per iteration with host NumPy values.
+
+    ``mesh`` (from :func:`jaxcover.parallel.make_mesh`): train data-parallel over its devices;
+    the environment batch ``len(ppo.envs) * ppo.episodes_per_env`` must divide evenly. Inputs
+    of the jitted functions should be replicated over the mesh (:func:`parallel.replicate`),
+    which multi-host runs require.
+
+    ``inject_lr``: keep the actor and critic learning rates in the optimiser states
+    (``optax.inject_hyperparams``) so that :func:`set_learning_rates` can set them per run,
+    e.g. to vmap a sweep over learning rates. Off by default (plain Adam states).
     """
     cfg_env, cfg_ppo, cfg_net, cfg_bc = config.env, config.ppo, config.network, config.bc
     env = CoverageEnv(cfg_env)
@@ -87,22 +134,27 @@ def make_train(config: TrainConfig, log_fn: Callable | None = None) -> Trainer:
     actor, critic = Actor(cfg_net), Critic(cfg_net)
     steps_per_iter = cfg_ppo.epochs * cfg_ppo.minibatches
     anneal = cfg_ppo.iterations * steps_per_iter if cfg_ppo.anneal_lr else None
-    actor_tx = _optimizer(cfg_ppo.actor_lr, cfg_ppo.actor_grad_clip, anneal)
-    critic_tx = _optimizer(cfg_ppo.critic_lr, cfg_ppo.critic_grad_clip, anneal)
+    actor_tx = _optimizer(cfg_ppo.actor_lr, cfg_ppo.actor_grad_clip, anneal, inject_lr)
+    critic_tx = _optimizer(cfg_ppo.critic_lr, cfg_ppo.critic_grad_clip, anneal, inject_lr)
     n_env = jax.tree.leaves(task)[0].shape[0]
+    parallel.check_divisible(n_env, mesh, "ppo: len(envs) * episodes_per_env")
+    shard = lambda tree, axis=0: parallel.shard_batch(tree, mesh, axis)  # no-ops without a mesh
+    replicated = lambda tree: parallel.replicate_constraint(tree, mesh)
     T = cfg_env.max_steps
 
     def init_bc_free(key):
         k_net, k_run = jax.random.split(key)
         pa, pc = init_networks(cfg_net, k_net, cfg_env.max_agents)
-        return RunnerState(
-            actor_params=pa,
-            critic_params=pc,
-            actor_opt=actor_tx.init(pa),
-            critic_opt=critic_tx.init(pc),
-            key=k_run,
-            iteration=jnp.zeros((), jnp.int32),
-            tag=jnp.zeros((), jnp.int32),
+        return replicated(
+            RunnerState(
+                actor_params=pa,
+                critic_params=pc,
+                actor_opt=actor_tx.init(pa),
+                critic_opt=critic_tx.init(pc),
+                key=k_run,
+                iteration=jnp.zeros((), jnp.int32),
+                tag=jnp.zeros((), jnp.int32),
+            )
         )
 
     def pretrain(state: RunnerState, key):
@@ -111,7 +163,7 @@ def make_train(config: TrainConfig, log_fn: Callable | None = None) -> Trainer:
             config.controller,
             cfg_net,
             cfg_bc,
-            bc_task,
+            shard(bc_task),  # expert rollouts split over devices
             key,
             state.actor_params,
             state.critic_params,
@@ -124,7 +176,7 @@ def make_train(config: TrainConfig, log_fn: Callable | None = None) -> Trainer:
             actor_opt=actor_tx.init(pa),
             critic_opt=critic_tx.init(pc),
         )
-        return state, {"bc_actor_loss": la, "bc_critic_loss": lc}
+        return replicated(state), {"bc_actor_loss": la, "bc_critic_loss": lc}
 
     def init(key):
         k_init, k_bc = jax.random.split(key)
@@ -134,23 +186,31 @@ def make_train(config: TrainConfig, log_fn: Callable | None = None) -> Trainer:
         return state
 
     # ---------------------------------------------------------------- rollout
-    def policy_dist(pa, obs: Observation, l_d):
-        return actor.apply(pa, obs.own, obs.others, obs.others_mask, l_d)
+    ctrl_cfg = config.controller
+
+    def base_actions(obs: Observation):
+        if not cfg_net.residual:
+            return jnp.zeros(obs.own.shape[:-1] + (2,))
+        return jax.vmap(lambda o, p: controller_action(o, p, ctrl_cfg))(obs, task)
+
+    def policy_dist(pa, obs: Observation, l_d, base):
+        return actor.apply(pa, obs.own, obs.others, obs.others_mask, l_d, base)
 
     def collect(pa, key):
         k_reset, k_run = jax.random.split(key)
-        state, obs = jax.vmap(env.reset)(jax.random.split(k_reset, n_env), task)
+        state, obs = jax.vmap(env.reset)(shard(jax.random.split(k_reset, n_env)), shard(task))
         phi0 = jax.vmap(env.potential)(state, task)
         l_d = task.l_d[:, None]
 
         def body(carry, k):
-            state, obs = carry
-            mean, log_std = policy_dist(pa, obs, l_d)
+            state, obs = shard(carry)  # environments split over devices
+            base = base_actions(obs)
+            mean, log_std = policy_dist(pa, obs, l_d, base)
             action = mean + jnp.exp(log_std) * jax.random.normal(k, mean.shape)
             logp = gaussian_log_prob(mean, log_std, action)
             state2, obs2, reward, _, info = jax.vmap(env.step)(state, action, task)
-            out = (obs.own, obs.others, obs.others_mask, action, logp, reward, info["phi"])
-            return (state2, obs2), out
+            out = (obs.own, obs.others, obs.others_mask, action, base, logp, reward, info["phi"])
+            return (state2, obs2), shard(out)
 
         (_, _), traj = jax.lax.scan(body, (state, obs), jax.random.split(k_run, T))
         return traj, phi0
@@ -158,7 +218,9 @@ def make_train(config: TrainConfig, log_fn: Callable | None = None) -> Trainer:
     # ---------------------------------------------------------------- update
     def update(rs: RunnerState):
         key, k_roll, k_perm = jax.random.split(rs.key, 3)
-        (own, others, omask, action, logp, reward, phi), phi0 = collect(rs.actor_params, k_roll)
+        (own, others, omask, action, base, logp, reward, phi), phi0 = collect(
+            rs.actor_params, k_roll
+        )
         agent_mask = jnp.broadcast_to(jax.vmap(env.agent_mask)(task), reward.shape)  # (T, B, A)
         l_d = jnp.broadcast_to(task.l_d, reward.shape[:2])
         scaled = reward * cfg_ppo.reward_scale
@@ -189,6 +251,7 @@ def make_train(config: TrainConfig, log_fn: Callable | None = None) -> Trainer:
             agent_mask=flat(agent_mask),
             l_d=flat(l_d),
             action=flat(action),
+            base=flat(base),
             logp=flat(logp),
             advantage=flat(adv),
             target=flat(target),
@@ -202,7 +265,12 @@ def make_train(config: TrainConfig, log_fn: Callable | None = None) -> Trainer:
 
             def la(p):
                 mean, log_std = actor.apply(
-                    p, mb_batch.own, mb_batch.others, mb_batch.others_mask, mb_batch.l_d[:, None]
+                    p,
+                    mb_batch.own,
+                    mb_batch.others,
+                    mb_batch.others_mask,
+                    mb_batch.l_d[:, None],
+                    mb_batch.base,
                 )
                 return losses.ppo_actor_loss(
                     mean,
@@ -224,14 +292,15 @@ def make_train(config: TrainConfig, log_fn: Callable | None = None) -> Trainer:
             ua, oa = actor_tx.update(ga, oa, pa)
             uc, oc = critic_tx.update(gc, oc, pc)
             pa, pc = optax.apply_updates(pa, ua), optax.apply_updates(pc, uc)
-            return (pa, pc, oa, oc), (loss_a, loss_c) + aux
+            return replicated((pa, pc, oa, oc)), (loss_a, loss_c) + aux
 
         def epoch(carry, k):
             perm = jax.random.permutation(k, n)[: mb * cfg_ppo.minibatches]
             shuffled = jax.tree.map(
                 lambda x: x[perm].reshape((cfg_ppo.minibatches, mb) + x.shape[1:]), batch
             )
-            return jax.lax.scan(minibatch_step, carry, shuffled)
+            # each device takes its slice of every minibatch; XLA all-reduces the gradients
+            return jax.lax.scan(minibatch_step, carry, shard(shuffled, 1))
 
         carry = (rs.actor_params, rs.critic_params, rs.actor_opt, rs.critic_opt)
         carry, (l_a, l_c, ent, kl, cf) = jax.lax.scan(
@@ -263,7 +332,7 @@ def make_train(config: TrainConfig, log_fn: Callable | None = None) -> Trainer:
             key=key,
             iteration=rs.iteration + 1,
         )
-        return rs, m
+        return replicated(rs), m
 
     def run(rs: RunnerState, n_iterations: int):
         return jax.lax.scan(lambda s, _: update(s), rs, None, length=n_iterations)
@@ -282,4 +351,5 @@ def make_train(config: TrainConfig, log_fn: Callable | None = None) -> Trainer:
         update=update,
         run=run,
         train=train,
+        mesh=mesh,
     )
