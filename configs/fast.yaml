@@ -1,6 +1,12 @@
-# Fast setting: reaches the paper's bar on a 2-core CPU in minutes rather than hours.
-# Differences from paper.yaml: BC on the training domains (not only the square), fewer BC
-# trajectories, smaller networks, subsampled PPO epochs, l_d given to the networks.
+# Fast setting for a 2-core CPU (tens of minutes, not hours). Differences from paper.yaml, all
+# documented options beyond the paper:
+#  - network.residual: the actor's mean is the classical controller's action plus a learned,
+#    bounded correction, so training starts from the controller rather than from an imitation
+#    of it (BC still runs; with a residual actor it only fits the critic in earnest);
+#  - network.use_ld / critic_time: l_d (which the controller knows) for both networks, t/T for
+#    the critic (the horizon is fixed at 30 s with no bootstrap);
+#  - smaller networks, BC on the training domains, GAE, per-time-step advantage normalisation,
+#    subsampled PPO epochs.
 seed: 0
 env:
   max_agents: 9
@@ -10,21 +16,29 @@ network:
   lstm_embed: 32
   actor_hidden: [64, 64]
   use_ld: true
+  residual: true
+  residual_scale: 2.0
+  critic_time: true
+  init_log_std: -1.6
 bc:
   trajectories: 1200
-  envs: ["square:9", "train_random101:9", "train_random102:9", "train_random108:9",
-         "heptagon:8", "train_random103:8", "train_random106:8", "train_random105:8",
-         "pentagon:6", "hexagon:6", "train_random104:6", "train_random107:6"]
-  steps: 3000
+  envs: ["square:9", "pentagon:9", "train_random104:9", "heptagon:8", "square:8", "pentagon:8",
+         "train_random107:8", "train_random108:8", "pentagon:6", "hexagon:6"]
+  steps: 1500
   batch_size: 128
 ppo:
-  iterations: 120
+  iterations: 60
   episodes_per_env: 4
-  actor_lr: 3.0e-4
+  actor_lr: 1.0e-4
   critic_lr: 1.0e-3
   epochs: 2
   minibatches: 2
   subsample: 0.25
   ent_coef: 0.0
-  advantage: mc
+  advantage: gae
+  reward_scale: 0.01
+  per_timestep_advantage: true
 checkpoint_every: 10
+eval:
+  episodes: 200
+  agents: [5, 6, 7, 8, 9]

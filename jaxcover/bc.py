@@ -81,7 +81,7 @@ def sample_batch(env: CoverageEnv, ctrl: ControllerConfig, data: ExpertData, key
     mask = jax.vmap(env.agent_mask)(task)
     obs = jax.vmap(lambda p, v, m, pr: env._observe(p, v, m, pr)[0])(pos, vel, mask, task)
     expert = jax.vmap(lambda o, pr: controller_action(o, pr, ctrl))(obs, task)
-    return obs, expert, data.returns[i, j], task.l_d
+    return obs, expert, data.returns[i, j], task.l_d, j / t
 
 
 def make_bc_run(env, ctrl, net: NetworkConfig, actor_tx, critic_tx, batch_size, train_critic=True):
@@ -91,7 +91,7 @@ def make_bc_run(env, ctrl, net: NetworkConfig, actor_tx, critic_tx, batch_size, 
     def run(pa, pc, data: ExpertData, key, steps):
         def step(carry, k):
             pa, pc, oa, oc = carry
-            obs, expert, ret, l_d = sample_batch(env, ctrl, data, k, batch_size)
+            obs, expert, ret, l_d, tfrac = sample_batch(env, ctrl, data, k, batch_size)
             mask = obs.agent_mask
 
             def la(p):
@@ -100,7 +100,7 @@ def make_bc_run(env, ctrl, net: NetworkConfig, actor_tx, critic_tx, batch_size, 
                 return losses.bc_loss(mean, expert, mask)
 
             def lc(p):
-                return losses.value_loss(critic.apply(p, obs.own, mask, l_d), ret, mask)
+                return losses.value_loss(critic.apply(p, obs.own, mask, l_d, tfrac), ret, mask)
 
             loss_a, ga = jax.value_and_grad(la)(pa)
             ua, oa = actor_tx.update(ga, oa, pa)

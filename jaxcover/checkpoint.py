@@ -59,6 +59,15 @@ def load_checkpoint(path: str, template):
         raise ValueError(f"unreadable checkpoint {path!r}: {type(e).__name__}: {e}") from None
 
 
+def load_checkpoint_raw(path: str):
+    """The checkpoint's state dict without a template (to inspect shapes)."""
+    try:
+        with open(path, "rb") as f:
+            return serialization.msgpack_restore(f.read())
+    except Exception as e:
+        raise ValueError(f"unreadable checkpoint {path!r}: {type(e).__name__}: {e}") from None
+
+
 def latest_checkpoint(run_dir: str, template):
     """(iteration, state) of the newest readable checkpoint, or None. Broken ones are skipped."""
     for it, path in reversed(list_checkpoints(run_dir)):

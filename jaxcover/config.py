@@ -41,19 +41,22 @@ class BCConfig:
             raise ConfigError("bc.trajectories and bc.batch_size must be positive, bc.steps >= 0")
 
 
+# 12 environments across 6, 8 and 9 agents (paper Sec. V). Only (domain, n) pairs that admit an
+# l_d-subcover (estimated min Phi < 0.15, jaxcover.subcover) are used: among the built-in domains
+# that leaves 3 pairs at n = 9, 5 at n = 8 and 2 at n = 6, so two pairs appear twice.
 PAPER_ENVS = (
     "square:9",
-    "train_random101:9",
-    "train_random102:9",
-    "train_random108:9",
+    "pentagon:9",
+    "train_random104:9",
+    "square:9",
     "heptagon:8",
-    "train_random103:8",
-    "train_random106:8",
-    "train_random105:8",
+    "square:8",
+    "pentagon:8",
+    "train_random107:8",
+    "train_random108:8",
     "pentagon:6",
     "hexagon:6",
-    "train_random104:6",
-    "train_random107:6",
+    "hexagon:6",
 )
 
 
@@ -77,6 +80,9 @@ class PPOConfig:
     advantage: Literal["mc", "gae"] = "mc"
     gae_lambda: float = 0.95
     normalize_advantage: bool = True
+    # Normalise advantages per time step rather than over the whole batch, so the late,
+    # small-reward phase of an episode is not drowned by the early outside penalties.
+    per_timestep_advantage: bool = False
     reward_scale: float = 0.01  # rewards are multiplied by this before returns are formed
     anneal_lr: bool = False
 

@@ -36,9 +36,10 @@ class EnvConfig:
     max_agents: int = 9
     dt: float = 0.1
     max_steps: int = 300
-    # Bounds on |v| and |a| (eqn:dynamics). Defaults from bench/calibrate_controller.py.
-    v_max: float = 5.0
-    a_max: float = 3.0
+    # Bounds on |v| and |a| (eqn:dynamics). The paper gives no values; these are the controller's
+    # best setting in bench/calibrate_controller.py (see README).
+    v_max: float = 2.0
+    a_max: float = 2.0
     # "paper": R^i = -M outside, -Phi^i inside, M = sup{Phi : all agents inside} (closed form).
     # "released": -outside_penalty outside, -inside_scale * Phi^i inside (authors' code: 20, 0.5).
     reward: Literal["paper", "released"] = "paper"

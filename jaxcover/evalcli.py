@@ -1,18 +1,27 @@
-"""Command-line evaluation (``python eval.py``), shared by ``train.py``'s final table."""
+"""Command-line evaluation (``python eval.py``), shared by ``train.py``'s final table.
+
+``--policy A,B,...`` (or a run directory trained with ``--seeds K``) evaluates several policies on
+the same episodes and adds a table of the mean and spread across them. ``--devices N`` splits the
+episodes over N devices (same results); multi-host launches as for ``train.py``.
+"""
 
 from __future__ import annotations
 
 import argparse
+import glob
 import json
 import os
+import re
 import sys
 import time
 
 import jax
+import numpy as np
 
 from jaxcover import checkpoint as ckpt
 from jaxcover import domains as D
 from jaxcover import evaluation as EV
+from jaxcover import parallel
 from jaxcover.controller import ControllerConfig, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig
 from jaxcover.networks import make_actor_policy
@@ -29,8 +38,11 @@ def feasibility_table(domain_list, agent_counts, env_cfg: EnvConfig, cache=FEASI
     """{"domain:n": {"min_phi": x, "feasible": bool}} from the cache, computing missing pairs."""
     table = {}
     if cache and os.path.exists(cache):
-        with open(cache) as f:
-            table = json.load(f)
+        try:
+            with open(cache) as f:
+                table = json.load(f)
+        except (OSError, ValueError) as err:
+            print(f"warning: ignoring unreadable feasibility cache {cache}: {err}", file=sys.stderr)
     missing = [(d, n) for d in domain_list for n in agent_counts if f"{d.name}:{n}" not in table]
     user = [
         d
@@ -48,11 +60,14 @@ def feasibility_table(domain_list, agent_counts, env_cfg: EnvConfig, cache=FEASI
             sorted({n for _, n in missing}),
             jax.random.PRNGKey(0),
         )
+        new = {
+            f"{k[0]}:{k[1]}": {"min_phi": float(v.min_phi), "feasible": bool(v.feasible)}
+            for k, v in new.items()
+        }
         table.update(new)
         if cache and not user:
             os.makedirs(os.path.dirname(cache), exist_ok=True)
-            with open(cache, "w") as f:
-                json.dump(table, f, indent=1, sort_keys=True)
+            ckpt.atomic_write(cache, json.dumps(table, indent=1, sort_keys=True).encode())
     return table
 
 
@@ -64,11 +79,13 @@ def evaluate_methods(
     episodes=1000,
     seed=0,
     check_feasible=True,
+    mesh=None,
 ):
     env = CoverageEnv(env_cfg)
     domain_list = D.load_domains(domain_spec)
     feas = feasibility_table(domain_list, agents, env_cfg) if check_feasible else None
-    return EV.evaluate(env, policies, domain_list, agents, episodes, jax.random.PRNGKey(seed), feas)
+    key = jax.random.PRNGKey(seed)
+    return EV.evaluate(env, policies, domain_list, agents, episodes, key, feas, mesh=mesh)
 
 
 def load_policy_for_eval(path: str):
@@ -78,14 +95,114 @@ def load_policy_for_eval(path: str):
 
 
 def evaluate_policy_file(
-    path, episodes=1000, agents=None, domains=None, out_dir=None, out_json=None
+    path, episodes=1000, agents=None, domains=None, out_dir=None, out_json=None, mesh=None
 ):
     policy, cfg = load_policy_for_eval(path)
     agents = tuple(agents or cfg.eval.agents)
     pols = {"policy": policy, "controller": make_controller_policy(cfg.controller)}
-    rows, excluded = evaluate_methods(pols, cfg.env, domains or cfg.eval.domains, agents, episodes)
+    rows, excluded = evaluate_methods(
+        pols, cfg.env, domains or cfg.eval.domains, agents, episodes, mesh=mesh
+    )
     EV.write_results(rows, excluded, out_json=out_json, out_dir=out_dir)
     return rows, excluded
+
+
+def _seed_index(path: str) -> int:
+    m = re.search(r"policy_seed(\d+)\.msgpack$", os.path.basename(path))
+    return int(m.group(1)) if m else 0
+
+
+def expand_policy_paths(spec: str) -> list[str]:
+    """Policy files for ``--policy``: comma-separated files and run directories.
+
+    A run directory stands for all its seeds (``policy.msgpack``, ``policy_seed1.msgpack``, ...).
+    """
+    paths = []
+    for item in (x.strip() for x in spec.split(",")):
+        if not item:
+            continue
+        if os.path.isdir(item):
+            found = glob.glob(os.path.join(item, "policy.msgpack"))
+            found += glob.glob(os.path.join(item, "policy_seed*.msgpack"))
+            if not found:
+                raise ValueError(f"no policy.msgpack or policy_seed*.msgpack in {item!r}")
+            paths += sorted(found, key=_seed_index)
+        else:
+            paths.append(item)
+    if not paths:
+        raise ValueError(f"--policy {spec!r} names no policy")
+    return paths
+
+
+def policy_labels(paths) -> list[str]:
+    """Short unique method names: the file stem, with its directory when stems repeat."""
+    stems = [os.path.splitext(os.path.basename(p))[0] for p in paths]
+    labels = [
+        f"{os.path.basename(os.path.dirname(os.path.abspath(p)))}/{s}" if stems.count(s) > 1 else s
+        for p, s in zip(paths, stems, strict=True)
+    ]
+    if len(set(labels)) < len(labels):
+        labels = [f"{s}#{i}" for i, s in enumerate(labels)]
+    return labels
+
+
+def _mean_sd(values):
+    v = np.asarray([x for x in values if np.isfinite(x)], float)
+    if v.size == 0:
+        return float("nan"), float("nan"), 0
+    sd = float(np.std(v, ddof=1)) if v.size > 1 else 0.0
+    return float(np.mean(v)), sd, int(v.size)
+
+
+def summarize_across_seeds(rows, labels) -> list[dict]:
+    """Per agent count: mean, sample sd, min and max over the policies ``labels``."""
+    out = []
+    for n in sorted({r["agents"] for r in rows}):
+        sel = [r for r in rows if r["agents"] == n and r["method"] in labels]
+        if not sel:
+            continue
+        succ = [r["success_rate"] for r in sel]
+        s_mean, s_sd, _ = _mean_sd(succ)
+        t_mean, t_sd, t_n = _mean_sd([r["convergence_time_mean"] for r in sel])
+        p_mean, p_sd, _ = _mean_sd([r["final_phi_median"] for r in sel])
+        out.append(
+            {
+                "agents": n,
+                "policies": len(sel),
+                "episodes": sel[0]["episodes"],
+                "success_rate_mean": s_mean,
+                "success_rate_sd": s_sd,
+                "success_rate_min": float(min(succ)),
+                "success_rate_max": float(max(succ)),
+                "convergence_time_mean": t_mean,
+                "convergence_time_sd": t_sd,
+                "convergence_time_policies": t_n,
+                "final_phi_median_mean": p_mean,
+                "final_phi_median_sd": p_sd,
+            }
+        )
+    return out
+
+
+def format_seed_table(summary, controller_rows=()) -> str:
+    ctrl = {r["agents"]: r for r in controller_rows}
+    lines = [
+        "| agents | policies | episodes each | success mean ± sd | success min-max "
+        "| conv. time (s) mean ± sd | final Phi median, mean ± sd | controller success |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in summary:
+        c = ctrl.get(r["agents"])
+        c_txt = "-" if c is None else f"{100 * c['success_rate']:.1f}%"
+        lines.append(
+            f"| {r['agents']} | {r['policies']} | {r['episodes']} "
+            f"| {100 * r['success_rate_mean']:.1f}% ± {100 * r['success_rate_sd']:.1f} "
+            f"| {100 * r['success_rate_min']:.1f}-{100 * r['success_rate_max']:.1f}% "
+            f"| {r['convergence_time_mean']:.2f} ± {r['convergence_time_sd']:.2f} "
+            f"| {r['final_phi_median_mean']:.3f} ± {r['final_phi_median_sd']:.3f} "
+            f"| {c_txt} |"
+        )
+    return "\n".join(lines)
 
 
 def _agents(s: str):
@@ -109,8 +226,9 @@ def main(argv=None):
     ap.add_argument(
         "--policy",
         default=None,
-        help="policy file, run directory, or 'controller' "
-        "(default: the shipped policy, or the controller if none is shipped)",
+        help="policy file, run directory (all its seeds), comma-separated list of these, or "
+        "'controller' (default: the shipped policy, or the controller if none is shipped). "
+        "Several policies: per-policy rows plus mean and spread across them",
     )
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--agents", type=_agents, default=(5, 6, 7, 8, 9))
@@ -126,21 +244,50 @@ def main(argv=None):
         "--no-feasibility", action="store_true", help="evaluate on all domains at every n"
     )
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--devices",
+        type=int,
+        default=None,
+        metavar="N",
+        help="split the episodes over N devices (default: all visible; same results)",
+    )
     a = ap.parse_args(argv)
     if a.episodes < 1:
         ap.error("--episodes must be >= 1")
+    parallel.maybe_initialize_distributed()  # before any device is touched
+    main_proc = parallel.is_main_process()
+    try:
+        mesh = parallel.make_mesh(a.devices)
+    except ValueError as e:
+        sys.exit(f"error: {e}")
 
     policy_path = a.policy
     if policy_path is None:
         policy_path = SHIPPED_POLICY if os.path.exists(SHIPPED_POLICY) else "controller"
+    labels, paths, fig_pols = [], [], None
     try:
         if policy_path == "controller":
             env_cfg, ctrl_cfg, net_cfg = EnvConfig(), ControllerConfig(), None
             pols = {"controller": make_controller_policy(ctrl_cfg)}
         else:
-            policy, cfg = load_policy_for_eval(policy_path)
+            paths = expand_policy_paths(policy_path)
+            loaded = [load_policy_for_eval(p) for p in paths]
+            cfg = loaded[0][1]
+            for p, (_, c) in zip(paths[1:], loaded[1:], strict=True):
+                if (c.env, c.controller) != (cfg.env, cfg.controller):
+                    raise ValueError(
+                        f"{p!r} was trained with other env/controller settings than "
+                        f"{paths[0]!r}; evaluate them separately"
+                    )
             env_cfg, ctrl_cfg, net_cfg = cfg.env, cfg.controller, cfg.network
-            pols = {"policy": policy, "controller": make_controller_policy(ctrl_cfg)}
+            controller = make_controller_policy(ctrl_cfg)
+            if len(paths) == 1:
+                pols = {"policy": loaded[0][0], "controller": controller}
+            else:
+                labels = policy_labels(paths)
+                pols = {lab: pol for lab, (pol, _) in zip(labels, loaded, strict=True)}
+                pols["controller"] = controller
+                fig_pols = {"policy": loaded[0][0], "controller": controller}
         D.load_domains(a.domains)
     except ValueError as e:
         sys.exit(f"error: {e}")
@@ -151,12 +298,33 @@ def main(argv=None):
         )
     t0 = time.perf_counter()
     rows, excluded = evaluate_methods(
-        pols, env_cfg, a.domains, a.agents, a.episodes, a.seed, check_feasible=not a.no_feasibility
+        pols,
+        env_cfg,
+        a.domains,
+        a.agents,
+        a.episodes,
+        a.seed,
+        check_feasible=not a.no_feasibility,
+        mesh=mesh,
     )
     wall = time.perf_counter() - t0
+    if not main_proc:  # other hosts helped compute; process 0 reports
+        return
     extra = {"policy": policy_path, "domains": a.domains, "eval_seconds": wall}
+    extra["devices"] = parallel.mesh_size(mesh)
+    summary = None
+    if labels:
+        summary = summarize_across_seeds(rows, labels)
+        extra.update(policies=dict(zip(labels, paths, strict=True)), across_policies=summary)
     EV.write_results(rows, excluded, out_json=a.json, out_dir=a.out, extra=extra)
     print(EV.format_table(rows))
+    if summary is not None:
+        ctrl_rows = [r for r in rows if r["method"] == "controller"]
+        table = format_seed_table(summary, ctrl_rows)
+        with open(os.path.join(a.out, "across_policies.md"), "w") as f:
+            f.write(table + "\n")
+        print(f"\nacross {len(labels)} policies ({', '.join(labels)}):")
+        print(table)
     if excluded:
         print(
             "excluded (no l_d-subcover at that n): "
@@ -168,5 +336,6 @@ def main(argv=None):
             from jaxcover import plots
         except ImportError:
             return
-        plots.make_all_figures(a.out, env_cfg, ctrl_cfg, net_cfg, pols, a.domains)
-        print(f"figures written to {a.out}/")
+        plots.make_all_figures(a.out, env_cfg, ctrl_cfg, net_cfg, fig_pols or pols, a.domains)
+        note = f" (first policy: {paths[0]})" if fig_pols else ""
+        print(f"figures written to {a.out}/{note}")

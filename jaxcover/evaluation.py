@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxcover import geometry, metrics, tasks
+from jaxcover import geometry, metrics, parallel, tasks
 from jaxcover.domains import Domain
 from jaxcover.env import CoverageEnv, EnvParams
 from jaxcover.rollout import rollout
@@ -57,8 +57,12 @@ def travel_lower_bound(pos0, mask, params: EnvParams):
     return min_time_rest_to_rest(jnp.max(need), params.a_max, params.v_max)
 
 
-def make_episode_fn(env: CoverageEnv, policy):
-    """jit-compiled ``f(key, params_batch) -> (phi curves, initial positions)``."""
+def make_episode_fn(env: CoverageEnv, policy, mesh=None):
+    """jit-compiled ``f(key, params_batch) -> (phi curves, initial positions)``.
+
+    With a ``mesh`` (:func:`jaxcover.parallel.make_mesh`) the episodes are split over its devices
+    and the results gathered (replicated), so that every host can read them.
+    """
 
     def one(key, params):
         traj = rollout(env, policy, key, params, record_positions=False)
@@ -69,7 +73,8 @@ def make_episode_fn(env: CoverageEnv, policy):
     @jax.jit
     def run(key, params):
         n = jax.tree.leaves(params)[0].shape[0]
-        return jax.vmap(one)(jax.random.split(key, n), params)
+        keys, params = parallel.shard_batch((jax.random.split(key, n), params), mesh)
+        return parallel.replicate_constraint(jax.vmap(one)(keys, params), mesh)
 
     return run
 
@@ -115,14 +120,17 @@ def feasible_domains(domain_list: list[Domain], n_agents: int, table: dict | Non
     return keep, drop
 
 
-def evaluate(env, policies: dict, domain_list, agent_counts, episodes, key, feasibility=None):
+def evaluate(
+    env, policies: dict, domain_list, agent_counts, episodes, key, feasibility=None, mesh=None
+):
     """Rows of the Table-1 comparison for several policies ({method: policy}).
 
-    All methods see the same episode keys (same initial conditions).
+    All methods see the same episode keys (same initial conditions); ``mesh`` splits the
+    episodes over devices (same results).
     Returns (rows, excluded) where excluded lists the (domain, n) pairs left out as infeasible.
     """
     rows, excluded = [], []
-    fns = {m: make_episode_fn(env, p) for m, p in policies.items()}
+    fns = {m: make_episode_fn(env, p, mesh) for m, p in policies.items()}
     for n in agent_counts:
         keep, drop = feasible_domains(domain_list, n, feasibility)
         excluded += [{"domain": d.name, "agents": n} for d in drop]

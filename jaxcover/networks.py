@@ -39,11 +39,15 @@ class NetworkConfig:
     init_log_std: float = -1.2  # std ~ 0.3
     min_log_std: float = -4.6  # std >= 0.01
     max_log_std: float = -0.69  # std <= 0.5 (released clamp)
-    a_max: float = 3.0  # action mean = a_max * tanh(.) per axis
+    a_max: float = 2.0  # action mean = a_max * tanh(.) per axis
     use_ld: bool = False  # also feed l_d (an option beyond the paper)
     # Beyond the paper: the mean is the classical controller's action plus a learned correction
     # residual_scale * tanh(.), so the initial policy is the controller itself.
     residual: bool = False
+    # Beyond the paper: the critic also sees the elapsed fraction of the episode, t / T. With a
+    # fixed 30 s horizon and no bootstrap, the return depends on the time left (the paper's
+    # critic must guess it).
+    critic_time: bool = False
     residual_scale: float = 1.0
 
     def __post_init__(self):
@@ -113,15 +117,21 @@ class Critic(nn.Module):
     cfg: NetworkConfig
 
     @nn.compact
-    def __call__(self, own, agent_mask, l_d=None):
-        """own (..., A, 8), agent_mask (..., A) -> per-agent values V_phi(z^i) (..., A)."""
+    def __call__(self, own, agent_mask, l_d=None, tfrac=None):
+        """own (..., A, 8), agent_mask (..., A) -> per-agent values V_phi(z^i) (..., A).
+
+        ``l_d`` (...) is used when ``cfg.use_ld``; ``tfrac`` (...) = t / T when ``cfg.critic_time``.
+        """
         c = self.cfg
         x = own * c.input_scale
+        extra = []
         if c.use_ld:
-            ld = jnp.broadcast_to(
-                jnp.asarray(l_d)[..., None, None] * c.input_scale, own.shape[:-1] + (1,)
-            )
-            x = jnp.concatenate([x, ld], axis=-1)
+            extra.append(jnp.asarray(l_d) * c.input_scale)
+        if c.critic_time:
+            extra.append(jnp.asarray(tfrac))
+        for e in extra:
+            e = jnp.broadcast_to(e[..., None, None], own.shape[:-1] + (1,))
+            x = jnp.concatenate([x, e], axis=-1)
         x = nn.relu(nn.Dense(c.critic_model)(x))
         q = nn.Dense(c.critic_key)(x)
         k = nn.Dense(c.critic_key)(x)
@@ -157,7 +167,7 @@ def init_networks(cfg: NetworkConfig, key, max_agents: int):
     ld = jnp.ones((1,))
     base = jnp.zeros((1, max_agents, 2))
     pa = actor.init(k1, own, others, omask, ld[:, None], base)
-    pc = critic.init(k2, own, amask, ld)
+    pc = critic.init(k2, own, amask, ld, jnp.zeros((1,)))
     return pa, pc
 
 

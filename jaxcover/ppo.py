@@ -51,6 +51,7 @@ class Batch:
     others_mask: jax.Array  # (N, A, A-1)
     agent_mask: jax.Array  # (N, A)
     l_d: jax.Array  # (N,)
+    tfrac: jax.Array  # (N,) t / T
     action: jax.Array  # (N, A, 2)
     base: jax.Array  # (N, A, 2) controller action (residual actors), zeros otherwise
     logp: jax.Array  # (N, A)
@@ -223,8 +224,9 @@ def make_train(
         )
         agent_mask = jnp.broadcast_to(jax.vmap(env.agent_mask)(task), reward.shape)  # (T, B, A)
         l_d = jnp.broadcast_to(task.l_d, reward.shape[:2])
+        tfrac = jnp.broadcast_to((jnp.arange(T, dtype=jnp.float32) / T)[:, None], reward.shape[:2])
         scaled = reward * cfg_ppo.reward_scale
-        values = critic.apply(rs.critic_params, own, agent_mask, l_d)  # (T, B, A)
+        values = critic.apply(rs.critic_params, own, agent_mask, l_d, tfrac)  # (T, B, A)
         if cfg_ppo.advantage == "mc":
             target = bc.discounted_returns(scaled, cfg_ppo.gamma)
             adv = target - values
@@ -239,8 +241,14 @@ def make_train(
             _, adv = jax.lax.scan(gae, jnp.zeros_like(delta[0]), delta, reverse=True)
             target = adv + values
         if cfg_ppo.normalize_advantage:
-            mu = losses.masked_mean(adv, agent_mask)
-            sd = jnp.sqrt(losses.masked_mean(jnp.square(adv - mu), agent_mask))
+            if cfg_ppo.per_timestep_advantage:  # each time step weighs equally (T, B, A)
+                m = agent_mask.astype(adv.dtype)
+                cnt = jnp.maximum(m.sum(axis=(1, 2), keepdims=True), 1.0)
+                mu = (adv * m).sum(axis=(1, 2), keepdims=True) / cnt
+                sd = jnp.sqrt((jnp.square(adv - mu) * m).sum(axis=(1, 2), keepdims=True) / cnt)
+            else:
+                mu = losses.masked_mean(adv, agent_mask)
+                sd = jnp.sqrt(losses.masked_mean(jnp.square(adv - mu), agent_mask))
             adv = (adv - mu) / (sd + 1e-8)
 
         flat = lambda x: x.reshape((-1,) + x.shape[2:])
@@ -250,6 +258,7 @@ def make_train(
             others_mask=flat(omask),
             agent_mask=flat(agent_mask),
             l_d=flat(l_d),
+            tfrac=flat(tfrac),
             action=flat(action),
             base=flat(base),
             logp=flat(logp),
@@ -284,7 +293,7 @@ def make_train(
                 )
 
             def lc(p):
-                v = critic.apply(p, mb_batch.own, mb_batch.agent_mask, mb_batch.l_d)
+                v = critic.apply(p, mb_batch.own, mb_batch.agent_mask, mb_batch.l_d, mb_batch.tfrac)
                 return losses.value_loss(v, mb_batch.target, mb_batch.agent_mask)
 
             (loss_a, aux), ga = jax.value_and_grad(la, has_aux=True)(pa)

@@ -1,0 +1,130 @@
+"""Evaluation end to end on a tiny setting, the lower bound, feasibility filtering, CLI errors."""
+
+import json
+
+import numpy as np
+import pytest
+
+from jaxcover import domains as D
+from jaxcover import evaluation as EV
+from jaxcover.evalcli import main
+
+
+def test_min_time_rest_to_rest_analytic():
+    # bang-bang: d = a t^2 / 4  ->  t = 2 sqrt(d / a)
+    assert float(EV.min_time_rest_to_rest(4.0, 1.0, 100.0)) == pytest.approx(4.0)
+    # cruise: accelerate to v (v/a), cruise, decelerate: t = d / v + v / a
+    assert float(EV.min_time_rest_to_rest(100.0, 1.0, 2.0)) == pytest.approx(52.0)
+    assert float(EV.min_time_rest_to_rest(0.0, 1.0, 2.0)) == 0.0
+
+
+def test_feasible_domains_filter():
+    doms = [D.square(), D.pentagon()]
+    table = {
+        "square:5": {"min_phi": 0.44, "feasible": False},
+        "pentagon:5": {"min_phi": 0.0, "feasible": True},
+    }
+    keep, drop = EV.feasible_domains(doms, 5, table)
+    assert [d.name for d in keep] == ["pentagon"] and [d.name for d in drop] == ["square"]
+    keep, drop = EV.feasible_domains(doms, 5, None)
+    assert len(keep) == 2 and not drop
+
+
+def test_eval_cli_controller_json(tmp_path, capsys):
+    out_json = tmp_path / "r.json"
+    main(
+        [
+            "--policy",
+            "controller",
+            "--episodes",
+            "6",
+            "--agents",
+            "6,9",
+            "--domains",
+            "square,pentagon",
+            "--no-figures",
+            "--no-feasibility",
+            "--out",
+            str(tmp_path / "out"),
+            "--json",
+            str(out_json),
+        ]
+    )
+    data = json.loads(out_json.read_text())
+    rows = data["rows"]
+    assert [(r["method"], r["agents"]) for r in rows] == [("controller", 6), ("controller", 9)]
+    for r in rows:
+        assert r["episodes"] == 6
+        assert 0.0 <= r["success_rate"] <= 1.0
+        assert r["success_ci_low"] <= r["success_rate"] <= r["success_ci_high"]
+        for k in ("convergence_time_mean", "lower_bound_mean", "lower_bound_ratio"):
+            assert k in r
+    assert (tmp_path / "out" / "table.md").read_text().startswith("| agents |")
+    assert (tmp_path / "out" / "results.csv").exists()
+    assert "controller" in capsys.readouterr().out
+
+
+def test_eval_is_deterministic(tmp_path):
+    args = [
+        "--policy",
+        "controller",
+        "--episodes",
+        "4",
+        "--agents",
+        "6",
+        "--domains",
+        "square",
+        "--no-figures",
+        "--no-feasibility",
+    ]
+    main(args + ["--out", str(tmp_path / "a"), "--json", str(tmp_path / "a.json")])
+    main(args + ["--out", str(tmp_path / "b"), "--json", str(tmp_path / "b.json")])
+    ra = json.loads((tmp_path / "a.json").read_text())["rows"]
+    rb = json.loads((tmp_path / "b.json").read_text())["rows"]
+    assert ra == rb
+
+
+def test_eval_cli_user_domains_and_errors(tmp_path):
+    good = tmp_path / "polys.json"
+    good.write_text(json.dumps([[[0, 0], [8, 0], [8, 8], [0, 8]]]))
+    main(
+        [
+            "--policy",
+            "controller",
+            "--episodes",
+            "2",
+            "--agents",
+            "4",
+            "--domains",
+            str(good),
+            "--no-figures",
+            "--no-feasibility",
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps([[[0, 0], [1, 1], [1, 0], [0, 1], [0.5, 2]]]))
+    with pytest.raises(SystemExit, match="bad polygon"):
+        main(["--policy", "controller", "--domains", str(bad), "--no-figures"])
+    with pytest.raises(SystemExit, match="unknown domain"):
+        main(["--policy", "controller", "--domains", "nosuchdomain", "--no-figures"])
+    with pytest.raises(SystemExit, match="wrong agent count"):
+        main(["--policy", "controller", "--agents", "12", "--no-figures"])
+    with pytest.raises(SystemExit, match="policy file"):
+        main(["--policy", str(good), "--no-figures"])
+
+
+def test_lower_bound_below_achieved_times():
+    """Every successful episode's convergence time is at least its physical lower bound."""
+    import jax
+
+    from jaxcover.controller import make_controller_policy
+    from jaxcover.env import CoverageEnv, EnvConfig
+
+    env = CoverageEnv(EnvConfig(max_agents=9))
+    fn = EV.make_episode_fn(env, make_controller_policy())
+    res = EV.run_episodes(env, fn, jax.random.PRNGKey(0), [D.pentagon(), D.hexagon()], 6, 16)
+    assert np.all(res.lower_bound > 0)
+    ok = res.success
+    assert np.all(res.time[ok] >= res.lower_bound[ok])
