@@ -1,12 +1,17 @@
 """Train a coverage policy: BC pre-training, then MAPPO (Algorithm 1).
 
     python train.py --config configs/fast.yaml [--set ppo.iterations=50 ...] [--seeds K]
-                    [--out runs/NAME] [--resume] [--no-eval]
+                    [--out runs/NAME] [--resume] [--no-eval] [--devices N]
 
 Writes into the run directory: config.yaml, metrics.jsonl (one line per seed and iteration),
 bc_metrics.json, checkpoints/ (atomic, every ``checkpoint_every`` iterations), policy.msgpack
 (policy_seedK.msgpack for K > 0) and eval/ (the success/convergence table beside the
 controller). ``--resume`` continues from the newest readable checkpoint.
+
+``--devices N`` (default: all visible) trains data-parallel: the environment batch is split over
+the devices, parameters are replicated and gradients all-reduced (same result as one device).
+Multi-host: with JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID (or under Slurm /
+Open MPI) every host runs this same command; process 0 writes the run directory.
 """
 
 from __future__ import annotations
@@ -75,14 +80,25 @@ def parse_args(argv=None):
     )
     ap.add_argument("--no-eval", action="store_true", help="skip the final evaluation table")
     ap.add_argument("--eval-episodes", type=int, default=None, help="override eval.episodes")
+    ap.add_argument(
+        "--devices",
+        type=int,
+        default=None,
+        metavar="N",
+        help="data-parallel over N devices (default: all visible; on CPU emulate them with "
+        "XLA_FLAGS=--xla_force_host_platform_device_count=N)",
+    )
     return ap.parse_args(argv)
 
 
 def main(argv=None):
     args = parse_args(argv)
     from jaxcover import checkpoint as ckpt
-    from jaxcover import ppo
+    from jaxcover import parallel, ppo
     from jaxcover.config import ConfigError, load_config, save_config, to_dict
+
+    multihost = parallel.maybe_initialize_distributed()  # before any device is touched
+    main_proc = parallel.is_main_process()
 
     try:
         cfg = load_config(args.config, args.set)
@@ -90,6 +106,15 @@ def main(argv=None):
         sys.exit(f"config error: {e}")
     if args.seeds < 1:
         sys.exit("--seeds must be >= 1")
+    try:
+        mesh = parallel.make_mesh(args.devices)
+        parallel.check_divisible(
+            len(cfg.ppo.envs) * cfg.ppo.episodes_per_env,
+            mesh,
+            "len(ppo.envs) * ppo.episodes_per_env",
+        )
+    except ValueError as e:
+        sys.exit(f"error: {e}")
     stem = os.path.splitext(os.path.basename(args.config))[0]
     out = args.out or os.path.join("runs", f"{stem}-seed{cfg.seed}")
     existing = ckpt.list_checkpoints(out)
@@ -97,7 +122,8 @@ def main(argv=None):
         sys.exit(
             f"run directory {out!r} already has checkpoints: pass --resume, or choose another --out"
         )
-    os.makedirs(out, exist_ok=True)
+    if main_proc:
+        os.makedirs(out, exist_ok=True)
     cfg_path = os.path.join(out, "config.yaml")
     if args.resume and os.path.exists(cfg_path):
         saved = load_config(cfg_path)
@@ -105,7 +131,9 @@ def main(argv=None):
             sys.exit(
                 f"--resume: config differs from the one saved in {cfg_path}; resume with that config"
             )
-    save_config(cfg, cfg_path)
+    if main_proc:
+        save_config(cfg, cfg_path)
+        print(f"devices: {parallel.describe(mesh)}")
 
     K = args.seeds
     n_env = len(cfg.ppo.envs) * cfg.ppo.episodes_per_env
@@ -121,35 +149,52 @@ def main(argv=None):
     start = 0
     trainer0 = ppo.make_train(cfg)
     template = jax.vmap(lambda k, i: trainer0.init_bc_free(k).replace(tag=i))(keys, tags)
+    keys, tags = parallel.replicate((keys, tags), mesh)  # inputs of the sharded programs
     state = None
     if args.resume:
-        found = ckpt.latest_checkpoint(out, template)
+        found = ckpt.latest_checkpoint(out, template) if main_proc else None
+        if multihost:  # process 0's checkpoint for everyone (no shared filesystem needed)
+            from jax.experimental.multihost_utils import broadcast_one_to_all
+
+            start = int(broadcast_one_to_all(np.int32(found[0] if found else -1)))
+            if start >= 0:
+                found = (start, broadcast_one_to_all(found[1] if found else template))
+            else:
+                start, found = 0, None
         if found is not None:
             start, state = found
-            print(f"resumed from iteration {start} ({out}/checkpoints)")
-    logger = Logger(
-        os.path.join(out, "metrics.jsonl"), cfg.ppo.iterations, K, steps_per_iter, start
-    )
-    trainer = ppo.make_train(cfg, log_fn=logger)
+            state = parallel.replicate(state, mesh)
+            if main_proc:
+                print(f"resumed from iteration {start} ({out}/checkpoints)")
+    logger = None
+    if main_proc:
+        logger = Logger(
+            os.path.join(out, "metrics.jsonl"), cfg.ppo.iterations, K, steps_per_iter, start
+        )
+    trainer = ppo.make_train(cfg, log_fn=logger, mesh=mesh)
     t_start = time.perf_counter()
     if state is None:
         t0 = time.perf_counter()
         state = jax.jit(jax.vmap(lambda k, i: trainer.init_bc_free(k).replace(tag=i)))(keys, tags)
         if cfg.bc.enabled and cfg.bc.steps > 0:
-            print(
-                f"behaviour cloning: {cfg.bc.trajectories} expert trajectories, {cfg.bc.steps} steps ..."
-            )
-            bc_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
+            if main_proc:
+                print(
+                    f"behaviour cloning: {cfg.bc.trajectories} expert trajectories, {cfg.bc.steps} steps ..."
+                )
+            bc_keys = jax.jit(jax.vmap(lambda k: jax.random.fold_in(k, 1)))(keys)
             state, bcm = jax.jit(jax.vmap(trainer.pretrain))(state, bc_keys)
-            bcm = jax.device_get(bcm)
+            bcm = parallel.to_host(bcm)
             la, lc = np.asarray(bcm["bc_actor_loss"]), np.asarray(bcm["bc_critic_loss"])
-            with open(os.path.join(out, "bc_metrics.json"), "w") as f:
-                json.dump({"actor_loss": la.tolist(), "critic_loss": lc.tolist()}, f)
-            print(
-                f"  done in {time.perf_counter() - t0:.0f}s; BC actor loss {la[:, :50].mean():.4f} -> "
-                f"{la[:, -50:].mean():.4f}, critic loss {lc[:, :50].mean():.3f} -> {lc[:, -50:].mean():.3f}"
-            )
-        ckpt.save_checkpoint(out, state, 0)
+            if main_proc:
+                with open(os.path.join(out, "bc_metrics.json"), "w") as f:
+                    json.dump({"actor_loss": la.tolist(), "critic_loss": lc.tolist()}, f)
+                print(
+                    f"  done in {time.perf_counter() - t0:.0f}s; BC actor loss {la[:, :50].mean():.4f} -> "
+                    f"{la[:, -50:].mean():.4f}, critic loss {lc[:, :50].mean():.3f} -> {lc[:, -50:].mean():.3f}"
+                )
+        host_state = parallel.to_host(state)
+        if main_proc:
+            ckpt.save_checkpoint(out, host_state, 0)
     run = jax.jit(jax.vmap(trainer.run, in_axes=(0, None)), static_argnums=1)
     it = start
     try:
@@ -158,21 +203,32 @@ def main(argv=None):
             state, _ = run(state, n)
             jax.block_until_ready(state)
             it += n
-            ckpt.save_checkpoint(out, state, it)
+            host_state = parallel.to_host(state)
+            if main_proc:
+                ckpt.save_checkpoint(out, host_state, it)
     finally:
-        logger.close()
+        if logger is not None:
+            logger.close()
     wall = time.perf_counter() - t_start
-    print(f"training finished: {it} iterations in {wall:.0f}s ({out})")
     cfg_dict = to_dict(cfg)
-    for s in range(K):
-        actor = jax.tree.map(lambda x, s=s: x[s], state.actor_params)
-        name = "policy.msgpack" if s == 0 else f"policy_seed{s}.msgpack"
-        ckpt.save_policy(
-            os.path.join(out, name),
-            actor,
-            cfg_dict,
-            {"seed": cfg.seed, "seed_index": s, "iterations": it, "train_seconds": wall},
-        )
+    actors = parallel.to_host(state.actor_params)
+    if main_proc:
+        print(f"training finished: {it} iterations in {wall:.0f}s ({out})")
+        for s in range(K):
+            actor = jax.tree.map(lambda x, s=s: x[s], actors)
+            name = "policy.msgpack" if s == 0 else f"policy_seed{s}.msgpack"
+            ckpt.save_policy(
+                os.path.join(out, name),
+                actor,
+                cfg_dict,
+                {"seed": cfg.seed, "seed_index": s, "iterations": it, "train_seconds": wall},
+            )
+        if K > 1:
+            print(f"all {K} seeds: python eval.py --policy {out}  (mean and spread across seeds)")
+    if multihost:
+        from jax.experimental.multihost_utils import sync_global_devices
+
+        sync_global_devices("policy files written")
     if not args.no_eval:
         from jaxcover.evalcli import evaluate_policy_file
         from jaxcover.evaluation import format_table
@@ -181,8 +237,11 @@ def main(argv=None):
         rows, excluded = evaluate_policy_file(
             os.path.join(out, "policy.msgpack"),
             episodes=episodes,
-            out_dir=os.path.join(out, "eval"),
+            out_dir=os.path.join(out, "eval") if main_proc else None,
+            mesh=mesh,
         )
+        if not main_proc:
+            return
         print(format_table(rows))
         if excluded:
             print(

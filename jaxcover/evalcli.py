@@ -65,7 +65,7 @@ def feasibility_table(domain_list, agent_counts, env_cfg: EnvConfig, cache=FEASI
             for k, v in new.items()
         }
         table.update(new)
-        if cache and not user:
+        if cache and not user and parallel.is_main_process():  # one writer on multi-host runs
             os.makedirs(os.path.dirname(cache), exist_ok=True)
             ckpt.atomic_write(cache, json.dumps(table, indent=1, sort_keys=True).encode())
     return table

@@ -280,7 +280,7 @@ def test_env_matches_reference_free_running(name, n, direction):
 
 
 def test_dynamics_bounds_and_exact_update():
-    cfg, params, renv = _setup(domains.square(), 4, 9, v_max=2.0)
+    cfg, params, renv = _setup(domains.square(), 4, 9, v_max=2.0, a_max=3.0)
     env, observe_act_step, *_ = _fns(cfg)
     pos = np.array([[0.0, 0], [1, 1], [-2, 3], [4, -1]])
     vel = np.array([[0.0, 0], [1.9, 0], [0, -1.0], [0.3, 0.4]])

@@ -1,0 +1,409 @@
+"""Environment throughput: env-steps/s with the classical controller in the loop.
+
+One env-step = one step of all agents of one environment (9 agents, a 24-vertex random polygon
+from ``jaxcover.domains.random_polygon``). Implementations, all producing the same observation,
+reward and Phi each step (checked at start-up):
+
+* ``jax``: ``CoverageEnv.step`` + ``controller_action`` in a ``lax.scan`` of ``--steps`` steps,
+  vmapped over the batch, one ``jit``; timed after a warm-up call, with ``block_until_ready``.
+* ``jax_proto``: the prototype in ``bench/_common.py`` (batch-minor layout, unrolled running-min
+  boundary query, sorting network), same scan / jit / timing.
+* ``numpy``: ``bench._common.NumpyCoverage`` vectorised over agents, Python loop over envs.
+* ``numpy_batched``: the same NumPy code applied to the whole (B, A, ...) batch at once.
+
+``--profile`` (on by default) times the parts of one step in three forms: the current
+``jaxcover`` code (vmapped), the prototype algorithms under the same vmap, and the prototype in
+batch-minor layout. The machine's load average is printed, since other work shares the CPU.
+
+    python bench/env_throughput.py [--json PATH] [--steps 100] [--no-profile]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import platform
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from _common import (  # noqa: E402
+    NumpyCoverage,
+    edge_table,
+    proto_boundary,
+    proto_rollout,
+    proto_rollout_env_layout,
+    proto_sort,
+    time_call2,
+)
+
+from jaxcover import env as env_module  # noqa: E402
+from jaxcover import geometry  # noqa: E402
+from jaxcover.controller import ControllerConfig, controller_action  # noqa: E402
+from jaxcover.domains import random_polygon  # noqa: E402
+from jaxcover.env import CoverageEnv, EnvConfig, make_params, potentials, sort_others  # noqa: E402
+
+N_AGENTS = 9
+JAX_BATCHES = (1, 16, 256, 1024, 4096, 16384)
+NUMPY_LOOP_BATCHES = (1, 16, 256)
+NUMPY_BATCHED_BATCHES = (1, 16, 256, 1024)
+
+
+def setup(seed: int):
+    env = CoverageEnv(EnvConfig(max_agents=N_AGENTS))
+    domain = random_polygon(seed, n_vertices=24)
+    params = make_params(env.config, domain.polygon(), N_AGENTS)
+    return env, domain, params
+
+
+def make_jax_rollout(env, params, steps, cfg=ControllerConfig()):
+    @jax.jit
+    def run(state, obs):
+        def one(state, obs):
+            def body(carry, _):
+                state, obs = carry
+                action = controller_action(obs, params, cfg)
+                state, obs, _, _, info = env.step(state, action, params)
+                return (state, obs), info["phi"]
+
+            (state, _), phi = jax.lax.scan(body, (state, obs), None, length=steps)
+            return state.pos, phi
+
+        return jax.vmap(one)(state, obs)
+
+    return run
+
+
+def make_proto_rollout(params, steps, tie_break=True):
+    edges = edge_table(params.polygon.vertices)
+    mask = jnp.arange(N_AGENTS) < params.n_agents
+    return jax.jit(
+        lambda pos: proto_rollout(
+            edges, pos, mask, params.l_d, params.outside_penalty, params.a_max, params.v_max,
+            steps, tie_break,
+        )
+    )  # fmt: skip
+
+
+def numpy_env(params, n_agents):
+    return NumpyCoverage(
+        np.asarray(params.polygon.vertices),
+        n_agents,
+        N_AGENTS,
+        float(params.l_d),
+        float(params.outside_penalty),
+        v_max=float(params.v_max),
+        a_max=float(params.a_max),
+    )
+
+
+def reset_batch(env, params, batch, seed=0):
+    keys = jax.random.split(jax.random.PRNGKey(seed), batch)
+    return jax.vmap(lambda k: env.reset(k, params))(keys)
+
+
+def check_agreement(seed, steps=30):
+    """Max |difference| of positions and Phi after ``steps`` steps: jax vs proto vs numpy."""
+    lines = []
+    for n in (N_AGENTS, 7):
+        env = CoverageEnv(EnvConfig(max_agents=N_AGENTS))
+        params = make_params(env.config, random_polygon(seed, n_vertices=24).polygon(), n)
+        state, obs = reset_batch(env, params, 16, seed=1)
+        pos_j, phi_j = make_jax_rollout(env, params, steps)(state, obs)
+        pos_p, phi_p = make_proto_rollout(params, steps)(state.pos)
+        ne = numpy_env(params, n)
+        out = ne.run(*ne.reset(np.asarray(state.pos)), steps)
+        pos_j, phi_j = np.asarray(pos_j), np.asarray(phi_j)
+        lines.append(
+            f"n={n}, {steps} steps, 16 envs: max|dpos| proto-jax {np.abs(pos_p - pos_j).max():.1e}, "
+            f"numpy-jax {np.abs(out[0] - pos_j).max():.1e}; max|dPhi| proto-jax "
+            f"{np.abs(np.asarray(phi_p).T - phi_j).max():.1e}, numpy-jax "
+            f"{np.abs(out[5] - phi_j[:, -1]).max():.1e} (Phi at the end ~{phi_j[:, -1].mean():.2f})"
+        )
+    return lines
+
+
+# --------------------------------------------------------------------------------------------
+# Profile of the parts of one step
+# --------------------------------------------------------------------------------------------
+
+
+def _cpu_ns(fn, *args, work=1):
+    """Process-CPU ns per unit of ``work`` for one call of ``fn(*args)`` (median, after warm-up)."""
+    return time_call2(fn, *args, min_time=0.5)[1] / work * 1e9
+
+
+def _time_part(fn, x0, steps, batch, consts=()):
+    """CPU ns per env-step of ``fn(x, *consts) -> pytree`` iterated in a scan.
+
+    All outputs stay live (they are carried), ``x`` is nudged by the output so nothing is
+    loop-invariant, and ``consts`` are jit arguments, not closed-over constants, so XLA cannot
+    constant-fold work that depends only on them.
+    """
+
+    @jax.jit
+    def run(x, consts):
+        def body(carry, _):
+            x, _ = carry
+            out = fn(x, *consts)
+            first = jax.tree.leaves(out)[0]
+            nudge = 1e-7 * jnp.mean(first.astype(jnp.float32))
+            return (x + nudge, out), None
+
+        (x, out), _ = jax.lax.scan(body, (x, fn(x, *consts)), None, length=steps)
+        return x, out
+
+    return _cpu_ns(run, x0, tuple(consts), work=steps * batch)
+
+
+def profile(env, params, batch, steps):
+    cfg = ControllerConfig()
+    mask9 = jnp.ones((N_AGENTS,), bool)
+    edges = edge_table(params.polygon.vertices)
+    state, obs0 = reset_batch(env, params, batch)
+    key = jax.random.PRNGKey(3)
+    pos = state.pos + 3.0 * jax.random.normal(key, state.pos.shape)  # spread around the domain
+    # Batch-minor copies.
+    pxb, pyb = pos[..., 0].T, pos[..., 1].T
+    mb = jnp.ones(pxb.shape, bool)
+    vm = lambda f: lambda p: jax.vmap(f)(p)
+    rows = []
+
+    def add(part, cur, proto_vm, proto_bm):
+        rows.append((part, cur, proto_vm, proto_bm))
+
+    # Boundary query (projection onto 24 edges + crossing parity) for 9 agents.
+    add(
+        "boundary query",
+        _time_part(vm(lambda p: geometry.boundary_features(params.polygon, p)), pos, steps, batch),
+        _time_part(vm(lambda p: proto_boundary(edges, p[:, 0], p[:, 1])), pos, steps, batch),
+        _time_part(lambda p: proto_boundary(edges, p[0], p[1]), jnp.stack([pxb, pyb]), steps,
+                   batch),
+    )  # fmt: skip
+    # Sorted relative positions.
+    add(
+        "sort of the others",
+        _time_part(vm(lambda p: sort_others(p, mask9)), pos, steps, batch),
+        _time_part(vm(lambda p: proto_sort(p[:, :1], p[:, 1:], mask9[:, None])), pos, steps, batch),
+        _time_part(lambda p: proto_sort(p[0], p[1], mb), jnp.stack([pxb, pyb]), steps, batch),
+    )
+    add(
+        "  (sort, no index tie-break)",
+        float("nan"),
+        _time_part(
+            vm(lambda p: proto_sort(p[:, :1], p[:, 1:], mask9[:, None], False)), pos, steps, batch
+        ),
+        _time_part(
+            lambda p: proto_sort(p[0], p[1], mb, False), jnp.stack([pxb, pyb]), steps, batch
+        ),
+    )
+    add(
+        "potentials (signed dist given)",
+        _time_part(vm(lambda p: potentials(p, mask9, p[:, 0], params.l_d)), pos, steps, batch),
+        float("nan"),
+        float("nan"),
+    )
+    add(
+        "controller_action (obs given)",
+        _time_part(
+            lambda p, o0: jax.vmap(lambda o, q: controller_action(o.replace(own=o.own + q[0, 0]),
+                                                                  params, cfg))(o0, p),
+            pos, steps, batch, (obs0,),
+        ),
+        float("nan"),
+        float("nan"),
+    )  # fmt: skip
+
+    # Whole rollout steps (scan carry included), ns per env-step.
+    state_r, obs_r = reset_batch(env, params, batch)
+    rsteps = 2 * steps
+    w = rsteps * batch
+    cur = _cpu_ns(make_jax_rollout(env, params, rsteps), state_r, obs_r, work=w)
+    with unsorted_observation():
+        nosort = _cpu_ns(make_jax_rollout(env, params, rsteps), state_r, obs_r, work=w)
+    bm = _cpu_ns(make_proto_rollout(params, rsteps), state_r.pos, work=w)
+
+    @jax.jit
+    def proto_vm_rollout(pos):  # the prototype's algorithms, one env per vmap lane
+        return jax.vmap(
+            lambda p: proto_rollout(
+                edges,
+                p[None],
+                mask9,
+                params.l_d,
+                params.outside_penalty,
+                params.a_max,
+                params.v_max,
+                rsteps,
+            )  # fmt: skip
+        )(pos)
+
+    vmp = _cpu_ns(proto_vm_rollout, state_r.pos, work=w)
+    el = jax.jit(
+        lambda p: proto_rollout_env_layout(
+            edges, p, mask9, params.l_d, params.outside_penalty, params.a_max, params.v_max, rsteps
+        )
+    )
+    envl = _cpu_ns(el, state_r.pos, work=w)
+    nan = float("nan")
+    add("whole step in a rollout (controller + env.step, scan)", cur, vmp, bm)
+    add("  current env without the sort (unsorted others)", nosort, nan, nan)
+    add("  prototype carrying the env's (B, A, ...) layout", nan, nan, envl)
+    return rows
+
+
+def print_table(rows, impls, field, what):
+    table = {(r["impl"], r["batch"]): r[field] for r in rows}
+    batches = sorted({r["batch"] for r in rows})
+    print()
+    print(f"## {what}")
+    print()
+    print("| batch | " + " | ".join(impls) + " |")
+    print("|---:|" + "---:|" * len(impls))
+    for b in batches:
+        cells = [f"{table[(i, b)]:,.0f}" if (i, b) in table else "-" for i in impls]
+        print(f"| {b} | " + " | ".join(cells) + " |")
+    best = {}
+    for i in impls:
+        cand = [(v, b) for (ii, b), v in table.items() if ii == i]
+        if cand:
+            best[i] = max(cand)
+    print()
+    for i in impls:
+        if i in best:
+            print(f"best {i}: {best[i][0]:,.0f} at batch {best[i][1]}")
+    for j in ("jax", "jax_proto"):
+        for n in ("numpy", "numpy_batched"):
+            if j in best and n in best:
+                print(f"ratio {j}/{n} (best vs best): {best[j][0] / best[n][0]:,.1f}x")
+    for j in ("jax", "jax_proto"):
+        if j in best:
+            ok = "meets" if best[j][0] >= 1_000_000 else "misses"
+            print(f"{j} {ok} the 1,000,000 env-steps/s target")
+
+
+@contextlib.contextmanager
+def unsorted_observation():
+    """Temporarily make ``jaxcover.env`` skip the sort (others in index order, self dropped).
+
+    Measures what an EnvConfig switch for controller-only rollouts would save: the classical
+    controller sums over the others, so their order does not matter to it.
+    """
+    original = env_module.sort_others
+
+    def unsorted(pos, agent_mask):
+        a = pos.shape[0]
+        j_of = np.array([[j for j in range(a) if j != i] for i in range(a)])
+        rel = pos[:, None, :] - pos[j_of]
+        mask = agent_mask[:, None] & agent_mask[j_of]
+        return jnp.where(mask[..., None], rel, 0.0), mask
+
+    env_module.sort_others = unsorted
+    try:
+        yield
+    finally:
+        env_module.sort_others = original
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--steps", type=int, default=100, help="scan length per jitted call")
+    ap.add_argument("--numpy-steps", type=int, default=20, help="steps per timed NumPy call")
+    ap.add_argument("--batches", type=int, nargs="*", default=list(JAX_BATCHES))
+    ap.add_argument("--numpy-batches", type=int, nargs="*", default=list(NUMPY_LOOP_BATCHES))
+    ap.add_argument(
+        "--numpy-batched-batches", type=int, nargs="*", default=list(NUMPY_BATCHED_BATCHES)
+    )
+    ap.add_argument("--min-time", type=float, default=1.0, help="seconds of timed calls per row")
+    ap.add_argument("--seed", type=int, default=0, help="random_polygon seed")
+    ap.add_argument("--no-profile", action="store_true")
+    ap.add_argument("--profile-batch", type=int, default=1024)
+    ap.add_argument("--json", default=None, help="write {'rows': [...]} here")
+    args = ap.parse_args(argv)
+
+    t_start = time.perf_counter()
+    env, domain, params = setup(args.seed)
+    print(
+        f"# env throughput: {N_AGENTS} agents, {domain.name} ({len(domain.vertices)} vertices, "
+        f"area {domain.area:.1f}), classical controller in the loop"
+    )
+    print(
+        f"# jax {jax.__version__} on {jax.devices()[0].platform}, {os.cpu_count()} CPUs "
+        f"({platform.processor() or platform.machine()}), load average at start "
+        f"{os.getloadavg()[0]:.2f}; scan of {args.steps} steps per call"
+    )
+    print("# agreement check:")
+    for line in check_agreement(args.seed):
+        print("#   " + line)
+
+    rows = []
+
+    def record(impl, batch, n_steps, times):
+        wall, cpu = times
+        rows.append(
+            {
+                "impl": impl,
+                "batch": int(batch),
+                "env_steps_per_s": batch * n_steps / wall,
+                "env_steps_per_cpu_s": batch * n_steps / max(cpu, 1e-9),
+            }
+        )
+
+    mt = args.min_time
+    for b in args.batches:
+        state, obs = reset_batch(env, params, b)
+        run = make_jax_rollout(env, params, args.steps)
+        record("jax", b, args.steps, time_call2(run, state, obs, min_time=mt))
+        run_p = make_proto_rollout(params, args.steps)
+        record("jax_proto", b, args.steps, time_call2(run_p, state.pos, min_time=mt))
+    ne = numpy_env(params, N_AGENTS)
+    for b in args.numpy_batches:
+        state, _ = reset_batch(env, params, b)
+        starts = [ne.reset(p) for p in np.asarray(state.pos)]
+        t = time_call2(ne.run_loop, starts, args.numpy_steps, min_time=mt)
+        record("numpy", b, args.numpy_steps, t)
+    for b in args.numpy_batched_batches:
+        state, _ = reset_batch(env, params, b)
+        start = ne.reset(np.asarray(state.pos))
+        record("numpy_batched", b, args.numpy_steps, time_call2(ne.run, *start, args.numpy_steps,
+                                                                 min_time=mt))  # fmt: skip
+
+    impls = ["jax", "jax_proto", "numpy", "numpy_batched"]
+    for field, what in (
+        ("env_steps_per_s", "env-steps per wall-clock second"),
+        ("env_steps_per_cpu_s", "env-steps per CPU second of this process (less sensitive to "
+         "other load)"),
+    ):  # fmt: skip
+        print_table(rows, impls, field, what)
+
+    if not args.no_profile:
+        b = args.profile_batch
+        print()
+        print(
+            f"## profile, batch {b}, process-CPU ns per env-step (9 agents), load {os.getloadavg()[0]:.2f}"
+        )
+        print()
+        print("| part | current jaxcover (vmap) | prototype algorithms (vmap) | "
+              "prototype, batch-minor |")  # fmt: skip
+        print("|---|---:|---:|---:|")
+        for part, *vals in profile(env, params, b, min(args.steps, 50)):
+            cells = ["-" if not np.isfinite(v) else f"{v:,.0f}" for v in vals]
+            print(f"| {part} | " + " | ".join(cells) + " |")
+
+    wall = time.perf_counter() - t_start
+    print()
+    print(f"# wall-clock {wall:.1f} s, load average at end {os.getloadavg()[0]:.2f}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"rows": rows, "wall_s": wall}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,56 @@
+"""Minimum attainable Phi (jaxcover.subcover) on the known square cases."""
+
+import jax
+import numpy as np
+
+from jaxcover import domains, subcover
+
+
+def _five_in_square_analytic(side=10.0):
+    """Phi of the best symmetric 4-corners + centre layout of 5 agents in the square.
+
+    Corners at (+-a, +-a), one agent at the centre: Phi(a) = 4 (a - (h - l_d/2))^2
+    + 4 (l_d - sqrt(2) a)^2 with h = side/2 (U_h doubled per agent, each pair twice);
+    minimised in closed form.
+    """
+    h, ld = side / 2, np.sqrt(side * side / 5)
+    b = h - ld / 2
+    a = (b + np.sqrt(2) * ld) / 3.0
+    return 4 * (a - b) ** 2 + 4 * (ld - np.sqrt(2) * a) ** 2
+
+
+def test_five_agents_square_not_feasible():
+    sq = domains.square().polygon()
+    phi = subcover.min_potential(sq, 5, jax.random.PRNGKey(0), starts=16, steps=400)
+    ref = _five_in_square_analytic()  # 0.4231
+    assert abs(ref - 0.4231) < 1e-3
+    assert ref - 1e-3 < phi < ref + 0.02
+    assert phi > subcover.PHI_THRESHOLD
+
+
+def test_nine_agents_square_reaches_zero():
+    sq = domains.square().polygon()
+    phi, pos = subcover.min_potential(
+        sq, 9, jax.random.PRNGKey(0), starts=16, steps=400, return_positions=True
+    )
+    assert phi < 1e-3
+    # The 3x3 grid with spacing l_d = 10/3.
+    xs = np.sort(np.round(pos[:, 0] / (10 / 3)))
+    np.testing.assert_allclose(np.sort(pos[:, 0]), xs * 10 / 3, atol=0.05)
+
+
+def test_table_flags():
+    table = subcover.subcover_table(
+        [domains.square()], [5, 9], jax.random.PRNGKey(1), starts=16, steps=400
+    )
+    assert not table[("square", 5)].feasible
+    assert table[("square", 9)].feasible
+    assert len(subcover.table_to_json(table)) == 2
+
+
+def test_cache_roundtrip(tmp_path):
+    path = str(tmp_path / "sub.json")
+    kw = dict(starts=8, steps=200)
+    t1 = subcover.load_or_compute_table([domains.square()], [9], path, **kw)
+    t2 = subcover.load_or_compute_table([domains.square()], [9], path, **kw)
+    assert t1[("square", 9)].min_phi == t2[("square", 9)].min_phi
