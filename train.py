@@ -225,6 +225,12 @@ def main(argv=None):
             )
         if K > 1:
             print(f"all {K} seeds: python eval.py --policy {out}  (mean and spread across seeds)")
+        try:
+            from jaxcover.plots import fig_training_curves
+
+            fig_training_curves(os.path.join(out, "training_curves.png"), out)
+        except Exception as e:  # a figure must never cost a finished run
+            print(f"warning: training curves not drawn: {e}")
     if multihost:
         from jax.experimental.multihost_utils import sync_global_devices
 
