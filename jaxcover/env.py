@@ -205,7 +205,6 @@ def sort_others(pos, agent_mask):
     Invalid entries (self, padded agents) sort first, so real entries end the sequence and the
     nearest agent is the last one an LSTM sees. Returns (A, A-1, 2) and a mask (A, A-1).
     """
-    a = pos.shape[0]
     rel = pos[:, None, :] - pos[None, :, :]  # rel[i, j] = p^i - p^j
     valid = pair_mask(agent_mask)
     key = jnp.where(valid, jnp.sum(rel * rel, axis=-1), jnp.inf)
@@ -213,7 +212,6 @@ def sort_others(pos, agent_mask):
     others = jnp.take_along_axis(rel, order[..., None], axis=1)
     mask = jnp.take_along_axis(valid, order, axis=1)
     others = jnp.where(mask[..., None], others, 0.0)
-    del a
     return others, mask
 
 
