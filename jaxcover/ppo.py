@@ -28,9 +28,8 @@ from flax import struct
 
 from jaxcover import bc, losses, metrics, parallel, tasks
 from jaxcover.config import TrainConfig
-from jaxcover.controller import controller_action
 from jaxcover.env import CoverageEnv, EnvParams, Observation
-from jaxcover.networks import Actor, Critic, gaussian_log_prob, init_networks
+from jaxcover.networks import Actor, Critic, base_action, gaussian_log_prob, init_networks
 
 
 @struct.dataclass
@@ -192,7 +191,7 @@ def make_train(
     def base_actions(obs: Observation):
         if not cfg_net.residual:
             return jnp.zeros(obs.own.shape[:-1] + (2,))
-        return jax.vmap(lambda o, p: controller_action(o, p, ctrl_cfg))(obs, task)
+        return jax.vmap(lambda o, p: base_action(cfg_net, ctrl_cfg, o, p))(obs, task)
 
     def policy_dist(pa, obs: Observation, l_d, base):
         return actor.apply(pa, obs.own, obs.others, obs.others_mask, l_d, base)

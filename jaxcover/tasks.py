@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import jax
+import numpy as np
+
 from jaxcover import domains as D
 from jaxcover.env import EnvConfig, EnvParams, make_params, stack_params
 
@@ -23,12 +26,25 @@ def parse_spec(spec: str) -> tuple[D.Domain, int]:
 
 
 def params_for(config: EnvConfig, pairs, max_vertices: int | None = None) -> EnvParams:
-    """Stacked params for a list of (Domain, n) pairs, polygons padded to one size."""
+    """Stacked params for a list of (Domain, n) pairs, polygons padded to one size.
+
+    Each distinct pair is validated and built once, then gathered, so thousands of repeats
+    (BC trajectories, evaluation episodes) cost one construction per pair.
+    """
     pairs = list(pairs)
     if not pairs:
         raise ValueError("no (domain, agents) pairs given")
     mv = max(max_vertices or 0, D.MAX_VERTICES, *(len(d.vertices) for d, _ in pairs))
-    return stack_params([make_params(config, d.polygon(mv), n) for d, n in pairs])
+    slot: dict = {}
+    built, index = [], []
+    for d, n in pairs:
+        key = (d.name, d.vertices.tobytes(), int(n))
+        if key not in slot:
+            slot[key] = len(built)
+            built.append(make_params(config, d.polygon(mv), n))
+        index.append(slot[key])
+    stacked = stack_params(built)
+    return jax.tree.map(lambda x: x[np.asarray(index)], stacked)
 
 
 def params_from_specs(config: EnvConfig, specs, repeat: int = 1) -> EnvParams:
