@@ -127,10 +127,22 @@ def main(argv=None):
     cfg_path = os.path.join(out, "config.yaml")
     if args.resume and os.path.exists(cfg_path):
         saved = load_config(cfg_path)
-        if to_dict(saved) != to_dict(cfg):
+        a, b = to_dict(saved), to_dict(cfg)
+        a["ppo"]["iterations"] = b["ppo"]["iterations"]
+        if a != b:
             sys.exit(
                 f"--resume: config differs from the one saved in {cfg_path}; resume with that config"
             )
+        if saved.ppo.iterations != cfg.ppo.iterations:
+            # Extending (or shortening) a run is exact unless the learning rate is annealed over
+            # the planned number of iterations.
+            if cfg.ppo.anneal_lr:
+                sys.exit(
+                    "--resume: ppo.iterations differs from the saved run and ppo.anneal_lr is on "
+                    "(the schedule depends on it); resume with the saved ppo.iterations"
+                )
+            if main_proc:
+                print(f"--resume: ppo.iterations {saved.ppo.iterations} -> {cfg.ppo.iterations}")
     if main_proc:
         save_config(cfg, cfg_path)
         print(f"devices: {parallel.describe(mesh)}")

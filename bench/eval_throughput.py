@@ -1,8 +1,12 @@
 """Wall-clock of the default evaluation (episodes x agent counts x methods), split by method.
 
     python bench/eval_throughput.py [--policy PATH] [--episodes 1000] [--agents 5,6,7,8,9]
+                                    [--baseline]
 
-Prints a Markdown table: per method and agent count, compile+run seconds and episodes/s.
+Prints a Markdown table: per method and agent count, compile+run seconds and episodes/s, for the
+default evaluation path (each agent count with exactly n agent slots, the controller on the
+batch-minor kernel). ``--baseline`` also times, in the same run, the plain path (every count
+padded to max_agents, the controller through the vmapped env) and prints the ratio.
 """
 
 from __future__ import annotations
@@ -20,11 +24,17 @@ from jaxcover.env import CoverageEnv, EnvConfig
 from jaxcover.evalcli import SHIPPED_POLICY, feasibility_table, load_policy_for_eval
 
 
+def _untagged(policy):
+    """The same policy without the controller tag, so evaluation takes the vmapped-env path."""
+    return lambda key, obs, params: policy(key, obs, params)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--policy", default=SHIPPED_POLICY if os.path.exists(SHIPPED_POLICY) else None)
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--agents", default="5,6,7,8,9")
+    ap.add_argument("--baseline", action="store_true", help="also time the plain path")
     a = ap.parse_args()
     agents = [int(x) for x in a.agents.split(",")]
     if a.policy:
@@ -38,24 +48,33 @@ def main():
     env = CoverageEnv(env_cfg)
     doms = D.train_domains()
     feas = feasibility_table(doms, agents, env_cfg)
-    rows = []
-    t_all = time.perf_counter()
-    for method, pol in pols.items():
-        fn = EV.make_episode_fn(env, pol)
+    variants = [("default", True)] + ([("baseline", False)] if a.baseline else [])
+    totals = {}
+    print(f"device: {jax.devices()[0].device_kind}; episodes per agent count: {a.episodes}")
+    print("| path | method | agents | seconds (incl. compile) | episodes/s |")
+    print("|---|---|---|---|---|")
+    for label, fast in variants:
+        t_all = time.perf_counter()
+        # baseline: hide the controller tag (vmapped-env path), one padded program per method
+        run_pols = pols if fast else {m: _untagged(p) for m, p in pols.items()}
+        fns = {m: EV.make_episode_fn(env, p) for m, p in run_pols.items()}
         for n in agents:
             keep, _ = EV.feasible_domains(doms, n, feas)
             if not keep:
                 continue
-            t0 = time.perf_counter()
-            EV.run_episodes(env, fn, jax.random.PRNGKey(n), keep, n, a.episodes)
-            rows.append((method, n, time.perf_counter() - t0))
-    total = time.perf_counter() - t_all
-    print(f"device: {jax.devices()[0].device_kind}; episodes per agent count: {a.episodes}")
-    print("| method | agents | seconds (incl. compile) | episodes/s |")
-    print("|---|---|---|---|")
-    for m, n, s in rows:
-        print(f"| {m} | {n} | {s:.2f} | {a.episodes / s:.0f} |")
-    print(f"| total | | {total:.2f} | |")
+            for method, fn in fns.items():
+                env_n = env
+                if fast and method != "controller":  # as EV.evaluate: trim the padding
+                    env_n = EV.trimmed_env(env, n)
+                    fn = EV.make_episode_fn(env_n, run_pols[method])
+                t0 = time.perf_counter()
+                EV.run_episodes(env_n, fn, jax.random.PRNGKey(n), keep, n, a.episodes)
+                s = time.perf_counter() - t0
+                print(f"| {label} | {method} | {n} | {s:.2f} | {a.episodes / s:.0f} |", flush=True)
+        totals[label] = time.perf_counter() - t_all
+        print(f"| {label} | total | | {totals[label]:.2f} | |", flush=True)
+    if a.baseline:
+        print(f"speed-up default vs baseline: {totals['baseline'] / totals['default']:.2f}x")
 
 
 if __name__ == "__main__":

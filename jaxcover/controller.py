@@ -64,4 +64,5 @@ def make_controller_policy(cfg: ControllerConfig | None = None):
     def policy(key, obs: Observation, params: EnvParams):
         return controller_action(obs, params, cfg, key)
 
+    policy.controller_config = cfg  # lets evaluation run it on the batch-minor kernel
     return policy

@@ -266,6 +266,8 @@ class CoverageEnv:
         n = params.n_agents.astype(jnp.float32)
         x = cx + (idx - 0.5 * (n - 1.0)) * spacing
         pos = jnp.stack([x, jnp.full((a,), y0)], axis=-1)
+        # With JAX's (default) partitionable threefry the first n rows of this draw do not
+        # depend on a = max_agents, so evaluation may trim the padding (tests/test_evaluation).
         pos = pos + c.init_jitter * jax.random.normal(k_j, (a, 2))
         mask = self.agent_mask(params)
         return jnp.where(mask[:, None], pos, 0.0)

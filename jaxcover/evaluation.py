@@ -9,6 +9,7 @@ under a_max and v_max, for the agent that must travel farthest to reach the doma
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from dataclasses import dataclass
@@ -17,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxcover import geometry, metrics, parallel, tasks
+from jaxcover import batched, geometry, metrics, parallel, tasks
 from jaxcover.domains import Domain
 from jaxcover.env import CoverageEnv, EnvParams
 from jaxcover.rollout import rollout
@@ -58,11 +59,15 @@ def travel_lower_bound(pos0, mask, params: EnvParams):
 
 
 def make_episode_fn(env: CoverageEnv, policy, mesh=None):
-    """jit-compiled ``f(key, params_batch) -> (phi curves, initial positions)``.
+    """jit-compiled ``f(key, params_batch) -> (phi curves (N, T+1), lower bounds (N,))``.
 
     With a ``mesh`` (:func:`jaxcover.parallel.make_mesh`) the episodes are split over its devices
-    and the results gathered (replicated), so that every host can read them.
+    and the results gathered (replicated), so that every host can read them. The classical
+    controller (a policy from :func:`jaxcover.controller.make_controller_policy`) runs on the
+    batch-minor kernel :mod:`jaxcover.batched` when no mesh is given: same episodes, same
+    noise draws, equal to float32 rounding, several times faster.
     """
+    ctrl_cfg = getattr(policy, "controller_config", None)
 
     def one(key, params):
         traj = rollout(env, policy, key, params, record_positions=False)
@@ -70,13 +75,40 @@ def make_episode_fn(env: CoverageEnv, policy, mesh=None):
         lb = travel_lower_bound(pos0, env.agent_mask(params), params)
         return traj.phi, lb
 
+    def start(key, params):
+        k_reset, k_run = jax.random.split(key)
+        state, obs = env.reset(k_reset, params)
+        lb = travel_lower_bound(state.pos, state.agent_mask, params)
+        return state, obs, k_run, env.potential(state, params), lb
+
     @jax.jit
     def run(key, params):
         n = jax.tree.leaves(params)[0].shape[0]
         keys, params = parallel.shard_batch((jax.random.split(key, n), params), mesh)
         return parallel.replicate_constraint(jax.vmap(one)(keys, params), mesh)
 
+    @jax.jit
+    def run_batched(key, params):
+        n = jax.tree.leaves(params)[0].shape[0]
+        state, obs, k_run, phi0, lb = jax.vmap(start)(jax.random.split(key, n), params)
+        _, phi = batched.controller_rollout(
+            env.config,
+            ctrl_cfg,
+            batched.from_env_state(state),
+            batched.from_env_params(params),
+            key=k_run,
+            bobs=batched.from_env_obs(obs),
+        )
+        return jnp.concatenate([phi0[:, None], phi.T], axis=1), lb
+
+    if ctrl_cfg is not None and mesh is None:
+        run_batched.batch_minor = True
+        return run_batched
     return run
+
+
+def _is_controller(episode_fn) -> bool:
+    return getattr(episode_fn, "batch_minor", False)
 
 
 def run_episodes(env, episode_fn, key, domain_list, n_agents, episodes) -> EpisodeResults:
@@ -120,13 +152,39 @@ def feasible_domains(domain_list: list[Domain], n_agents: int, table: dict | Non
     return keep, drop
 
 
+def trimmed_env(env: CoverageEnv, n_agents: int) -> CoverageEnv:
+    """The same environment padded to exactly ``n_agents`` slots instead of ``max_agents``.
+
+    Episodes do not depend on the padding (initial positions are drawn per slot, networks and
+    controller ignore padded agents), so an agent count is evaluated without paying for the
+    padded rows: at n = 5 of max_agents = 9 the actor's LSTM does 4 steps over 5 agents, not 8
+    over 9.
+    """
+    if n_agents > env.config.max_agents:
+        raise ValueError(f"{n_agents} agents exceed env.max_agents = {env.config.max_agents}")
+    if n_agents == env.config.max_agents:
+        return env
+    return CoverageEnv(dataclasses.replace(env.config, max_agents=n_agents))
+
+
 def evaluate(
-    env, policies: dict, domain_list, agent_counts, episodes, key, feasibility=None, mesh=None
+    env,
+    policies: dict,
+    domain_list,
+    agent_counts,
+    episodes,
+    key,
+    feasibility=None,
+    mesh=None,
+    trim_padding=True,
 ):
     """Rows of the Table-1 comparison for several policies ({method: policy}).
 
     All methods see the same episode keys (same initial conditions); ``mesh`` splits the
-    episodes over devices (same results).
+    episodes over devices (same results). With ``trim_padding`` each agent count n of a learned
+    policy runs with exactly n agent slots (:func:`trimmed_env`; same results as padding to
+    max_agents, one compile per count); the controller on the batch-minor kernel is cheap to
+    run but slow to compile, so it keeps one padded program for all counts.
     Returns (rows, excluded) where excluded lists the (domain, n) pairs left out as infeasible.
     """
     rows, excluded = [], []
@@ -138,7 +196,11 @@ def evaluate(
             continue
         k = jax.random.fold_in(key, n)
         for method, fn in fns.items():
-            res = run_episodes(env, fn, k, keep, n, episodes)
+            env_n = env
+            if trim_padding and n < env.config.max_agents and not _is_controller(fns[method]):
+                env_n = trimmed_env(env, n)
+                fn = make_episode_fn(env_n, policies[method], mesh)
+            res = run_episodes(env_n, fn, k, keep, n, episodes)
             row = summarize_episodes(method, n, res)
             row["domains"] = len(keep)
             rows.append(row)

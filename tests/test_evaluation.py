@@ -128,3 +128,51 @@ def test_lower_bound_below_achieved_times():
     assert np.all(res.lower_bound > 0)
     ok = res.success
     assert np.all(res.time[ok] >= res.lower_bound[ok])
+
+
+def test_fast_paths_match_plain_path():
+    """Evaluation's shortcuts change nothing: trimming the padding (policy rows) and the
+    batch-minor controller give the episodes of the padded, vmapped path."""
+    import jax
+
+    from jaxcover.controller import make_controller_policy
+    from jaxcover.env import CoverageEnv, EnvConfig
+    from jaxcover.networks import NetworkConfig, init_networks, make_actor_policy
+
+    env = CoverageEnv(EnvConfig(max_agents=9))
+    env6 = EV.trimmed_env(env, 6)
+    assert env6.config.max_agents == 6 and EV.trimmed_env(env, 9) is env
+    with pytest.raises(ValueError, match="exceed"):
+        EV.trimmed_env(env, 10)
+    doms, key = [D.pentagon(), D.hexagon()], jax.random.PRNGKey(4)
+
+    # the padding does not move the real agents (partitionable threefry)
+    from jaxcover import tasks
+
+    p9 = tasks.params_for(env.config, [(doms[0], 6)])
+    p6 = tasks.params_for(env6.config, [(doms[0], 6)])
+    s9 = env.reset(key, jax.tree.map(lambda x: x[0], p9))[0]
+    s6 = env6.reset(key, jax.tree.map(lambda x: x[0], p6))[0]
+    np.testing.assert_array_equal(np.asarray(s9.pos[:6]), np.asarray(s6.pos))
+
+    ctrl = make_controller_policy()
+    fast = EV.make_episode_fn(env, ctrl)
+    assert EV._is_controller(fast)
+    plain = EV.make_episode_fn(env, lambda k, o, p: ctrl(k, o, p))
+    assert not EV._is_controller(plain)
+    ra = EV.run_episodes(env, fast, key, doms, 6, 8)
+    rb = EV.run_episodes(env, plain, key, doms, 6, 8)
+    np.testing.assert_array_equal(ra.success, rb.success)
+    np.testing.assert_allclose(ra.time, rb.time, atol=0.11)  # one step of chaotic rounding
+    np.testing.assert_allclose(ra.lower_bound, rb.lower_bound, rtol=1e-6)
+    phi_a = np.asarray(fast(key, tasks.params_for(env.config, [(doms[0], 6)] * 2))[0])
+    phi_b = np.asarray(plain(key, tasks.params_for(env.config, [(doms[0], 6)] * 2))[0])
+    np.testing.assert_allclose(phi_a[:, :100], phi_b[:, :100], rtol=1e-4, atol=1e-5)
+
+    ncfg = NetworkConfig(lstm_hidden=8, lstm_embed=8, actor_hidden=(16,), residual=True)
+    actor_params, _ = init_networks(ncfg, jax.random.PRNGKey(1), 9)
+    pol = make_actor_policy(ncfg, actor_params)
+    r9 = EV.run_episodes(env, EV.make_episode_fn(env, pol), key, doms, 6, 8)
+    r6 = EV.run_episodes(env6, EV.make_episode_fn(env6, pol), key, doms, 6, 8)
+    np.testing.assert_array_equal(r9.success, r6.success)
+    np.testing.assert_allclose(r9.final_phi, r6.final_phi, rtol=1e-3, atol=1e-4)
