@@ -11,6 +11,9 @@ reward and Phi each step (checked at start-up):
   ``BatchParams``), as when all environments share a task;
 * ``jax_batched_perenv``: the same with one copy of the params per environment (the general
   case: mixed domains and agent counts in one batch).
+* ``jax_batched_sharded`` (only with several devices, e.g. the CPU's cores as
+  ``XLA_FLAGS=--xla_force_host_platform_device_count=2``): ``jax_batched`` with the batch
+  split over the devices.
 * ``numpy``: ``bench._common.NumpyCoverage`` vectorised over agents, Python loop over envs.
 * ``numpy_batched``: the same NumPy code applied to the whole (B, A, ...) batch at once.
 
@@ -18,6 +21,7 @@ reward and Phi each step (checked at start-up):
 batch-minor kernel. The machine's load average is printed, since other work shares the CPU.
 
     python bench/env_throughput.py [--json PATH] [--steps 100] [--no-profile]
+    XLA_FLAGS=--xla_force_host_platform_device_count=2 python bench/env_throughput.py
 """
 
 from __future__ import annotations
@@ -46,7 +50,7 @@ N_AGENTS = 9
 JAX_BATCHES = (1, 16, 256, 1024, 4096, 16384)
 NUMPY_LOOP_BATCHES = (1, 16, 256)
 NUMPY_BATCHED_BATCHES = (1, 16, 256, 1024)
-JAX_IMPLS = ("jax", "jax_batched", "jax_batched_perenv")
+JAX_IMPLS = ["jax", "jax_batched", "jax_batched_perenv"]
 
 
 def setup(seed: int):
@@ -90,6 +94,22 @@ def make_batched_rollout(env, params, steps, per_env=False, cfg=ControllerConfig
         return batched.from_env_state(state), batched.from_env_params(p)
 
     return run, prepare
+
+
+def shard_batch_minor(bstate, bparams, devices):
+    """Split the batch (last) axis of a batch-minor state over ``devices``; params replicated
+    (batch-1) or split (per env). The jitted rollout then runs one shard per device."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(np.asarray(devices), ("d",))
+    b = bstate.px.shape[-1]
+
+    def put(x):
+        split = x.ndim > 0 and x.shape[-1] == b
+        spec = PartitionSpec(*([None] * (x.ndim - 1)), "d") if split else PartitionSpec()
+        return jax.device_put(x, NamedSharding(mesh, spec))
+
+    return jax.tree.map(put, bstate), jax.tree.map(put, bparams)
 
 
 def numpy_env(params, n_agents, cfg=ControllerConfig()):
@@ -277,6 +297,9 @@ def main(argv=None):
         print("#   " + line)
 
     rows = []
+    n_dev = len(jax.devices())
+    if n_dev > 1:
+        JAX_IMPLS.append("jax_batched_sharded")
 
     def record(impl, batch, n_steps, times):
         wall, cpu = times
@@ -297,6 +320,10 @@ def main(argv=None):
         for impl, per_env in (("jax_batched", False), ("jax_batched_perenv", True)):
             run_b, prepare = make_batched_rollout(env, params, args.steps, per_env=per_env)
             record(impl, b, args.steps, time_call2(run_b, *prepare(state), min_time=mt))
+        if n_dev > 1 and b % n_dev == 0:
+            run_b, prepare = make_batched_rollout(env, params, args.steps)
+            sharded = shard_batch_minor(*prepare(state), jax.devices())
+            record("jax_batched_sharded", b, args.steps, time_call2(run_b, *sharded, min_time=mt))
     ne = numpy_env(params, N_AGENTS)
     for b in args.numpy_batches:
         state, _ = reset_batch(env, params, b)

@@ -141,6 +141,22 @@ def summarize_episodes(method: str, n_agents: int, res: EpisodeResults) -> dict:
     return row
 
 
+def per_domain_summary(domain_list, res: EpisodeResults) -> dict:
+    """{domain name: {episodes, success_rate, convergence_time_mean}} (where the failures are)."""
+    out = {}
+    for i, d in enumerate(domain_list):
+        sel = res.domain_index == i
+        ok = res.success[sel]
+        out[d.name] = {
+            "episodes": int(sel.sum()),
+            "success_rate": float(ok.mean()) if sel.any() else float("nan"),
+            "convergence_time_mean": float(np.mean(res.time[sel][ok]))
+            if ok.any()
+            else float("nan"),
+        }
+    return out
+
+
 def feasible_domains(domain_list: list[Domain], n_agents: int, table: dict | None):
     """Domains on which an l_d-subcover exists at n (all, if no table is given)."""
     if table is None:
@@ -203,6 +219,7 @@ def evaluate(
             res = run_episodes(env_n, fn, k, keep, n, episodes)
             row = summarize_episodes(method, n, res)
             row["domains"] = len(keep)
+            row["per_domain"] = per_domain_summary(keep, res)
             rows.append(row)
     return rows, excluded
 
@@ -223,6 +240,32 @@ def format_table(rows) -> str:
     return "\n".join(lines)
 
 
+def format_domain_table(rows) -> str:
+    """Markdown: success rate / mean convergence time per (n, domain), methods side by side."""
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    by = {(r["method"], r["agents"]): r.get("per_domain", {}) for r in rows}
+    lines = [
+        "| agents | domain | episodes | " + " | ".join(methods) + " |",
+        "|---|---|---|" + "---|" * len(methods),
+    ]
+    for n in dict.fromkeys(r["agents"] for r in rows):
+        names = list(dict.fromkeys(k for m in methods for k in by.get((m, n), {})))
+        for name in names:
+            cells, eps = [], ""
+            for m in methods:
+                e = by.get((m, n), {}).get(name)
+                if e is None:
+                    cells.append("-")
+                    continue
+                eps = str(e["episodes"])
+                t = e["convergence_time_mean"]
+                cells.append(
+                    f"{100 * e['success_rate']:.1f}% / " + (f"{t:.2f} s" if t == t else "-")
+                )
+            lines.append(f"| {n} | {name} | {eps} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def write_results(rows, excluded, out_json=None, out_dir=None, extra=None):
     payload = {"rows": rows, "excluded": excluded, **(extra or {})}
     if out_json:
@@ -235,9 +278,12 @@ def write_results(rows, excluded, out_json=None, out_dir=None, extra=None):
         os.makedirs(out_dir, exist_ok=True)
         with open(os.path.join(out_dir, "table.md"), "w") as f:
             f.write(format_table(rows) + "\n")
+            if any("per_domain" in r for r in rows):
+                f.write("\nPer domain (success / mean convergence time):\n\n")
+                f.write(format_domain_table(rows) + "\n")
         with open(os.path.join(out_dir, "results.json"), "w") as f:
             json.dump(payload, f, indent=1, default=float)
-        keys = list(rows[0].keys()) if rows else []
+        keys = [k for k in rows[0] if not isinstance(rows[0][k], dict)] if rows else []
         with open(os.path.join(out_dir, "results.csv"), "w") as f:
             f.write(",".join(keys) + "\n")
             for r in rows:

@@ -59,7 +59,13 @@ def test_eval_cli_controller_json(tmp_path, capsys):
         assert r["success_ci_low"] <= r["success_rate"] <= r["success_ci_high"]
         for k in ("convergence_time_mean", "lower_bound_mean", "lower_bound_ratio"):
             assert k in r
-    assert (tmp_path / "out" / "table.md").read_text().startswith("| agents |")
+        per = r["per_domain"]  # where the failures are: one entry per evaluated domain
+        assert sorted(per) == ["pentagon", "square"]
+        assert sum(e["episodes"] for e in per.values()) == r["episodes"]
+        wins = sum(round(e["success_rate"] * e["episodes"]) for e in per.values())
+        assert wins == round(r["success_rate"] * r["episodes"])
+    table = (tmp_path / "out" / "table.md").read_text()
+    assert table.startswith("| agents |") and "| 9 | pentagon | 3 |" in table
     assert (tmp_path / "out" / "results.csv").exists()
     assert "controller" in capsys.readouterr().out
 
