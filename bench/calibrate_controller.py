@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import os
 import sys
 import time
 
@@ -44,11 +43,6 @@ from jaxcover.metrics import PHI_THRESHOLD, success_and_time
 from jaxcover.rollout import rollout
 
 UNBOUNDED = 1e6
-
-
-def _default_cache():
-    base = os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache"))
-    return os.path.join(base, "jaxcover", "subcover.json")
 
 
 def feasible_domains(domains, counts, cache, seed, threshold=PHI_THRESHOLD):
@@ -124,7 +118,9 @@ def main(argv=None):
     ap.add_argument("--noise", type=float, nargs="+", default=[0.0])
     ap.add_argument("--counts", type=int, nargs="+", default=[5, 6, 7, 8, 9])
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--subcover-cache", default=_default_cache(), help="'' disables the cache")
+    ap.add_argument(
+        "--subcover-cache", default=subcover.user_cache_path(), help="'' disables the cache"
+    )
     ap.add_argument(
         "--feasible-below",
         type=float,

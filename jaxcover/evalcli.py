@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import glob
-import json
 import os
 import re
 import sys
@@ -29,46 +28,23 @@ from jaxcover.networks import make_actor_policy
 SHIPPED_POLICY = os.path.join(
     os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "policies", "shipped.msgpack"
 )
-FEASIBILITY_CACHE = os.path.join(
-    os.path.dirname(os.path.abspath(__file__)), "data", "subcover.json"
-)
 
 
-def feasibility_table(domain_list, agent_counts, env_cfg: EnvConfig, cache=FEASIBILITY_CACHE):
-    """{"domain:n": {"min_phi": x, "feasible": bool}} from the cache, computing missing pairs."""
-    table = {}
-    if cache and os.path.exists(cache):
-        try:
-            with open(cache) as f:
-                table = json.load(f)
-        except (OSError, ValueError) as err:
-            print(f"warning: ignoring unreadable feasibility cache {cache}: {err}", file=sys.stderr)
-    missing = [(d, n) for d in domain_list for n in agent_counts if f"{d.name}:{n}" not in table]
-    user = [
-        d
-        for d, _ in missing
-        if not d.name.startswith(
-            ("square", "pentagon", "hexagon", "heptagon", "train_", "heldout_")
-        )
-    ]
-    if missing:
-        from jaxcover import subcover
+def feasibility_table(domain_list, agent_counts, env_cfg: EnvConfig | None = None):
+    """{"domain:n": {"min_phi": x, "feasible": bool}}: the shipped table of the built-in
+    domains, the user cache, and a fresh estimate (:mod:`jaxcover.subcover`) for the rest."""
+    from jaxcover import subcover
 
-        print(f"estimating minimum Phi for {len(missing)} (domain, n) pairs ...", file=sys.stderr)
-        new = subcover.subcover_table(
-            sorted({d.name: d for d, _ in missing}.values(), key=lambda d: d.name),
-            sorted({n for _, n in missing}),
-            jax.random.PRNGKey(0),
-        )
-        new = {
-            f"{k[0]}:{k[1]}": {"min_phi": float(v.min_phi), "feasible": bool(v.feasible)}
-            for k, v in new.items()
-        }
-        table.update(new)
-        if cache and not user and parallel.is_main_process():  # one writer on multi-host runs
-            os.makedirs(os.path.dirname(cache), exist_ok=True)
-            ckpt.atomic_write(cache, json.dumps(table, indent=1, sort_keys=True).encode())
-    return table
+    table = subcover.load_or_compute_table(
+        domain_list,
+        agent_counts,
+        subcover.user_cache_path(),
+        write=parallel.is_main_process(),  # one writer on multi-host runs
+    )
+    return {
+        f"{name}:{n}": {"min_phi": e.min_phi, "feasible": bool(e.feasible)}
+        for (name, n), e in table.items()
+    }
 
 
 def evaluate_methods(

@@ -20,8 +20,9 @@ on 2 CPU cores) and a 4x-starts, 2x-steps run with another seed (256, 4000, seed
 within 5e-5 on every pair.
 
 :func:`subcover_table` evaluates many pairs and flags the feasible ones (``min Phi < threshold``);
-:func:`load_or_compute_table` adds a small JSON cache keyed by the polygon vertices, n and the
-search settings.
+:func:`load_or_compute_table` adds JSON caches keyed by the polygon vertices, n and the
+search settings: the package ships the table of the built-in train and held-out domains
+(``jaxcover/data/subcover.json``), other domains go to a user cache.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 from dataclasses import asdict, dataclass
 from functools import partial
 
@@ -157,6 +159,27 @@ def _cache_key(domain, n: int, starts: int, steps: int, lr: float, seed: int) ->
     return f"{domain.name}|{h}|n={n}|starts={starts}|steps={steps}|lr={lr}|seed={seed}"
 
 
+SHIPPED_TABLE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "subcover.json")
+
+
+def user_cache_path() -> str:
+    """``$XDG_CACHE_HOME/jaxcover/subcover.json`` (default ``~/.cache/...``)."""
+    base = os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache"))
+    return os.path.join(base, "jaxcover", "subcover.json")
+
+
+def _read_cache(path: str | None) -> dict:
+    if not path or not os.path.exists(path):
+        return {}
+    try:
+        with open(path) as f:
+            data = json.load(f)
+        return data if isinstance(data, dict) else {}
+    except (OSError, ValueError) as err:
+        print(f"warning: ignoring unreadable min-Phi cache {path}: {err}", file=sys.stderr)
+        return {}
+
+
 def load_or_compute_table(
     domains,
     agent_counts,
@@ -166,36 +189,45 @@ def load_or_compute_table(
     starts: int = DEFAULT_STARTS,
     steps: int = DEFAULT_STEPS,
     lr: float = DEFAULT_LR,
+    shipped_path: str | None = SHIPPED_TABLE,
+    write: bool = True,
 ) -> dict[tuple[str, int], SubcoverEntry]:
-    """:func:`subcover_table` with a JSON cache at ``cache_path`` (None disables it).
+    """:func:`subcover_table` with JSON caches.
 
     Entries are keyed by domain name, a hash of its vertices, n, the search settings and the
     seed, so a changed domain or setting is recomputed; the threshold is applied on load.
+    ``shipped_path`` (the package's table for the built-in domains) is read only;
+    ``cache_path`` (None disables it) is read and, for newly computed pairs, rewritten
+    atomically when ``write`` (False on all but one process of a multi-host run).
     """
-    cache: dict = {}
-    if cache_path and os.path.exists(cache_path):
-        try:
-            with open(cache_path) as f:
-                cache = json.load(f)
-        except (OSError, json.JSONDecodeError):
-            cache = {}
+    shipped = _read_cache(shipped_path)
+    cache = _read_cache(cache_path)
     key = jax.random.PRNGKey(seed)
-    out, dirty = {}, False
-    for i, dom in enumerate(domains):
+    out, new = {}, 0
+    todo = [
+        (i, dom, int(n))
+        for i, dom in enumerate(domains)
+        for n in agent_counts
+        if _cache_key(dom, int(n), starts, steps, lr, seed) not in shipped
+        and _cache_key(dom, int(n), starts, steps, lr, seed) not in cache
+    ]
+    if todo:
+        print(f"estimating minimum Phi for {len(todo)} (domain, n) pairs ...", file=sys.stderr)
+    for i, dom, n in todo:
+        k = jax.random.fold_in(jax.random.fold_in(key, i), n)
+        cache[_cache_key(dom, n, starts, steps, lr, seed)] = min_potential(
+            dom.polygon(), n, k, starts, steps, lr
+        )
+        new += 1
+    for dom in domains:
         for n in agent_counts:
             ck = _cache_key(dom, int(n), starts, steps, lr, seed)
-            if ck not in cache:
-                k = jax.random.fold_in(jax.random.fold_in(key, i), int(n))
-                cache[ck] = min_potential(dom.polygon(), int(n), k, starts, steps, lr)
-                dirty = True
-            phi = float(cache[ck])
+            phi = float(shipped[ck] if ck in shipped else cache[ck])
             out[(dom.name, int(n))] = SubcoverEntry(dom.name, int(n), phi, phi < threshold)
-    if cache_path and dirty:
-        d = os.path.dirname(cache_path)
-        if d:
-            os.makedirs(d, exist_ok=True)
-        with open(cache_path, "w") as f:
-            json.dump(cache, f, indent=1, sort_keys=True)
+    if cache_path and new and write:
+        from jaxcover.checkpoint import atomic_write
+
+        atomic_write(cache_path, json.dumps(cache, indent=1, sort_keys=True).encode())
     return out
 
 

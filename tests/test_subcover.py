@@ -54,3 +54,22 @@ def test_cache_roundtrip(tmp_path):
     t1 = subcover.load_or_compute_table([domains.square()], [9], path, **kw)
     t2 = subcover.load_or_compute_table([domains.square()], [9], path, **kw)
     assert t1[("square", 9)].min_phi == t2[("square", 9)].min_phi
+
+
+def test_shipped_table_covers_builtin_domains(tmp_path, monkeypatch):
+    """The package's table answers every built-in (domain, n <= 9) pair, so `python eval.py`
+    estimates nothing; an unreadable user cache is ignored with a warning, never fatal."""
+    builtin = domains.train_domains() + domains.heldout_domains()
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    called = []
+    monkeypatch.setattr(subcover, "min_potential", lambda *a, **k: called.append(a) or 0.0)
+    table = subcover.load_or_compute_table(builtin, range(5, 10), str(bad), write=False)
+    assert not called and len(table) == 5 * len(builtin)
+    assert table[("square", 9)].feasible and not table[("square", 5)].feasible
+    assert abs(table[("square", 5)].min_phi - 0.423) < 1e-3  # corners + centre, exact
+    # a domain the package does not know is estimated and cached (atomically) in the user cache
+    tri = domains.Domain("tri", np.array([[0.0, 0.0], [6.0, 0.0], [0.0, 6.0]]))
+    out = subcover.load_or_compute_table([tri], [4], str(tmp_path / "c.json"))
+    assert called and out[("tri", 4)].min_phi == 0.0
+    assert "tri|" in (tmp_path / "c.json").read_text()
