@@ -53,10 +53,16 @@ class NetworkConfig:
     # tanh((|a_ctrl| + |v|) / g), so it vanishes where the controller is at rest and the
     # controller's equilibria (the subcovers it reaches) are kept; only transients are learned.
     residual_gate: float = 0.0
+    # Beyond the paper: with k > 0 the gate also opens where the agent's own potential Phi^i
+    # (computable from its observation) is high, tanh((|a_ctrl| + |v| + k Phi^i) / g): at a
+    # local minimum of Phi the controller rests with Phi^i > 0, and the correction may push on.
+    residual_gate_phi: float = 0.0
 
     def __post_init__(self):
         if self.residual_gate < 0:
             raise ValueError(f"residual_gate must be >= 0, got {self.residual_gate}")
+        if self.residual_gate_phi < 0:
+            raise ValueError(f"residual_gate_phi must be >= 0, got {self.residual_gate_phi}")
         for name in ("lstm_hidden", "lstm_embed", "critic_model", "critic_key", "critic_ff"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"network size {name} must be positive")
@@ -92,6 +98,18 @@ class MaskedLSTM(nn.Module):
         return h
 
 
+def own_potential(own, others, others_mask, l_d):
+    """Phi^i (eqn:energy-i) from agent i's observation alone: its signed boundary distance and
+    the relative positions of the others. Shapes (..., 8), (..., L, 2), (..., L) -> (...)."""
+    from jaxcover.env import u_h, u_i
+
+    l_d = jnp.broadcast_to(jnp.asarray(l_d), own.shape[:-1])
+    signed = own[..., 7] * own[..., 6]
+    r = jnp.linalg.norm(others, axis=-1)
+    pair = jnp.where(others_mask, u_i(r, l_d[..., None]), 0.0)
+    return 2.0 * u_h(signed, l_d) + jnp.sum(pair, axis=-1)
+
+
 class Actor(nn.Module):
     cfg: NetworkConfig
 
@@ -117,6 +135,10 @@ class Actor(nn.Module):
             corr = c.residual_scale * head
             if c.residual_gate > 0:
                 speed = jnp.linalg.norm(base, axis=-1) + jnp.linalg.norm(own[..., 2:4], axis=-1)
+                if c.residual_gate_phi > 0:
+                    speed = speed + c.residual_gate_phi * own_potential(
+                        own, others, others_mask, l_d
+                    )
                 corr = corr * jnp.tanh(speed / c.residual_gate)[..., None]
             mean = base + corr
         else:

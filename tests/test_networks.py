@@ -121,3 +121,21 @@ def test_residual_gate_vanishes_at_rest(nets):
     assert np.abs(np.asarray(moving[:N])).max() > 1e-3
     with pytest.raises(ValueError, match="residual_gate"):
         NetworkConfig(residual_gate=-1.0)
+
+
+def test_own_potential_matches_env():
+    """The Phi^i the gate reads from an agent's observation is the env's Phi^i (eqn:energy-i)."""
+    from jaxcover.env import potentials
+    from jaxcover.networks import own_potential
+
+    env = CoverageEnv(EnvConfig(max_agents=9))
+    params = make_params(env.config, domains.pentagon().polygon(), 7)
+    pos = jax.random.uniform(jax.random.PRNGKey(5), (9, 2), minval=-4.0, maxval=4.0)
+    state, obs = env.reset_to(pos, params)
+    from jaxcover import geometry
+
+    signed = geometry.signed_distance(params.polygon, state.pos)
+    want = potentials(state.pos, state.agent_mask, signed, params.l_d)
+    got = own_potential(obs.own, obs.others, obs.others_mask, params.l_d)
+    assert float(jnp.max(want)) > 0.1  # the case is not trivial
+    np.testing.assert_allclose(np.where(state.agent_mask, got, 0.0), want, rtol=1e-5, atol=1e-6)

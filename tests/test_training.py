@@ -1,5 +1,6 @@
 """Trainer tests on a tiny setting: BC learns, PPO updates, vmap over seeds, resume == straight run."""
 
+import json
 import os
 import subprocess
 import sys
@@ -9,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import yaml
 
 from jaxcover import checkpoint as ckpt
 from jaxcover import ppo
@@ -183,6 +185,23 @@ def test_train_cli_end_to_end(tmp_path):
     assert r2.returncode != 0 and "--resume" in (r2.stderr + r2.stdout)
     r3 = subprocess.run(args + ["--resume"], capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert r3.returncode == 0, r3.stderr[-3000:]
+    # extend the finished run by two iterations; other changes (or an annealed schedule) refused
+    more = args + ["--resume", "--set", "ppo.iterations=4"]
+    r4 = subprocess.run(more, capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert r4.returncode == 0, r4.stderr[-3000:]
+    assert "ppo.iterations 2 -> 4" in r4.stdout and "resumed from iteration 2" in r4.stdout
+    its = [json.loads(x)["iteration"] for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert its == [1, 2, 3, 4]
+    r5 = subprocess.run(more + ["--set", "ppo.clip_eps=0.3"], capture_output=True, text=True)
+    assert r5.returncode != 0 and "config differs" in r5.stderr, r5.stderr[-2000:]
+    annealed = tmp_path / "annealed"  # a saved run whose schedule depends on ppo.iterations
+    annealed.mkdir()
+    saved = yaml.safe_load((out / "config.yaml").read_text())
+    saved["ppo"].update(anneal_lr=True, iterations=2)
+    (annealed / "config.yaml").write_text(yaml.safe_dump(saved))
+    cmd = [*more, "--set", "ppo.anneal_lr=true", "--out", str(annealed)]
+    r6 = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    assert r6.returncode != 0 and "anneal_lr is on" in r6.stderr, r6.stderr[-2000:]
 
 
 def test_shape_reward_log_keeps_order_and_compresses():
