@@ -64,8 +64,8 @@ def make_episode_fn(env: CoverageEnv, policy, mesh=None):
     With a ``mesh`` (:func:`jaxcover.parallel.make_mesh`) the episodes are split over its devices
     and the results gathered (replicated), so that every host can read them. The classical
     controller (a policy from :func:`jaxcover.controller.make_controller_policy`) runs on the
-    batch-minor kernel :mod:`jaxcover.batched` when no mesh is given: same episodes, same
-    noise draws, equal to float32 rounding, several times faster.
+    batch-minor kernel :mod:`jaxcover.batched`: same episodes, same noise draws, equal to
+    float32 rounding, several times faster.
     """
     ctrl_cfg = getattr(policy, "controller_config", None)
 
@@ -90,7 +90,8 @@ def make_episode_fn(env: CoverageEnv, policy, mesh=None):
     @jax.jit
     def run_batched(key, params):
         n = jax.tree.leaves(params)[0].shape[0]
-        state, obs, k_run, phi0, lb = jax.vmap(start)(jax.random.split(key, n), params)
+        keys, params = parallel.shard_batch((jax.random.split(key, n), params), mesh)
+        state, obs, k_run, phi0, lb = jax.vmap(start)(keys, params)
         _, phi = batched.controller_rollout(
             env.config,
             ctrl_cfg,
@@ -99,9 +100,10 @@ def make_episode_fn(env: CoverageEnv, policy, mesh=None):
             key=k_run,
             bobs=batched.from_env_obs(obs),
         )
-        return jnp.concatenate([phi0[:, None], phi.T], axis=1), lb
+        out = jnp.concatenate([phi0[:, None], phi.T], axis=1), lb
+        return parallel.replicate_constraint(out, mesh)
 
-    if ctrl_cfg is not None and mesh is None:
+    if ctrl_cfg is not None:
         run_batched.batch_minor = True
         return run_batched
     return run
