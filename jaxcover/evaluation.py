@@ -173,8 +173,9 @@ def feasible_domains(domain_list: list[Domain], n_agents: int, table: dict | Non
 def trimmed_env(env: CoverageEnv, n_agents: int) -> CoverageEnv:
     """The same environment padded to exactly ``n_agents`` slots instead of ``max_agents``.
 
-    Episodes do not depend on the padding (initial positions are drawn per slot, networks and
-    controller ignore padded agents), so an agent count is evaluated without paying for the
+    Episodes do not depend on the padding (with JAX's default partitionable threefry the real
+    agents' initial draws do not depend on max_agents; networks and controller ignore padded
+    agents), so an agent count is evaluated without paying for the
     padded rows: at n = 5 of max_agents = 9 the actor's LSTM does 4 steps over 5 agents, not 8
     over 9.
     """
