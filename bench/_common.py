@@ -112,7 +112,8 @@ class NumpyCoverage:
         d = pos - q
         dist = np.sqrt(np.sum(d * d, axis=-1))
         # As jaxcover.geometry: within float32 rounding of an edge counts as on the boundary.
-        inside = odd & ~(dist <= 1e-6 * (1.0 + np.max(np.abs(pos), axis=-1)))
+        mag = np.maximum(np.max(np.abs(pos), axis=-1), np.max(np.abs(q), axis=-1))
+        inside = odd & ~(dist <= 1e-6 * mag)
         ind = np.where(inside, -1.0, 1.0).astype(self.dtype)
         unit = d / np.where(dist > 0, dist, 1.0)[..., None]
         own = np.concatenate([pos, vel, unit, dist[..., None], ind[..., None]], axis=-1)

@@ -327,7 +327,8 @@ def _observe(config: EnvConfig, bparams: BatchParams, px, py, vx, vy, mask):
     dx, dy = px - qx, py - qy
     dist = safe_sqrt(dx * dx + dy * dy)
     # As geometry.boundary_features: within float32 rounding of an edge counts as outside.
-    inside = odd & ~(dist <= 1e-6 * (1.0 + jnp.maximum(jnp.abs(px), jnp.abs(py))))
+    mag = jnp.maximum(jnp.maximum(jnp.abs(px), jnp.abs(py)), jnp.maximum(jnp.abs(qx), jnp.abs(qy)))
+    inside = odd & ~(dist <= 1e-6 * mag)
     ind = jnp.where(inside, -1.0, 1.0)
     safe = jnp.where(dist > 0, dist, 1.0)
     ux, uy = dx / safe, dy / safe

@@ -251,8 +251,10 @@ def boundary_features(polygon: Polygon, points) -> BoundaryFeatures:
         q, d2, odd = _point_query(poly, p)
         d = p - q
         dist = safe_norm(d)
-        # Points within float32 rounding of an edge count as on the boundary (outside).
-        on_boundary = dist <= 1e-6 * (1.0 + jnp.max(jnp.abs(p)))
+        # Points within float32 rounding of an edge count as on the boundary (outside). The
+        # tolerance is relative to the coordinates' magnitude (no absolute floor), so it holds
+        # for domains of any size.
+        on_boundary = dist <= 1e-6 * jnp.maximum(jnp.max(jnp.abs(p)), jnp.max(jnp.abs(q)))
         inside = odd & ~on_boundary
         ind = jnp.where(inside, -1.0, 1.0)
         unit = d / jnp.where(dist > 0, dist, 1.0)
