@@ -6,7 +6,8 @@
 Writes into the run directory: config.yaml, metrics.jsonl (one line per seed and iteration),
 bc_metrics.json, checkpoints/ (atomic, every ``checkpoint_every`` iterations), policy.msgpack
 (policy_seedK.msgpack for K > 0) and eval/ (the success/convergence table beside the
-controller). ``--resume`` continues from the newest readable checkpoint.
+controller). ``--resume`` continues from the newest readable checkpoint;
+``--set init_from=RUN_DIR_OR_CKPT`` starts PPO from another run's actor and critic (BC skipped).
 
 ``--devices N`` (default: all visible) trains data-parallel: the environment batch is split over
 the devices, parameters are replicated and gradients all-reduced (same result as one device).
@@ -188,7 +189,16 @@ def main(argv=None):
     if state is None:
         t0 = time.perf_counter()
         state = jax.jit(jax.vmap(lambda k, i: trainer.init_bc_free(k).replace(tag=i)))(keys, tags)
-        if cfg.bc.enabled and cfg.bc.steps > 0:
+        if cfg.init_from:
+            try:
+                host0 = parallel.to_host(state)
+                pa, pc = ckpt.load_init_params(cfg.init_from, host0)
+            except ValueError as e:
+                sys.exit(f"error: {e}")
+            state = parallel.replicate(host0.replace(actor_params=pa, critic_params=pc), mesh)
+            if main_proc:
+                print(f"warm start from {cfg.init_from} (BC skipped)")
+        elif cfg.bc.enabled and cfg.bc.steps > 0:
             if main_proc:
                 print(
                     f"behaviour cloning: {cfg.bc.trajectories} expert trajectories, {cfg.bc.steps} steps ..."

@@ -75,6 +75,61 @@ def latest_checkpoint(run_dir: str, template):
     return None
 
 
+def resolve_checkpoint(path: str) -> str:
+    """A checkpoint file, or a run directory (its newest checkpoint)."""
+    if os.path.isdir(path):
+        found = list_checkpoints(path)
+        if not found:
+            raise ValueError(f"no checkpoints in run directory {path!r}")
+        return found[-1][1]
+    if not os.path.exists(path):
+        raise ValueError(f"no such checkpoint or run directory: {path!r}")
+    return path
+
+
+def load_init_params(path: str, template):
+    """Actor and critic parameters of a checkpoint, to warm-start a new run (``init_from``).
+
+    ``template`` is the new run's (vmapped, K seeds) state. The source checkpoint may hold K
+    seeds (taken one to one) or one seed (copied to all K). The network shapes must match the
+    new run's ``network`` config; a mismatch is a clear error naming the first differing
+    parameter. Returns (actor_params, critic_params) with the template's leading seed axis.
+    """
+    path = resolve_checkpoint(path)
+    raw = load_checkpoint_raw(path)
+    if not isinstance(raw, dict) or "actor_params" not in raw or "critic_params" not in raw:
+        raise ValueError(f"unreadable checkpoint {path!r}: no actor/critic parameters")
+    k = jax.tree.leaves(template.actor_params)[0].shape[0]
+    out = []
+    for name in ("actor_params", "critic_params"):
+        want = serialization.to_state_dict(getattr(template, name))
+        got = raw[name]
+        flat_w = {jax.tree_util.keystr(p): x for p, x in jax.tree_util.tree_leaves_with_path(want)}
+        flat_g = {jax.tree_util.keystr(p): x for p, x in jax.tree_util.tree_leaves_with_path(got)}
+        if set(flat_w) != set(flat_g):
+            diff = sorted(set(flat_w) ^ set(flat_g))[:3]
+            raise ValueError(
+                f"init_from {path!r}: {name} structure differs from this run's network config "
+                f"(e.g. {', '.join(diff)})"
+            )
+        k_src = None
+        for key, w in flat_w.items():
+            g = np.asarray(flat_g[key])
+            if g.shape[1:] != w.shape[1:]:
+                raise ValueError(
+                    f"init_from {path!r}: {name}{key} has shape {g.shape[1:]}, this run's "
+                    f"network config needs {w.shape[1:]}"
+                )
+            k_src = g.shape[0]
+        if k_src not in (1, k):
+            raise ValueError(
+                f"init_from {path!r}: checkpoint holds {k_src} seeds, this run trains {k}"
+            )
+        got = jax.tree.map(lambda g: np.broadcast_to(np.asarray(g), (k,) + np.shape(g)[1:]), got)
+        out.append(serialization.from_state_dict(getattr(template, name), got))
+    return out[0], out[1]
+
+
 def save_policy(path: str, actor_params, config_dict: dict, extra: dict | None = None) -> None:
     payload = {
         "format": POLICY_FORMAT,

@@ -123,6 +123,9 @@ class TrainConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
     checkpoint_every: int = 25  # iterations between checkpoints (and host syncs)
     log_every: int = 1
+    # Warm start: actor and critic from this checkpoint (or a run directory's newest one)
+    # instead of BC pre-training; fresh optimiser states. E.g. sweep PPO settings from one BC.
+    init_from: str | None = None
 
     def __post_init__(self):
         if self.network.a_max != self.env.a_max:

@@ -202,6 +202,31 @@ def test_train_cli_end_to_end(tmp_path):
     cmd = [*more, "--set", "ppo.anneal_lr=true", "--out", str(annealed)]
     r6 = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     assert r6.returncode != 0 and "anneal_lr is on" in r6.stderr, r6.stderr[-2000:]
+    # warm start from the finished run: BC skipped, iteration-0 parameters equal the source's
+    warm = tmp_path / "warm"
+    cmd = [*args, "--out", str(warm), "--set", f"init_from={out}", "--set", "ppo.iterations=1"]
+    r7 = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert r7.returncode == 0, r7.stderr[-3000:]
+    assert "BC skipped" in r7.stdout and "behaviour cloning" not in r7.stdout
+    src = ckpt.load_checkpoint_raw(str(out / "checkpoints" / "ckpt_000004.msgpack"))
+    dst = ckpt.load_checkpoint_raw(str(warm / "checkpoints" / "ckpt_000000.msgpack"))
+    for name in ("actor_params", "critic_params"):
+        a, b = jax.tree.leaves(src[name]), jax.tree.leaves(dst[name])
+        assert len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    # a network that does not fit the checkpoint is a clear error, and nothing is written
+    bad_out = tmp_path / "bad"
+    bad = [*args, "--out", str(bad_out), "--set", "ppo.iterations=1", "--set"]
+    r8 = subprocess.run(
+        [*bad, f"init_from={out}", "--set", "network.lstm_hidden=7"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=600,
+    )
+    assert r8.returncode != 0 and "network config needs" in r8.stderr, r8.stderr[-2000:]
+    assert not (bad_out / "checkpoints").exists()
+    r9 = subprocess.run([*bad, "init_from=/nonexistent"], capture_output=True, text=True, cwd=ROOT)
+    assert r9.returncode != 0 and "no such checkpoint" in r9.stderr, r9.stderr[-2000:]
 
 
 def test_shape_reward_log_keeps_order_and_compresses():
