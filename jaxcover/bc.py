@@ -7,6 +7,13 @@ deterministic function of the observation. That keeps 10,000 trajectories at ~0.
 
 Actor: L^BC = mean ||a_hat - mu_theta(o)||^2 (eqn:bc_loss, Algorithm 1 line 1).
 Critic: MSE against the agents' individual Monte-Carlo returns (Sec. IV-E).
+
+Optional DAgger (``bc.dagger_rounds``, beyond the paper): after the first fit, roll the actor
+out (mean action) on a subset of the tasks, add the states it visits to the data set, labelled by
+the controller like every other state, and fit again. Plain BC only sees the expert's states,
+so small imitation errors compound into states it never saw (e.g. a steady offset near the
+equilibrium); DAgger trains on the learner's own state distribution. The critic's targets for
+those states are the learner's Monte-Carlo returns.
 """
 
 from __future__ import annotations
@@ -17,9 +24,9 @@ import optax
 from flax import struct
 
 from jaxcover import losses
-from jaxcover.controller import ControllerConfig, controller_action
+from jaxcover.controller import ControllerConfig, controller_action, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvParams
-from jaxcover.networks import Actor, Critic, NetworkConfig
+from jaxcover.networks import Actor, Critic, NetworkConfig, make_actor_policy
 
 
 @struct.dataclass
@@ -41,16 +48,16 @@ def discounted_returns(rewards, gamma):
     return out
 
 
-def generate_expert_data(
+def generate_data(
     env: CoverageEnv,
-    ctrl: ControllerConfig,
+    policy,
     key,
     task: EnvParams,
     gamma: float,
     reward_scale: float,
     reward_log_scale: float = 0.0,
 ) -> ExpertData:
-    """Roll the controller out on every task in the batch (one trajectory each)."""
+    """Roll ``policy(key, obs, params)`` out on every task in the batch (one trajectory each)."""
 
     def one(k, params):
         k_reset, k_run = jax.random.split(k)
@@ -58,7 +65,7 @@ def generate_expert_data(
 
         def body(carry, kk):
             state, obs = carry
-            a = controller_action(obs, params, ctrl, kk)
+            a = policy(kk, obs, params)
             new_state, obs, r, _, _ = env.step(state, a, params)
             return (new_state, obs), (state.pos, state.vel, r)
 
@@ -73,6 +80,31 @@ def generate_expert_data(
     n = jax.tree.leaves(task)[0].shape[0]
     pos, vel, ret = jax.vmap(one)(jax.random.split(key, n), task)
     return ExpertData(pos=pos, vel=vel, returns=ret, task=task)
+
+
+def generate_expert_data(
+    env: CoverageEnv,
+    ctrl: ControllerConfig,
+    key,
+    task: EnvParams,
+    gamma: float,
+    reward_scale: float,
+    reward_log_scale: float = 0.0,
+) -> ExpertData:
+    """D_E: the classical controller rolled out on every task in the batch."""
+    policy = make_controller_policy(ctrl)
+    return generate_data(env, policy, key, task, gamma, reward_scale, reward_log_scale)
+
+
+def concat_data(a: ExpertData, b: ExpertData) -> ExpertData:
+    return jax.tree.map(lambda x, y: jnp.concatenate([x, y]), a, b)
+
+
+def spread_subset(task: EnvParams, k: int) -> EnvParams:
+    """``k`` tasks spread evenly over the batch (which is ordered spec by spec)."""
+    n = jax.tree.leaves(task)[0].shape[0]
+    idx = (jnp.arange(min(k, n)) * n) // min(k, n)
+    return jax.tree.map(lambda x: x[idx], task)
 
 
 def sample_batch(env: CoverageEnv, ctrl: ControllerConfig, data: ExpertData, key, batch_size):
@@ -137,11 +169,12 @@ def pretrain(
     reward_scale: float,
     reward_log_scale: float = 0.0,
 ):
-    """Generate D_E on ``task`` (one trajectory per entry) and fit actor and critic to it.
+    """Generate D_E on ``task`` (one trajectory per entry) and fit actor and critic to it,
+    then run ``bc_cfg.dagger_rounds`` DAgger rounds (module docstring).
 
     Returns (actor_params, critic_params, actor_loss_curve, critic_loss_curve). Jit-able.
     """
-    k_data, k_fit = jax.random.split(key)
+    k_data, k_fit, k_dagger = jax.random.split(key, 3)
     data = generate_expert_data(env, ctrl, k_data, task, gamma, reward_scale, reward_log_scale)
     run = make_bc_run(
         env,
@@ -152,4 +185,17 @@ def pretrain(
         bc_cfg.batch_size,
         bc_cfg.critic,
     )
-    return run(actor_params, critic_params, data, k_fit, bc_cfg.steps)
+    pa, pc, loss_a, loss_c = run(actor_params, critic_params, data, k_fit, bc_cfg.steps)
+    curves_a, curves_c = [loss_a], [loss_c]
+    dagger_task = spread_subset(task, bc_cfg.dagger_trajectories)
+    for r in range(bc_cfg.dagger_rounds):  # static: each round adds states and fits again
+        k_roll, k_fit_r = jax.random.split(jax.random.fold_in(k_dagger, r))
+        learner = make_actor_policy(net, pa, deterministic=True, ctrl_cfg=ctrl)
+        new = generate_data(
+            env, learner, k_roll, dagger_task, gamma, reward_scale, reward_log_scale
+        )
+        data = concat_data(data, new)
+        pa, pc, loss_a, loss_c = run(pa, pc, data, k_fit_r, bc_cfg.dagger_steps)
+        curves_a.append(loss_a)
+        curves_c.append(loss_c)
+    return pa, pc, jnp.concatenate(curves_a), jnp.concatenate(curves_c)

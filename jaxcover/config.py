@@ -35,10 +35,20 @@ class BCConfig:
     actor_lr: float = 1e-3
     critic_lr: float = 1e-3
     critic: bool = True  # also pre-train the critic on individual MC returns
+    # DAgger (beyond the paper; 0 = plain BC as in the paper): rounds of actor rollouts on
+    # dagger_trajectories tasks, their states labelled by the controller and added to the data
+    # set, then dagger_steps more SGD steps on the aggregate.
+    dagger_rounds: int = 0
+    dagger_trajectories: int = 1000
+    dagger_steps: int = 2000
 
     def __post_init__(self):
         if self.trajectories <= 0 or self.steps < 0 or self.batch_size <= 0:
             raise ConfigError("bc.trajectories and bc.batch_size must be positive, bc.steps >= 0")
+        if self.dagger_rounds < 0 or self.dagger_trajectories <= 0 or self.dagger_steps < 0:
+            raise ConfigError(
+                "bc.dagger_rounds and bc.dagger_steps must be >= 0, bc.dagger_trajectories > 0"
+            )
 
 
 # 12 environments across 6, 8 and 9 agents (paper Sec. V). Only (domain, n) pairs that admit an

@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 from jaxcover import checkpoint as ckpt
-from jaxcover import ppo
+from jaxcover import ppo, tasks
 from jaxcover.config import ConfigError, load_config
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -66,6 +66,39 @@ def test_bc_loss_falls(jitted):
     assert np.all(np.isfinite(la)) and np.all(np.isfinite(lc))
     assert la[-10:].mean() < 0.7 * la[:10].mean()
     assert lc[-10:].mean() < lc[:10].mean()
+
+
+def test_dagger_rounds_aggregate_and_fit(trainer):
+    from jaxcover import bc
+    from jaxcover.controller import make_controller_policy
+
+    cfg = load_config(
+        None, TINY + ["bc.dagger_rounds=2", "bc.dagger_trajectories=4", "bc.dagger_steps=20"]
+    )
+    tr = ppo.make_train(cfg)
+    rs = jax.jit(tr.init_bc_free)(jax.random.PRNGKey(0))
+    rs2, m = jax.jit(tr.pretrain)(rs, jax.random.PRNGKey(1))
+    la = np.asarray(m["bc_actor_loss"])
+    assert la.shape == (60 + 2 * 20,) and np.all(np.isfinite(la))
+    # the learner's rounds resume from the plain-BC fit: its first 60 steps are plain BC
+    rs_plain, m_plain = jax.jit(trainer.pretrain)(rs, jax.random.PRNGKey(1))
+    np.testing.assert_array_equal(la[:60], np.asarray(m_plain["bc_actor_loss"]))
+    assert any(
+        float(jnp.max(jnp.abs(a - b))) > 0
+        for a, b in zip(
+            jax.tree.leaves(rs2.actor_params), jax.tree.leaves(rs_plain.actor_params), strict=True
+        )
+    )
+    # the subset of tasks for the learner's rollouts covers every spec (3 and 4 agents)
+    full = tasks.params_from_specs(cfg.env, cfg.bc.envs, repeat=8)
+    sub = bc.spread_subset(full, 4)
+    assert sorted(set(np.asarray(sub.n_agents).tolist())) == [3, 4]
+    # the expert data set is the controller policy through the generic rollout
+    env = tr.env
+    key = jax.random.PRNGKey(2)
+    a = bc.generate_expert_data(env, cfg.controller, key, sub, 0.99, 0.01)
+    b = bc.generate_data(env, make_controller_policy(cfg.controller), key, sub, 0.99, 0.01)
+    np.testing.assert_array_equal(np.asarray(a.pos), np.asarray(b.pos))
 
 
 def test_ppo_iteration_finite_and_changes_params(jitted):
