@@ -223,6 +223,10 @@ def evaluate(
             row = summarize_episodes(method, n, res)
             row["domains"] = len(keep)
             row["per_domain"] = per_domain_summary(keep, res)
+            for name, e in row["per_domain"].items():  # how close the pair is to infeasible
+                entry = (feasibility or {}).get(f"{name}:{n}")
+                if entry is not None:
+                    e["min_phi"] = float(entry["min_phi"])
             rows.append(row)
     return rows, excluded
 
@@ -244,28 +248,31 @@ def format_table(rows) -> str:
 
 
 def format_domain_table(rows) -> str:
-    """Markdown: success rate / mean convergence time per (n, domain), methods side by side."""
+    """Markdown: success rate / mean convergence time per (n, domain), methods side by side,
+    with the pair's estimated minimum Phi (success needs a layout with Phi < 0.15) if known."""
     methods = list(dict.fromkeys(r["method"] for r in rows))
     by = {(r["method"], r["agents"]): r.get("per_domain", {}) for r in rows}
     lines = [
-        "| agents | domain | episodes | " + " | ".join(methods) + " |",
-        "|---|---|---|" + "---|" * len(methods),
+        "| agents | domain | min Phi | episodes | " + " | ".join(methods) + " |",
+        "|---|---|---|---|" + "---|" * len(methods),
     ]
     for n in dict.fromkeys(r["agents"] for r in rows):
         names = list(dict.fromkeys(k for m in methods for k in by.get((m, n), {})))
         for name in names:
-            cells, eps = [], ""
+            cells, eps, mphi = [], "", "-"
             for m in methods:
                 e = by.get((m, n), {}).get(name)
                 if e is None:
                     cells.append("-")
                     continue
                 eps = str(e["episodes"])
+                if "min_phi" in e:
+                    mphi = f"{e['min_phi']:.3f}"
                 t = e["convergence_time_mean"]
                 cells.append(
                     f"{100 * e['success_rate']:.1f}% / " + (f"{t:.2f} s" if t == t else "-")
                 )
-            lines.append(f"| {n} | {name} | {eps} | " + " | ".join(cells) + " |")
+            lines.append(f"| {n} | {name} | {mphi} | {eps} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

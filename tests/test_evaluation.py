@@ -65,9 +65,21 @@ def test_eval_cli_controller_json(tmp_path, capsys):
         wins = sum(round(e["success_rate"] * e["episodes"]) for e in per.values())
         assert wins == round(r["success_rate"] * r["episodes"])
     table = (tmp_path / "out" / "table.md").read_text()
-    assert table.startswith("| agents |") and "| 9 | pentagon | 3 |" in table
+    assert table.startswith("| agents |") and "| 9 | pentagon | - | 3 |" in table
     assert (tmp_path / "out" / "results.csv").exists()
     assert "controller" in capsys.readouterr().out
+
+
+def test_domain_table_shows_min_phi():
+    from jaxcover.evaluation import format_domain_table
+
+    e = {"episodes": 10, "success_rate": 0.5, "convergence_time_mean": 12.0}
+    rows = [
+        {"method": "policy", "agents": 8, "per_domain": {"pentagon": {**e, "min_phi": 0.1416}}},
+        {"method": "controller", "agents": 8, "per_domain": {"pentagon": {**e, "min_phi": 0.1416}}},
+    ]
+    line = format_domain_table(rows).splitlines()[-1]
+    assert line == "| 8 | pentagon | 0.142 | 10 | 50.0% / 12.00 s | 50.0% / 12.00 s |"
 
 
 def test_eval_is_deterministic(tmp_path):
