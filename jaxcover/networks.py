@@ -24,6 +24,7 @@ import numpy as np
 from flax import linen as nn
 
 from jaxcover.env import OWN_FEATURES
+from jaxcover.geometry import safe_norm
 
 
 @dataclass(frozen=True)
@@ -105,7 +106,7 @@ def own_potential(own, others, others_mask, l_d):
 
     l_d = jnp.broadcast_to(jnp.asarray(l_d), own.shape[:-1])
     signed = own[..., 7] * own[..., 6]
-    r = jnp.linalg.norm(others, axis=-1)
+    r = safe_norm(others)
     pair = jnp.where(others_mask, u_i(r, l_d[..., None]), 0.0)
     return 2.0 * u_h(signed, l_d) + jnp.sum(pair, axis=-1)
 
@@ -134,7 +135,8 @@ class Actor(nn.Module):
         if c.residual:
             corr = c.residual_scale * head
             if c.residual_gate > 0:
-                speed = jnp.linalg.norm(base, axis=-1) + jnp.linalg.norm(own[..., 2:4], axis=-1)
+                # safe_norm: finite gradients w.r.t. the inputs at rest (differentiable rollouts)
+                speed = safe_norm(base) + safe_norm(own[..., 2:4])
                 if c.residual_gate_phi > 0:
                     speed = speed + c.residual_gate_phi * own_potential(
                         own, others, others_mask, l_d

@@ -139,3 +139,35 @@ def test_own_potential_matches_env():
     got = own_potential(obs.own, obs.others, obs.others_mask, params.l_d)
     assert float(jnp.max(want)) > 0.1  # the case is not trivial
     np.testing.assert_allclose(np.where(state.agent_mask, got, 0.0), want, rtol=1e-5, atol=1e-6)
+
+
+def test_rollout_differentiable_at_rest(nets):
+    """Gradients of a closed-loop episode's Phi w.r.t. the actor's parameters are finite when
+    agents are exactly at rest with zero controller force (the 3x3 grid in the square, an exact
+    subcover): the gated residual actor takes norms of zero vectors there. This is what a
+    differentiable-simulation objective on top of the pure env needs."""
+    from jaxcover.controller import ControllerConfig
+    from jaxcover.networks import make_actor_policy
+
+    env = CoverageEnv(EnvConfig(max_agents=9))
+    params = make_params(env.config, domains.square().polygon(), 9)
+    c = 10.0 / 3.0 * (np.arange(3) - 1.0)  # cell centres of the 10x10 square
+    grid = jnp.asarray(np.stack(np.meshgrid(c, c), -1).reshape(9, 2), jnp.float32)
+    cfg = dataclasses.replace(CFG, residual=True, residual_scale=2.0, residual_gate=0.5)
+    policy0 = make_actor_policy(cfg, nets[0], True, ControllerConfig())
+    state, obs = env.reset_to(grid, params)
+    assert float(env.potential(state, params)) < 1e-6
+    assert float(jnp.abs(policy0(None, obs, params)).max()) == 0.0  # at rest, no force
+
+    def total_phi(pa):
+        policy = make_actor_policy(cfg, pa, True, ControllerConfig())
+
+        def body(carry, _):
+            s, o = carry
+            s, o, _, _, info = env.step(s, policy(None, o, params), params)
+            return (s, o), info["phi"]
+
+        return jnp.sum(jax.lax.scan(body, (state, obs), None, length=5)[1])
+
+    leaves = jax.tree.leaves(jax.grad(total_phi)(nets[0]))
+    assert all(bool(jnp.all(jnp.isfinite(g))) for g in leaves)
