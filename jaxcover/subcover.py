@@ -200,30 +200,26 @@ def load_or_compute_table(
     ``cache_path`` (None disables it) is read and, for newly computed pairs, rewritten
     atomically when ``write`` (False on all but one process of a multi-host run).
     """
+    domains = list(domains)
     shipped = _read_cache(shipped_path)
     cache = _read_cache(cache_path)
     key = jax.random.PRNGKey(seed)
-    out, new = {}, 0
-    todo = [
-        (i, dom, int(n))
+    keys = {
+        (i, int(n)): _cache_key(dom, int(n), starts, steps, lr, seed)
         for i, dom in enumerate(domains)
         for n in agent_counts
-        if _cache_key(dom, int(n), starts, steps, lr, seed) not in shipped
-        and _cache_key(dom, int(n), starts, steps, lr, seed) not in cache
-    ]
+    }
+    todo = [(i, n) for (i, n), ck in keys.items() if ck not in shipped and ck not in cache]
     if todo:
         print(f"estimating minimum Phi for {len(todo)} (domain, n) pairs ...", file=sys.stderr)
-    for i, dom, n in todo:
+    for i, n in todo:
         k = jax.random.fold_in(jax.random.fold_in(key, i), n)
-        cache[_cache_key(dom, n, starts, steps, lr, seed)] = min_potential(
-            dom.polygon(), n, k, starts, steps, lr
-        )
-        new += 1
-    for dom in domains:
-        for n in agent_counts:
-            ck = _cache_key(dom, int(n), starts, steps, lr, seed)
-            phi = float(shipped[ck] if ck in shipped else cache[ck])
-            out[(dom.name, int(n))] = SubcoverEntry(dom.name, int(n), phi, phi < threshold)
+        cache[keys[(i, n)]] = min_potential(domains[i].polygon(), n, k, starts, steps, lr)
+    new = len(todo)
+    out = {}
+    for (i, n), ck in keys.items():
+        phi = float(shipped[ck] if ck in shipped else cache[ck])
+        out[(domains[i].name, n)] = SubcoverEntry(domains[i].name, n, phi, phi < threshold)
     if cache_path and new and write:
         from jaxcover.checkpoint import atomic_write
 
