@@ -62,7 +62,7 @@ class Trainer(NamedTuple):
     config: TrainConfig
     env: CoverageEnv
     task: EnvParams  # batched (E * K,)
-    init: Callable  # key -> RunnerState (BC pre-training included)
+    init: Callable  # key -> RunnerState (BC pre-training, or the ``init_from`` parameters)
     init_bc_free: Callable  # key -> RunnerState without BC
     pretrain: Callable  # (RunnerState, key) -> (RunnerState, bc_metrics)
     collect: Callable  # (actor_params, key) -> (trajectory, phi0): one rollout
@@ -179,10 +179,23 @@ def make_train(
         )
         return replicated(state), {"bc_actor_loss": la, "bc_critic_loss": lc}
 
+    warm = None  # config.init_from: parameters read once, on the host, at build time
+    if config.init_from:
+        from jaxcover import checkpoint as ckpt
+
+        one = jax.tree.map(  # the state's shapes with a leading seed axis of 1
+            lambda x: jax.ShapeDtypeStruct((1, *x.shape), x.dtype),
+            jax.eval_shape(init_bc_free, jax.random.PRNGKey(0)),
+        )
+        pa0, pc0 = ckpt.load_init_params(config.init_from, one)
+        warm = jax.tree.map(lambda x: jnp.asarray(x[0]), (pa0, pc0))
+
     def init(key):
         k_init, k_bc = jax.random.split(key)
         state = init_bc_free(k_init)
-        if cfg_bc.enabled and cfg_bc.steps > 0:
+        if warm is not None:  # warm start instead of BC (fresh optimiser states)
+            state = state.replace(actor_params=warm[0], critic_params=warm[1])
+        elif cfg_bc.enabled and cfg_bc.steps > 0:
             state, _ = pretrain(state, k_bc)
         return state
 

@@ -101,6 +101,20 @@ def test_dagger_rounds_aggregate_and_fit(trainer):
     np.testing.assert_array_equal(np.asarray(a.pos), np.asarray(b.pos))
 
 
+def test_library_init_from_checkpoint(tmp_path, jitted):
+    """make_train(config with init_from).init(key) starts from the checkpoint's parameters."""
+    rs = jax.vmap(jitted["init"])(jax.random.split(jax.random.PRNGKey(4), 1))
+    ckpt.save_checkpoint(str(tmp_path), rs, 0)
+    cfg = load_config(None, TINY + [f"init_from={tmp_path}"])
+    st = jax.jit(ppo.make_train(cfg).init)(jax.random.PRNGKey(9))
+    for name in ("actor_params", "critic_params"):
+        a = jax.tree.leaves(getattr(rs, name))
+        b = jax.tree.leaves(getattr(st, name))
+        assert all(np.array_equal(x[0], y) for x, y in zip(a, b, strict=True))
+    with pytest.raises(ValueError, match="network config needs"):
+        ppo.make_train(load_config(None, TINY + [f"init_from={tmp_path}", "network.lstm_hidden=4"]))
+
+
 def test_ppo_iteration_finite_and_changes_params(jitted):
     rs = jitted["init"](jax.random.PRNGKey(0))
     rs2, m = jitted["update"](rs)
