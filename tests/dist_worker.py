@@ -149,10 +149,14 @@ def part_eval(out):
         res[f"phi_equal_{d}"] = all(
             np.array_equal(phis[(1, n)], phis[(d, n)], equal_nan=True) for n in pols
         )
-        res[f"phi_rel_{d}"] = max(
-            float(np.max(np.abs(phis[(1, n)] - phis[(d, n)])) / np.max(np.abs(phis[(1, n)])))
-            for n in pols
-        )
+        for tag, t_end in (("", None), ("_20s", 201)):  # whole episode; the first 20 s
+            res[f"phi_rel{tag}_{d}"] = max(
+                float(
+                    np.max(np.abs(phis[(1, n)][:, :t_end] - phis[(d, n)][:, :t_end]))
+                    / np.max(np.abs(phis[(1, n)]))
+                )
+                for n in pols
+            )
         res[f"rows_{d}"] = rows[d]
     res["rows_1"] = rows[1]
     # eval.py on a run directory with two seeds (initial parameters stand in for trained ones)

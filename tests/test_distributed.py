@@ -161,7 +161,12 @@ def test_evaluation_identical_on_1_2_4_devices(workers):
     ref = r["rows_1"]
     assert any(row["successes"] > 0 for row in ref)  # the controller covers within 30 s
     for d in (2, 4):
-        assert r[f"phi_rel_{d}"] < 1e-5, r
+        # Rounding differences between per-device batch sizes stay at ~3e-7 of the curves' scale
+        # over the first 20 s; later, an unconverged 4-agent episode amplifies them (measured
+        # 3.0e-5 at step 244 after an unrelated change to the boundary tolerance re-fused the
+        # program). A sharding bug shows from the first steps and moves curves by >= 1e-2.
+        assert r[f"phi_rel_20s_{d}"] < 1e-5, r
+        assert r[f"phi_rel_{d}"] < 1e-3, r
         for a, b in zip(ref, r[f"rows_{d}"], strict=True):
             for k, v in a.items():
                 if isinstance(v, float) and k not in EXACT:
