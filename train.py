@@ -160,10 +160,7 @@ def main(argv=None):
 
     # Build once without a logger to size the state; the logger is attached after resume.
     start = 0
-    try:
-        trainer0 = ppo.make_train(cfg)  # also reads init_from, if set: fail before any work
-    except ValueError as e:
-        sys.exit(f"error: {e}")
+    trainer0 = ppo.make_train(cfg)
     template = jax.vmap(lambda k, i: trainer0.init_bc_free(k).replace(tag=i))(keys, tags)
     keys, tags = parallel.replicate((keys, tags), mesh)  # inputs of the sharded programs
     state = None

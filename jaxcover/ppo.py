@@ -179,22 +179,26 @@ def make_train(
         )
         return replicated(state), {"bc_actor_loss": la, "bc_critic_loss": lc}
 
-    warm = None  # config.init_from: parameters read once, on the host, at build time
-    if config.init_from:
-        from jaxcover import checkpoint as ckpt
+    warm = {}  # config.init_from: parameters read once, on the host, when init is first traced
 
-        one = jax.tree.map(  # the state's shapes with a leading seed axis of 1
-            lambda x: jax.ShapeDtypeStruct((1, *x.shape), x.dtype),
-            jax.eval_shape(init_bc_free, jax.random.PRNGKey(0)),
-        )
-        pa0, pc0 = ckpt.load_init_params(config.init_from, one)
-        warm = jax.tree.map(lambda x: jnp.asarray(x[0]), (pa0, pc0))
+    def warm_params():
+        if "params" not in warm:
+            from jaxcover import checkpoint as ckpt
+
+            one = jax.tree.map(  # the state's shapes with a leading seed axis of 1
+                lambda x: jax.ShapeDtypeStruct((1, *x.shape), x.dtype),
+                jax.eval_shape(init_bc_free, jax.random.PRNGKey(0)),
+            )
+            pa0, pc0 = ckpt.load_init_params(config.init_from, one)
+            warm["params"] = jax.tree.map(lambda x: jnp.asarray(x[0]), (pa0, pc0))
+        return warm["params"]
 
     def init(key):
         k_init, k_bc = jax.random.split(key)
         state = init_bc_free(k_init)
-        if warm is not None:  # warm start instead of BC (fresh optimiser states)
-            state = state.replace(actor_params=warm[0], critic_params=warm[1])
+        if config.init_from:  # warm start instead of BC (fresh optimiser states)
+            pa, pc = warm_params()
+            state = state.replace(actor_params=pa, critic_params=pc)
         elif cfg_bc.enabled and cfg_bc.steps > 0:
             state, _ = pretrain(state, k_bc)
         return state

@@ -111,8 +111,11 @@ def test_library_init_from_checkpoint(tmp_path, jitted):
         a = jax.tree.leaves(getattr(rs, name))
         b = jax.tree.leaves(getattr(st, name))
         assert all(np.array_equal(x[0], y) for x, y in zip(a, b, strict=True))
+    bad = ppo.make_train(
+        load_config(None, TINY + [f"init_from={tmp_path}", "network.lstm_hidden=4"])
+    )
     with pytest.raises(ValueError, match="network config needs"):
-        ppo.make_train(load_config(None, TINY + [f"init_from={tmp_path}", "network.lstm_hidden=4"]))
+        bad.init(jax.random.PRNGKey(0))
 
 
 def test_ppo_iteration_finite_and_changes_params(jitted):
