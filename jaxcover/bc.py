@@ -186,6 +186,8 @@ def pretrain(
         bc_cfg.critic,
     )
     pa, pc, loss_a, loss_c = run(actor_params, critic_params, data, k_fit, bc_cfg.steps)
+    if not bc_cfg.dagger_rounds:
+        return pa, pc, loss_a, loss_c
     curves_a, curves_c = [loss_a], [loss_c]
     dagger_task = spread_subset(task, bc_cfg.dagger_trajectories)
     for r in range(bc_cfg.dagger_rounds):  # static: each round adds states and fits again

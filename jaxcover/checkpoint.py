@@ -112,7 +112,7 @@ def load_init_params(path: str, template):
                 f"init_from {path!r}: {name} structure differs from this run's network config "
                 f"(e.g. {', '.join(diff)})"
             )
-        k_src = None
+        seeds = set()
         for key, w in flat_w.items():
             g = np.asarray(flat_g[key])
             if g.shape[1:] != w.shape[1:]:
@@ -120,10 +120,11 @@ def load_init_params(path: str, template):
                     f"init_from {path!r}: {name}{key} has shape {g.shape[1:]}, this run's "
                     f"network config needs {w.shape[1:]}"
                 )
-            k_src = g.shape[0]
-        if k_src not in (1, k):
+            seeds.add(g.shape[0] if g.ndim else None)
+        if len(seeds) != 1 or next(iter(seeds)) not in (1, k):
             raise ValueError(
-                f"init_from {path!r}: checkpoint holds {k_src} seeds, this run trains {k}"
+                f"init_from {path!r}: checkpoint holds seed counts {sorted(seeds, key=str)}, "
+                f"this run trains {k}"
             )
         got = jax.tree.map(lambda g: np.broadcast_to(np.asarray(g), (k,) + np.shape(g)[1:]), got)
         out.append(serialization.from_state_dict(getattr(template, name), got))
