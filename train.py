@@ -123,6 +123,26 @@ def main(argv=None):
         sys.exit(
             f"run directory {out!r} already has checkpoints: pass --resume, or choose another --out"
         )
+
+    K = args.seeds
+    n_env = len(cfg.ppo.envs) * cfg.ppo.episodes_per_env
+    steps_per_iter = n_env * cfg.env.max_steps
+    keys = (
+        jax.random.split(jax.random.PRNGKey(cfg.seed), K)
+        if K > 1
+        else jax.random.PRNGKey(cfg.seed)[None]
+    )
+    tags = jnp.arange(K, dtype=jnp.int32)
+    logger = None  # attached once the start iteration is known (after --resume)
+    trainer = ppo.make_train(cfg, log_fn=(lambda m: logger(m)) if main_proc else None, mesh=mesh)
+    init_all = jax.vmap(lambda k, i: trainer.init_bc_free(k).replace(tag=i))
+    template = jax.eval_shape(init_all, keys, tags)  # shapes only: nothing is computed
+    warm = None
+    if cfg.init_from and not (args.resume and existing):  # checked before anything is written
+        try:
+            warm = ckpt.load_init_params(cfg.init_from, template)
+        except ValueError as e:
+            sys.exit(f"error: {e}")
     if main_proc:
         os.makedirs(out, exist_ok=True)
     cfg_path = os.path.join(out, "config.yaml")
@@ -148,20 +168,7 @@ def main(argv=None):
         save_config(cfg, cfg_path)
         print(f"devices: {parallel.describe(mesh)}")
 
-    K = args.seeds
-    n_env = len(cfg.ppo.envs) * cfg.ppo.episodes_per_env
-    steps_per_iter = n_env * cfg.env.max_steps
-    keys = (
-        jax.random.split(jax.random.PRNGKey(cfg.seed), K)
-        if K > 1
-        else jax.random.PRNGKey(cfg.seed)[None]
-    )
-    tags = jnp.arange(K, dtype=jnp.int32)
-
-    # Build once without a logger to size the state; the logger is attached after resume.
     start = 0
-    trainer0 = ppo.make_train(cfg)
-    template = jax.vmap(lambda k, i: trainer0.init_bc_free(k).replace(tag=i))(keys, tags)
     keys, tags = parallel.replicate((keys, tags), mesh)  # inputs of the sharded programs
     state = None
     if args.resume:
@@ -171,7 +178,8 @@ def main(argv=None):
 
             start = int(broadcast_one_to_all(np.int32(found[0] if found else -1)))
             if start >= 0:
-                found = (start, broadcast_one_to_all(found[1] if found else template))
+                zeros = jax.tree.map(lambda x: np.zeros(x.shape, x.dtype), template)
+                found = (start, broadcast_one_to_all(found[1] if found else zeros))
             else:
                 start, found = 0, None
         if found is not None:
@@ -179,23 +187,17 @@ def main(argv=None):
             state = parallel.replicate(state, mesh)
             if main_proc:
                 print(f"resumed from iteration {start} ({out}/checkpoints)")
-    logger = None
     if main_proc:
         logger = Logger(
             os.path.join(out, "metrics.jsonl"), cfg.ppo.iterations, K, steps_per_iter, start
         )
-    trainer = ppo.make_train(cfg, log_fn=logger, mesh=mesh)
     t_start = time.perf_counter()
     if state is None:
         t0 = time.perf_counter()
-        state = jax.jit(jax.vmap(lambda k, i: trainer.init_bc_free(k).replace(tag=i)))(keys, tags)
-        if cfg.init_from:
-            try:
-                host0 = parallel.to_host(state)
-                pa, pc = ckpt.load_init_params(cfg.init_from, host0)
-            except ValueError as e:
-                sys.exit(f"error: {e}")
-            state = parallel.replicate(host0.replace(actor_params=pa, critic_params=pc), mesh)
+        state = jax.jit(init_all)(keys, tags)
+        if warm is not None:
+            pa, pc = parallel.replicate(warm, mesh)
+            state = state.replace(actor_params=pa, critic_params=pc)
             if main_proc:
                 print(f"warm start from {cfg.init_from} (BC skipped)")
         elif cfg.bc.enabled and cfg.bc.steps > 0:
