@@ -56,8 +56,12 @@ def generate_data(
     gamma: float,
     reward_scale: float,
     reward_log_scale: float = 0.0,
+    objective: str = "potential",
 ) -> ExpertData:
-    """Roll ``policy(key, obs, params)`` out on every task in the batch (one trajectory each)."""
+    """Roll ``policy(key, obs, params)`` out on every task in the batch (one trajectory each).
+
+    The return targets use the env's reward, or with ``objective="time"`` the time-above-
+    threshold reward :func:`losses.time_reward` (``ppo.objective``)."""
 
     def one(k, params):
         k_reset, k_run = jax.random.split(k)
@@ -66,7 +70,9 @@ def generate_data(
         def body(carry, kk):
             state, obs = carry
             a = policy(kk, obs, params)
-            new_state, obs, r, _, _ = env.step(state, a, params)
+            new_state, obs, r, _, info = env.step(state, a, params)
+            if objective == "time":
+                r = losses.time_reward(info["phi"], state.agent_mask)
             return (new_state, obs), (state.pos, state.vel, r)
 
         ks = jax.random.split(k_run, env.config.max_steps)
@@ -90,10 +96,11 @@ def generate_expert_data(
     gamma: float,
     reward_scale: float,
     reward_log_scale: float = 0.0,
+    objective: str = "potential",
 ) -> ExpertData:
     """D_E: the classical controller rolled out on every task in the batch."""
     policy = make_controller_policy(ctrl)
-    return generate_data(env, policy, key, task, gamma, reward_scale, reward_log_scale)
+    return generate_data(env, policy, key, task, gamma, reward_scale, reward_log_scale, objective)
 
 
 def concat_data(a: ExpertData, b: ExpertData) -> ExpertData:
@@ -168,6 +175,7 @@ def pretrain(
     gamma: float,
     reward_scale: float,
     reward_log_scale: float = 0.0,
+    objective: str = "potential",
 ):
     """Generate D_E on ``task`` (one trajectory per entry) and fit actor and critic to it,
     then run ``bc_cfg.dagger_rounds`` DAgger rounds (module docstring).
@@ -175,7 +183,9 @@ def pretrain(
     Returns (actor_params, critic_params, actor_loss_curve, critic_loss_curve). Jit-able.
     """
     k_data, k_fit, k_dagger = jax.random.split(key, 3)
-    data = generate_expert_data(env, ctrl, k_data, task, gamma, reward_scale, reward_log_scale)
+    data = generate_expert_data(
+        env, ctrl, k_data, task, gamma, reward_scale, reward_log_scale, objective
+    )
     run = make_bc_run(
         env,
         ctrl,
@@ -194,7 +204,7 @@ def pretrain(
         k_roll, k_fit_r = jax.random.split(jax.random.fold_in(k_dagger, r))
         learner = make_actor_policy(net, pa, deterministic=True, ctrl_cfg=ctrl)
         new = generate_data(
-            env, learner, k_roll, dagger_task, gamma, reward_scale, reward_log_scale
+            env, learner, k_roll, dagger_task, gamma, reward_scale, reward_log_scale, objective
         )
         data = concat_data(data, new)
         pa, pc, loss_a, loss_c = run(pa, pc, data, k_fit_r, bc_cfg.dagger_steps)

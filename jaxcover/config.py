@@ -96,6 +96,9 @@ class PPOConfig:
     reward_scale: float = 0.01  # rewards are multiplied by this before returns are formed
     # > 0: returns use -log(1 + |R^i| / reward_log_scale) (losses.shape_reward; beyond the paper)
     reward_log_scale: float = 0.0
+    # "potential": the env's R^i (eqn:reward-i). "time" (beyond the paper): -1 per step with
+    # Phi >= 0.15, shared by the agents (losses.time_reward), i.e. the convergence time itself.
+    objective: Literal["potential", "time"] = "potential"
     anneal_lr: bool = False
 
     def __post_init__(self):
@@ -109,6 +112,10 @@ class PPOConfig:
             raise ConfigError(f"ppo.gamma must be in (0, 1], got {self.gamma}")
         if self.reward_log_scale < 0:
             raise ConfigError(f"ppo.reward_log_scale must be >= 0, got {self.reward_log_scale}")
+        if self.objective not in ("potential", "time"):
+            raise ConfigError(
+                f"ppo.objective must be 'potential' or 'time', got {self.objective!r}"
+            )
         if self.advantage not in ("mc", "gae"):
             raise ConfigError(f"ppo.advantage must be 'mc' or 'gae', got {self.advantage!r}")
         if not self.envs:

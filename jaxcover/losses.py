@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from jaxcover.metrics import PHI_THRESHOLD
 from jaxcover.networks import gaussian_entropy, gaussian_log_prob
 
 
@@ -28,6 +29,21 @@ def shape_reward(reward, scale: float, log_scale: float = 0.0):
     if log_scale > 0:
         reward = -jnp.log1p(-reward / log_scale)
     return reward * scale
+
+
+def time_reward(phi, agent_mask, threshold: float = PHI_THRESHOLD):
+    """Reward of the ``ppo.objective: time`` option (beyond the paper): -1 for every step after
+    which Phi_{t+1} >= threshold, split equally over the real agents.
+
+    The team return is then minus the number of steps spent at or above the success threshold,
+    i.e. minus the convergence time (in steps) of an episode that succeeds without dipping
+    below early: the evaluation metric itself, rather than the potential as a proxy for it.
+    ``phi`` (...,), ``agent_mask`` (..., A) -> (..., A).
+    """
+    mask = agent_mask.astype(jnp.float32)
+    n = jnp.maximum(jnp.sum(mask, axis=-1, keepdims=True), 1.0)
+    above = (phi >= threshold).astype(jnp.float32)[..., None]
+    return -above * mask / n
 
 
 def bc_loss(mean, expert_action, mask):

@@ -133,6 +133,50 @@ def test_ppo_iteration_finite_and_changes_params(jitted):
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(rs2.critic_params))
 
 
+def test_ppo_learns_a_tiny_task():
+    """The whole loop (rollout, advantages, clipped update) improves the return it optimises.
+
+    Three agents start inside the square, so every action changes the potential from the first
+    step; the actor starts from random weights (no BC). The control is the same program with the
+    actor's learning rate set to 0 (one compile: the rates live in the optimiser state).
+    """
+    cfg = load_config(
+        None,
+        [
+            "env.max_agents=3",
+            "env.max_steps=30",
+            "env.init_gap=-4",  # the start line 4 m above the bottom edge, inside the square
+            "env.init_span=0",
+            "env.init_jitter=0.3",
+            "network.lstm_hidden=8",
+            "network.lstm_embed=8",
+            "network.actor_hidden=[32, 32]",
+            "network.critic_model=8",
+            "network.critic_key=8",
+            "network.critic_ff=16",
+            "network.critic_head=16",
+            "bc.enabled=false",
+            "ppo.envs=[square:3]",
+            "ppo.episodes_per_env=16",
+            "ppo.critic_lr=3e-3",
+            "ppo.ent_coef=0",
+            "ppo.advantage=gae",
+        ],
+    )
+    trainer = ppo.make_train(cfg, inject_lr=True)
+    run = jax.jit(trainer.run, static_argnums=1)
+    s0 = jax.jit(trainer.init_bc_free)(jax.random.PRNGKey(0))
+    returns = {}
+    for lr in (3e-3, 0.0):
+        _, m = run(ppo.set_learning_rates(s0, actor_lr=lr), 40)
+        r = np.asarray(m["episode_return"])
+        assert np.all(np.isfinite(r))
+        returns[lr] = (r[:5].mean(), r[-5:].mean())
+    (first, last), (_, control) = returns[3e-3], returns[0.0]
+    assert last > first + 0.25 * abs(first), returns  # measured: -6279 -> -3229
+    assert last > control + 0.25 * abs(control), returns  # measured control: -6372
+
+
 def test_vmap_over_two_seeds(trainer):
     keys = jax.random.split(jax.random.PRNGKey(3), 2)
     cfg = load_config(None, TINY + ["bc.steps=5", "ppo.iterations=1"])
@@ -277,6 +321,24 @@ def test_train_cli_end_to_end(tmp_path):
     assert not (bad_out / "checkpoints").exists()
     r9 = subprocess.run([*bad, "init_from=/nonexistent"], capture_output=True, text=True, cwd=ROOT)
     assert r9.returncode != 0 and "no such checkpoint" in r9.stderr, r9.stderr[-2000:]
+
+
+def test_time_reward_counts_steps_above_threshold():
+    """ppo.objective=time: the team return is minus the steps with Phi >= 0.15, split equally."""
+    from jaxcover.losses import time_reward
+    from jaxcover.metrics import success_and_time
+
+    phi = jnp.array([3.0, 0.4, 0.2, 0.1, 0.16, 0.05, 0.01, 0.0])  # Phi_1..Phi_T, dips and returns
+    mask = jnp.array([True, True, True, False])  # 3 real agents, one padded slot
+    r = np.asarray(time_reward(phi, jnp.broadcast_to(mask, (8, 4))))
+    assert np.all(r[:, 3] == 0) and np.allclose(r[:, :3], r[:, :1])  # padding gets nothing
+    assert r.sum() == pytest.approx(-4.0)  # 3.0, 0.4, 0.2 and 0.16
+    # Convergence time over Phi_0..Phi_T: Phi_0 and those four above, plus the dip to 0.1 that
+    # did not last; without the dip the return would be minus the time in steps after t = 0.
+    _, t = success_and_time(jnp.concatenate([jnp.array([9.0]), phi]), 0.1)
+    assert float(t) == pytest.approx(0.1 * (1 + 4 + 1))
+    with pytest.raises(ConfigError, match="ppo.objective"):
+        load_config(None, ["ppo.objective=speed"])
 
 
 def test_shape_reward_log_keeps_order_and_compresses():
