@@ -27,21 +27,11 @@ import numpy as np
 from calibrate_controller import build_batch, feasible_domains
 
 from jaxcover import geometry, subcover
-from jaxcover.controller import ControllerConfig, controller_action
+from jaxcover.controller import ControllerConfig, controller_action, potential_force
 from jaxcover.domains import train_domains
 from jaxcover.env import CoverageEnv, EnvConfig, clip_norm
 from jaxcover.metrics import success_and_time
 from jaxcover.networks import own_potential
-
-
-def potential_force(obs, l_d):
-    """-grad U_h - sum_j grad U_I with unit gains (eqn:fi without damping)."""
-    own = obs.own
-    normal = own[:, 7:8] * own[:, 4:6]
-    f_h = -jax.nn.relu(own[:, 7] * own[:, 6] + 0.5 * l_d)[:, None] * normal
-    r = geometry.safe_norm(obs.others)
-    coef = jnp.where(obs.others_mask, jax.nn.relu(l_d - r) / jnp.maximum(r, 1e-9), 0.0)
-    return f_h + jnp.sum(coef[..., None] * obs.others, axis=1)
 
 
 def make_runner(env: CoverageEnv, law: str):
@@ -50,7 +40,7 @@ def make_runner(env: CoverageEnv, law: str):
     def action(k, t, obs, p, x):
         if law == "cascade":
             gain, c, vsat, power = x
-            f = potential_force(obs, p.l_d)
+            f = potential_force(obs, p.l_d, obs_direction=env.config.obs_direction)
             nf = jnp.maximum(geometry.safe_norm(f), 1e-6)[:, None]
             a = c * (clip_norm(gain * f * nf ** (-power), vsat) - obs.own[:, 2:4])
         else:

@@ -28,6 +28,7 @@ from jaxcover.config import to_dict
 from jaxcover.domains import train_domains
 from jaxcover.env import CoverageEnv
 from jaxcover.evalcli import feasibility_table
+from jaxcover.evaluation import feasible_domains
 from jaxcover.metrics import PHI_THRESHOLD
 from jaxcover.networks import make_actor_policy
 from jaxcover.rollout import rollout
@@ -37,10 +38,9 @@ COUNTS = (5, 6, 7, 8, 9)
 
 def episode_batch(env_cfg, feas, seed: int, per_n: int):
     """(tasks, keys): ``per_n`` episodes per agent count, cycling over the feasible domains."""
-    domains = train_domains()
     pairs, keys = [], []
     for n in COUNTS:
-        keep = [d for d in domains if feas[f"{d.name}:{n}"]["feasible"]]
+        keep, _ = feasible_domains(train_domains(), n, feas)
         for e in range(per_n):
             pairs.append((keep[e % len(keep)], n))
             keys.append(jax.random.fold_in(jax.random.PRNGKey(seed), 1000 * n + e))

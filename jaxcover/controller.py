@@ -36,21 +36,24 @@ class ControllerConfig:
     obs_direction: str = "paper"  # must match EnvConfig.obs_direction
 
 
-def controller_action(obs: Observation, params: EnvParams, cfg: ControllerConfig, key=None):
-    """Acceleration (A, 2) from the observation alone (eqn:fi), norm-clipped to a_max."""
+def potential_force(obs: Observation, l_d, a_h=1.0, a_i=1.0, obs_direction: str = "paper"):
+    """-a_h grad U_h - a_I sum_j grad U_I (eqn:fi without the damping term), (A, 2)."""
     own = obs.own
-    vel = own[:, 2:4]
     unit, dist, ind = own[:, 4:6], own[:, 6], own[:, 7]
     signed = ind * dist
     # Outward normal grad [[d]]: I * d/|d| for the paper's direction; the inward unit is -normal.
-    normal = ind[:, None] * unit if cfg.obs_direction == "paper" else -unit
-    l_d = params.l_d
-    f_h = -cfg.a_h * jax.nn.relu(signed + 0.5 * l_d)[:, None] * normal
+    normal = ind[:, None] * unit if obs_direction == "paper" else -unit
+    f_h = -a_h * jax.nn.relu(signed + 0.5 * l_d)[:, None] * normal
     rel = obs.others  # (A, A-1, 2), p^i - p^j
     r = geometry.safe_norm(rel)
     coef = jnp.where(obs.others_mask, jax.nn.relu(l_d - r) / jnp.maximum(r, 1e-9), 0.0)
-    f_i = cfg.a_i * jnp.sum(coef[..., None] * rel, axis=1)
-    a = f_h + f_i - cfg.c * vel
+    return f_h + a_i * jnp.sum(coef[..., None] * rel, axis=1)
+
+
+def controller_action(obs: Observation, params: EnvParams, cfg: ControllerConfig, key=None):
+    """Acceleration (A, 2) from the observation alone (eqn:fi), norm-clipped to a_max."""
+    f = potential_force(obs, params.l_d, cfg.a_h, cfg.a_i, cfg.obs_direction)
+    a = f - cfg.c * obs.own[:, 2:4]
     if cfg.noise > 0 and key is not None:
         a = a + cfg.noise * jax.random.normal(key, a.shape)
     a = clip_norm(a, params.a_max)

@@ -243,7 +243,7 @@ def make_train(
         agent_mask = jnp.broadcast_to(jax.vmap(env.agent_mask)(task), reward.shape)  # (T, B, A)
         l_d = jnp.broadcast_to(task.l_d, reward.shape[:2])
         tfrac = jnp.broadcast_to((jnp.arange(T, dtype=jnp.float32) / T)[:, None], reward.shape[:2])
-        if cfg_ppo.objective == "time":
+        if cfg_ppo.objective == "time":  # the logged episode_return is then this objective's
             reward = losses.time_reward(phi, agent_mask)
         scaled = losses.shape_reward(reward, cfg_ppo.reward_scale, cfg_ppo.reward_log_scale)
         values = critic.apply(rs.critic_params, own, agent_mask, l_d, tfrac)  # (T, B, A)
