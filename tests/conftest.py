@@ -2,13 +2,39 @@
 
 float64 is deliberately NOT enabled: jaxcover runs in float32 and the tests check it there
 (the NumPy reference in ``reference_numpy.py`` supplies the float64 side).
+
+XLA's CPU compile time dominates this suite (tiny programs, compiled once each), so the tests
+compile without LLVM's backend optimisation and without the fusion emitters: about 2x faster
+compiles, the same operations and float32 semantics. ``JAXCOVER_TEST_OPTIMIZED=1`` runs the
+suite with XLA's defaults instead. The flags reach the tests' subprocesses through the
+environment (``JAXCOVER_TEST_XLA_FLAGS`` for the ones that build their own ``XLA_FLAGS``).
 """
 
 import os
+import subprocess
 import sys
 
-import jax
-import pytest
+COMPILE_SPEED_FLAGS = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
+
+
+def _compile_speed_flags() -> str:
+    """The flags if this XLA accepts them (an unknown flag aborts XLA), else ""."""
+    if os.environ.get("JAXCOVER_TEST_OPTIMIZED") == "1":
+        return ""
+    probe = "import jax.numpy as jnp; jnp.zeros(2).block_until_ready()"
+    env = dict(os.environ, XLA_FLAGS=COMPILE_SPEED_FLAGS, JAX_PLATFORMS="cpu")
+    r = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, timeout=120)
+    return COMPILE_SPEED_FLAGS if r.returncode == 0 else ""
+
+
+if "JAXCOVER_TEST_XLA_FLAGS" not in os.environ:  # decided once; pytest may load us twice
+    os.environ["JAXCOVER_TEST_XLA_FLAGS"] = _compile_speed_flags()
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " " + os.environ["JAXCOVER_TEST_XLA_FLAGS"]
+    ).strip()
+
+import jax  # noqa: E402  (after XLA_FLAGS: the backend reads them when it starts)
+import pytest  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(__file__))  # so tests can `import reference_numpy`
 

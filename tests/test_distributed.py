@@ -27,7 +27,8 @@ import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 WORKER = os.path.join(ROOT, "tests", "dist_worker.py")
-FAST_FLAGS = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
+# the compile-speed XLA flags conftest chose for this run ("" when the suite runs optimised)
+COMPILE_SPEED_FLAGS = os.environ.get("JAXCOVER_TEST_XLA_FLAGS", "")
 TIMEOUT = 240
 # Row fields that must match exactly; the others (Phi medians, lower bounds) are continuous.
 EXACT = {
@@ -49,15 +50,6 @@ def _env(n_devices: int, extra_flags: str) -> dict:
     return env
 
 
-def _fast_flags_ok() -> str:
-    """The compile-speed flags, if this XLA accepts them (unknown flags abort XLA)."""
-    probe = "import jax, jax.numpy as jnp; jnp.zeros(2).block_until_ready()"
-    r = subprocess.run(
-        [sys.executable, "-c", probe], env=_env(1, FAST_FLAGS), capture_output=True, timeout=60
-    )
-    return FAST_FLAGS if r.returncode == 0 else ""
-
-
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -68,7 +60,7 @@ def _free_port() -> int:
 def workers(tmp_path_factory):
     """Start every worker process at once; returns {name: (Popen, output path)}."""
     tmp = tmp_path_factory.mktemp("dist")
-    flags = _fast_flags_ok()
+    flags = COMPILE_SPEED_FLAGS
     procs = {}
     for part in ("ppo", "bc", "eval"):
         out = str(tmp / f"{part}.json")

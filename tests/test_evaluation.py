@@ -7,6 +7,7 @@ import pytest
 
 from jaxcover import domains as D
 from jaxcover import evaluation as EV
+from jaxcover import metrics
 from jaxcover.evalcli import main
 
 
@@ -178,13 +179,16 @@ def test_fast_paths_match_plain_path():
     assert EV._is_controller(fast)
     plain = EV.make_episode_fn(env, lambda k, o, p: ctrl(k, o, p))
     assert not EV._is_controller(plain)
-    ra = EV.run_episodes(env, fast, key, doms, 6, 8)
-    rb = EV.run_episodes(env, plain, key, doms, 6, 8)
-    np.testing.assert_array_equal(ra.success, rb.success)
-    np.testing.assert_allclose(ra.time, rb.time, atol=0.11)  # one step of chaotic rounding
-    np.testing.assert_allclose(ra.lower_bound, rb.lower_bound, rtol=1e-6)
-    phi_a = np.asarray(fast(key, tasks.params_for(env.config, [(doms[0], 6)] * 2))[0])
-    phi_b = np.asarray(plain(key, tasks.params_for(env.config, [(doms[0], 6)] * 2))[0])
+    # the same 8 episodes both ways (as run_episodes builds them; one compile per path)
+    params = tasks.params_for(env.config, [(doms[i % 2], 6) for i in range(8)])
+    (phi_a, lb_a), (phi_b, lb_b) = fast(key, params), plain(key, params)
+    sa, ta = (np.asarray(x) for x in metrics.success_and_time(phi_a, env.config.dt))
+    sb, tb = (np.asarray(x) for x in metrics.success_and_time(phi_b, env.config.dt))
+    assert sa.any()  # the comparison covers successful episodes
+    np.testing.assert_array_equal(sa, sb)
+    np.testing.assert_allclose(ta, tb, atol=0.11)  # one step of chaotic rounding
+    np.testing.assert_allclose(np.asarray(lb_a), np.asarray(lb_b), rtol=1e-6)
+    phi_a, phi_b = np.asarray(phi_a), np.asarray(phi_b)
     np.testing.assert_allclose(phi_a[:, :100], phi_b[:, :100], rtol=1e-4, atol=1e-5)
 
     ncfg = NetworkConfig(lstm_hidden=8, lstm_embed=8, actor_hidden=(16,), residual=True)

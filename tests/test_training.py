@@ -82,7 +82,9 @@ def test_dagger_rounds_aggregate_and_fit(trainer):
     assert la.shape == (60 + 2 * 20,) and np.all(np.isfinite(la))
     # the learner's rounds resume from the plain-BC fit: its first 60 steps are plain BC
     rs_plain, m_plain = jax.jit(trainer.pretrain)(rs, jax.random.PRNGKey(1))
-    np.testing.assert_array_equal(la[:60], np.asarray(m_plain["bc_actor_loss"]))
+    # two XLA programs agree up to float32 rounding (~1e-7); a different start or data set
+    # would differ in the first digits
+    np.testing.assert_allclose(la[:60], np.asarray(m_plain["bc_actor_loss"]), rtol=1e-5)
     assert any(
         float(jnp.max(jnp.abs(a - b))) > 0
         for a, b in zip(
@@ -196,15 +198,19 @@ def test_determinism_same_seed(jitted):
 
 
 def test_resume_equals_uninterrupted(jitted, tmp_path, trainer):
+    """Checkpoint + resume is exact: bit-identical to the uninterrupted run of the same length.
+
+    Both runs go through the same compiled chunk, as train.py does (chunks of checkpoint_every
+    iterations); a different chunking is a different XLA program, equal only up to rounding.
+    """
     rs0 = jitted["init"](jax.random.PRNGKey(7))
-    straight, _ = jitted["run"](rs0, 2)
     half, _ = jitted["run"](rs0, 1)
+    straight, _ = jitted["run"](half, 1)
     ckpt.save_checkpoint(str(tmp_path), half, 1)
     it, restored = ckpt.latest_checkpoint(str(tmp_path), rs0)
     assert it == 1
     resumed, _ = jitted["run"](restored, 1)
-    chex.assert_trees_all_close(straight.actor_params, resumed.actor_params, atol=1e-6)
-    chex.assert_trees_all_close(straight.critic_params, resumed.critic_params, atol=1e-6)
+    chex.assert_trees_all_equal(straight, resumed)
 
 
 def test_broken_checkpoint_is_skipped(jitted, tmp_path):
@@ -256,52 +262,60 @@ def test_shipped_configs_load():
         load_config(os.path.join(ROOT, "configs", f"{name}.yaml"))
 
 
-def test_train_cli_end_to_end(tmp_path):
-    """train.py on the tiny setting: run dir, metrics, policy; a second run refuses to clobber."""
+def _train_main():
+    """train.py's main(argv), loaded from the repository root (it is a script, not a module)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("train_script", os.path.join(ROOT, "train.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.main
+
+
+def test_train_cli_end_to_end(tmp_path, capsys):
+    """train.py on the tiny setting: run dir, metrics, policy; resume, extend, warm start, errors.
+
+    The first run is a real `python train.py` process; the follow-ups call the same main(argv)
+    in this process (a process start costs seconds of imports, and the error paths exit early).
+    """
     out = tmp_path / "run"
-    args = [
-        sys.executable,
-        os.path.join(ROOT, "train.py"),
-        "--config",
-        os.path.join(ROOT, "configs", "smoke.yaml"),
-        "--out",
-        str(out),
-        "--no-eval",
-    ]
+    argv = ["--config", os.path.join(ROOT, "configs", "smoke.yaml"), "--out", str(out), "--no-eval"]
     for s in TINY:
-        args += ["--set", s]
-    r = subprocess.run(args, capture_output=True, text=True, cwd=ROOT, timeout=600)
+        argv += ["--set", s]
+    cmd = [sys.executable, os.path.join(ROOT, "train.py"), *argv]
+    r = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     assert (out / "policy.msgpack").exists() and (out / "config.yaml").exists()
     lines = (out / "metrics.jsonl").read_text().strip().splitlines()
     assert len(lines) == 2
-    r2 = subprocess.run(args, capture_output=True, text=True, cwd=ROOT, timeout=600)
-    assert r2.returncode != 0 and "--resume" in (r2.stderr + r2.stdout)
-    r3 = subprocess.run(args + ["--resume"], capture_output=True, text=True, cwd=ROOT, timeout=600)
-    assert r3.returncode == 0, r3.stderr[-3000:]
+    main = _train_main()
+
+    def fails(args, match):
+        with pytest.raises(SystemExit, match=match):
+            main(args)
+
+    fails(argv, "--resume")  # a second run refuses to clobber the first
+    main(argv + ["--resume"])  # resuming a finished run is a no-op that succeeds
     # extend the finished run by two iterations; other changes (or an annealed schedule) refused
-    more = args + ["--resume", "--set", "ppo.iterations=4"]
-    r4 = subprocess.run(more, capture_output=True, text=True, cwd=ROOT, timeout=600)
-    assert r4.returncode == 0, r4.stderr[-3000:]
-    assert "ppo.iterations 2 -> 4" in r4.stdout and "resumed from iteration 2" in r4.stdout
+    more = argv + ["--resume", "--set", "ppo.iterations=4"]
+    capsys.readouterr()
+    main(more)
+    printed = capsys.readouterr().out
+    assert "ppo.iterations 2 -> 4" in printed and "resumed from iteration 2" in printed
     its = [json.loads(x)["iteration"] for x in (out / "metrics.jsonl").read_text().splitlines()]
     assert its == [1, 2, 3, 4]
-    r5 = subprocess.run(more + ["--set", "ppo.clip_eps=0.3"], capture_output=True, text=True)
-    assert r5.returncode != 0 and "config differs" in r5.stderr, r5.stderr[-2000:]
+    fails(more + ["--set", "ppo.clip_eps=0.3"], "config differs")
     annealed = tmp_path / "annealed"  # a saved run whose schedule depends on ppo.iterations
     annealed.mkdir()
     saved = yaml.safe_load((out / "config.yaml").read_text())
     saved["ppo"].update(anneal_lr=True, iterations=2)
     (annealed / "config.yaml").write_text(yaml.safe_dump(saved))
-    cmd = [*more, "--set", "ppo.anneal_lr=true", "--out", str(annealed)]
-    r6 = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
-    assert r6.returncode != 0 and "anneal_lr is on" in r6.stderr, r6.stderr[-2000:]
+    fails([*more, "--set", "ppo.anneal_lr=true", "--out", str(annealed)], "anneal_lr is on")
     # warm start from the finished run: BC skipped, iteration-0 parameters equal the source's
     warm = tmp_path / "warm"
-    cmd = [*args, "--out", str(warm), "--set", f"init_from={out}", "--set", "ppo.iterations=1"]
-    r7 = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600)
-    assert r7.returncode == 0, r7.stderr[-3000:]
-    assert "BC skipped" in r7.stdout and "behaviour cloning" not in r7.stdout
+    main([*argv, "--out", str(warm), "--set", f"init_from={out}", "--set", "ppo.iterations=1"])
+    printed = capsys.readouterr().out
+    assert "BC skipped" in printed and "behaviour cloning" not in printed
     src = ckpt.load_checkpoint_raw(str(out / "checkpoints" / "ckpt_000004.msgpack"))
     dst = ckpt.load_checkpoint_raw(str(warm / "checkpoints" / "ckpt_000000.msgpack"))
     for name in ("actor_params", "critic_params"):
@@ -309,18 +323,10 @@ def test_train_cli_end_to_end(tmp_path):
         assert len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
     # a network that does not fit the checkpoint is a clear error, and nothing is written
     bad_out = tmp_path / "bad"
-    bad = [*args, "--out", str(bad_out), "--set", "ppo.iterations=1", "--set"]
-    r8 = subprocess.run(
-        [*bad, f"init_from={out}", "--set", "network.lstm_hidden=7"],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=600,
-    )
-    assert r8.returncode != 0 and "network config needs" in r8.stderr, r8.stderr[-2000:]
+    bad = [*argv, "--out", str(bad_out), "--set", "ppo.iterations=1", "--set"]
+    fails([*bad, f"init_from={out}", "--set", "network.lstm_hidden=7"], "network config needs")
     assert not (bad_out / "checkpoints").exists()
-    r9 = subprocess.run([*bad, "init_from=/nonexistent"], capture_output=True, text=True, cwd=ROOT)
-    assert r9.returncode != 0 and "no such checkpoint" in r9.stderr, r9.stderr[-2000:]
+    fails([*bad, "init_from=/nonexistent"], "no such checkpoint")
 
 
 def test_time_reward_counts_steps_above_threshold():
