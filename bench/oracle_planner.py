@@ -1,0 +1,156 @@
+"""How fast can the team reach an l_d-subcover at all? A centralised oracle planner.
+
+The policy bar (success >= the controller's, mean convergence time <= 0.8x the controller's)
+assumes a lot of headroom over the classical controller. This bench measures it with a planner
+that knows what no agent observes: the domain's best configuration and every agent's start.
+
+- Targets: the minimum-Phi configuration of the (domain, n) pair (:func:`jaxcover.subcover.
+  min_potential`, the same multi-start descent as the feasibility table).
+- Assignment: at t = 0, agents to targets by the linear assignment of |p_i(0) - t_j|^4 (close to
+  the bottleneck assignment that minimises the farthest trip), scipy's Hungarian solver.
+- Tracking: a = sat_amax(k (v_ref - v)) with v_ref = e/|e| min(v_max, sqrt(2 alpha a_max |e|)),
+  e = target - p: near-bang-bang rest-to-rest with a braking margin alpha.
+
+Same episodes as the controller row (the calibration protocol's start lines: same keys, same
+domains); the environment, Phi, success and time are the evaluation's. The physical lower
+bound (the farthest agent's rest-to-rest time to the shrunk domain) is printed for scale.
+
+    python bench/oracle_planner.py --episodes 200 --track 4,0.8 8,0.6
+
+Prints success rate / mean convergence time per agent count for the controller and each
+tracking setting (k, alpha).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from calibrate_controller import build_batch, feasible_domains
+from scipy.optimize import linear_sum_assignment
+
+from jaxcover import subcover
+from jaxcover.controller import ControllerConfig, controller_action
+from jaxcover.domains import train_domains
+from jaxcover.env import CoverageEnv, EnvConfig, clip_norm
+from jaxcover.evaluation import travel_lower_bound
+from jaxcover.metrics import success_and_time
+
+
+def targets_for(domains, by_n, counts, seed):
+    """{(domain index, n): (n, 2) minimum-Phi positions} for every feasible pair."""
+    out = {}
+    for n in counts:
+        for di in by_n[n]:
+            key = jax.random.fold_in(jax.random.PRNGKey(seed), 1000 * n + di)
+            _, pos = subcover.min_potential(domains[di].polygon(), n, key, return_positions=True)
+            out[(di, n)] = pos
+    return out
+
+
+def make_runner(env: CoverageEnv):
+    """jit(run(keys, params, targets, k, alpha, law) -> (Phi (E, T+1), lower bound (E,)))."""
+
+    def episode(key, p, target, gain, alpha, planner):
+        k_reset, _ = jax.random.split(key)
+        state, obs = env.reset(k_reset, p)
+        lb = travel_lower_bound(state.pos, state.agent_mask, p)
+        phi0 = env.potential(state, p)
+
+        def body(carry, _):
+            state, obs = carry
+            e = target - state.pos
+            d = jnp.sqrt(jnp.sum(e * e, axis=-1, keepdims=True) + 1e-12)
+            speed = jnp.minimum(p.v_max, jnp.sqrt(2.0 * alpha * p.a_max * d))
+            a_plan = clip_norm(gain * (e / d * speed - state.vel), p.a_max)
+            a = jnp.where(planner, a_plan, controller_action(obs, p, ControllerConfig()))
+            a = jnp.where(state.agent_mask[:, None], a, 0.0)
+            state, obs, _, _, info = env.step(state, a, p)
+            return (state, obs), info["phi"]
+
+        _, phi = jax.lax.scan(body, (state, obs), None, length=env.config.max_steps)
+        return jnp.concatenate([phi0[None], phi]), lb
+
+    @jax.jit
+    def run(keys, params, targets, gain, alpha, planner):
+        f = lambda k, p, t: episode(k, p, t, gain, alpha, planner)
+        return jax.vmap(f)(keys, params, targets)
+
+    @jax.jit
+    def starts(keys, params):
+        return jax.vmap(lambda k, p: env.reset(jax.random.split(k)[0], p)[0].pos)(keys, params)
+
+    return run, starts
+
+
+def assign(pos0, index, targets, max_agents):
+    """Per episode, (max_agents, 2) targets: real agent i gets its assigned target; padded
+    slots keep their start (they are inert anyway)."""
+    out = np.array(pos0, dtype=np.float32)
+    for e, (_, n, di) in enumerate(index):
+        t = targets[(di, n)]
+        cost = np.sum((pos0[e, :n, None, :] - t[None, :, :]) ** 2, axis=-1) ** 2
+        rows, cols = linear_sum_assignment(cost)
+        out[e, rows] = t[cols]
+    assert out.shape[1] == max_agents
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=200, help="episodes per agent count")
+    ap.add_argument("--track", nargs="*", default=["4,0.8"], metavar="k,alpha")
+    ap.add_argument("--counts", type=int, nargs="+", default=[5, 6, 7, 8, 9])
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+
+    t0 = time.perf_counter()
+    env = CoverageEnv(EnvConfig(max_agents=max(args.counts)))
+    domains = train_domains()
+    _, by_n = feasible_domains(domains, args.counts, subcover.user_cache_path(), args.seed)
+    params, keys, index = build_batch(
+        env, domains, by_n, args.counts, args.episodes, [(2.0, 2.0)], args.seed
+    )
+    targets = targets_for(domains, by_n, args.counts, args.seed)
+    run, starts = make_runner(env)
+    pos0 = np.asarray(starts(keys, params))
+    tgt = jnp.asarray(assign(pos0, index, targets, env.config.max_agents))
+    print(
+        f"setup (targets, assignment, compile of the start positions) {time.perf_counter() - t0:.0f} s"
+    )
+    nn = np.array([n for _, n, _ in index])
+    counts = [n for n in args.counts if by_n[n]]
+    print("| method | setting | " + " | ".join(f"n={n}" for n in counts) + " | mean | s |")
+    print("|---|---|" + "---|" * (len(counts) + 2))
+    rows = [("controller", "eqn:fi", 0.0, 0.0, False)]
+    for s in args.track:
+        x = s.split(",")
+        if len(x) != 2:
+            raise SystemExit(f"--track takes two comma-separated numbers k,alpha, got {s!r}")
+        rows.append(("oracle planner", s, float(x[0]), float(x[1]), True))
+    lb = None
+    for method, setting, gain, alpha, planner in rows:
+        t1 = time.perf_counter()
+        phi, lb = run(keys, params, tgt, jnp.float32(gain), jnp.float32(alpha), planner)
+        succ, tconv = map(np.asarray, success_and_time(phi, env.config.dt))
+        cells = [
+            f"{100 * succ[nn == n].mean():.1f}% / {np.nanmean(np.where(succ, tconv, np.nan)[nn == n]):.2f}"
+            for n in counts
+        ]
+        mean = f"{100 * succ.mean():.1f}% / {np.nanmean(np.where(succ, tconv, np.nan)):.2f}"
+        dt = time.perf_counter() - t1
+        print(f"| {method} | {setting} | " + " | ".join(cells) + f" | {mean} | {dt:.1f} |")
+    lb = np.asarray(lb)
+    cells = [f"{lb[nn == n].mean():.2f}" for n in counts]
+    print(
+        "| lower bound (s) | farthest agent to the shrunk domain | "
+        + " | ".join(cells)
+        + f" | {lb.mean():.2f} | |"
+    )
+
+
+if __name__ == "__main__":
+    main()
