@@ -10,7 +10,7 @@ Critic: MSE against the agents' individual Monte-Carlo returns (Sec. IV-E).
 
 Optional DAgger (``bc.dagger_rounds``, beyond the paper): after the first fit, roll the actor
 out (mean action) on a subset of the tasks, add the states it visits to the data set, labelled by
-the controller like every other state, and fit again. Plain BC only sees the expert's states,
+the expert like every other state, and fit again. Plain BC only sees the expert's states,
 so small imitation errors compound into states it never saw (e.g. a steady offset near the
 equilibrium); DAgger trains on the learner's own state distribution. The critic's targets for
 those states are the learner's Monte-Carlo returns.
@@ -114,8 +114,13 @@ def spread_subset(task: EnvParams, k: int) -> EnvParams:
     return jax.tree.map(lambda x: x[idx], task)
 
 
-def sample_batch(env: CoverageEnv, ctrl: ControllerConfig, data: ExpertData, key, batch_size):
-    """A minibatch of states: observations, expert actions, return targets."""
+def sample_batch(
+    env: CoverageEnv, ctrl: ControllerConfig, data: ExpertData, key, batch_size, expert=None
+):
+    """A minibatch of states: observations, expert actions, controller actions (the residual
+    actor's base; the expert's own when the expert is the controller), return targets.
+
+    ``expert(obs, params) -> action`` labels the states; None is the classical controller."""
     n, t = data.pos.shape[:2]
     k1, k2 = jax.random.split(key)
     i = jax.random.randint(k1, (batch_size,), 0, n)
@@ -124,24 +129,27 @@ def sample_batch(env: CoverageEnv, ctrl: ControllerConfig, data: ExpertData, key
     pos, vel = data.pos[i, j], data.vel[i, j]
     mask = jax.vmap(env.agent_mask)(task)
     obs = jax.vmap(lambda p, v, m, pr: env._observe(p, v, m, pr)[0])(pos, vel, mask, task)
-    expert = jax.vmap(lambda o, pr: controller_action(o, pr, ctrl))(obs, task)
-    return obs, expert, data.returns[i, j], task.l_d, j / t
+    base = jax.vmap(lambda o, pr: controller_action(o, pr, ctrl))(obs, task)
+    label = base if expert is None else jax.vmap(expert)(obs, task)
+    return obs, label, base, data.returns[i, j], task.l_d, j / t
 
 
-def make_bc_run(env, ctrl, net: NetworkConfig, actor_tx, critic_tx, batch_size, train_critic=True):
+def make_bc_run(
+    env, ctrl, net: NetworkConfig, actor_tx, critic_tx, batch_size, train_critic=True, expert=None
+):
     """``run(actor_params, critic_params, data, key, steps)``: ``steps`` BC updates in a scan."""
     actor, critic = Actor(net), Critic(net)
 
     def run(pa, pc, data: ExpertData, key, steps):
         def step(carry, k):
             pa, pc, oa, oc = carry
-            obs, expert, ret, l_d, tfrac = sample_batch(env, ctrl, data, k, batch_size)
+            obs, label, base, ret, l_d, tfrac = sample_batch(env, ctrl, data, k, batch_size, expert)
             mask = obs.agent_mask
 
             def la(p):
-                base = expert if net.residual else None
-                mean, _ = actor.apply(p, obs.own, obs.others, obs.others_mask, l_d[:, None], base)
-                return losses.bc_loss(mean, expert, mask)
+                b = base if net.residual else None
+                mean, _ = actor.apply(p, obs.own, obs.others, obs.others_mask, l_d[:, None], b)
+                return losses.bc_loss(mean, label, mask)
 
             def lc(p):
                 return losses.value_loss(critic.apply(p, obs.own, mask, l_d, tfrac), ret, mask)
@@ -176,16 +184,25 @@ def pretrain(
     reward_scale: float,
     reward_log_scale: float = 0.0,
     objective: str = "potential",
+    expert=None,
 ):
     """Generate D_E on ``task`` (one trajectory per entry) and fit actor and critic to it,
     then run ``bc_cfg.dagger_rounds`` DAgger rounds (module docstring).
 
+    ``expert(obs, params) -> action`` is the demonstrator (e.g. :mod:`jaxcover.planner`);
+    None is the classical controller, as in the paper.
     Returns (actor_params, critic_params, actor_loss_curve, critic_loss_curve). Jit-able.
     """
     k_data, k_fit, k_dagger = jax.random.split(key, 3)
-    data = generate_expert_data(
-        env, ctrl, k_data, task, gamma, reward_scale, reward_log_scale, objective
-    )
+    if expert is None:
+        data = generate_expert_data(
+            env, ctrl, k_data, task, gamma, reward_scale, reward_log_scale, objective
+        )
+    else:
+        policy = lambda k, o, p: expert(o, p)  # noqa: E731
+        data = generate_data(
+            env, policy, k_data, task, gamma, reward_scale, reward_log_scale, objective
+        )
     run = make_bc_run(
         env,
         ctrl,
@@ -194,6 +211,7 @@ def pretrain(
         optax.adam(bc_cfg.critic_lr),
         bc_cfg.batch_size,
         bc_cfg.critic,
+        expert,
     )
     pa, pc, loss_a, loss_c = run(actor_params, critic_params, data, k_fit, bc_cfg.steps)
     if not bc_cfg.dagger_rounds:

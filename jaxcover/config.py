@@ -17,6 +17,7 @@ import yaml
 from jaxcover.controller import ControllerConfig
 from jaxcover.env import EnvConfig
 from jaxcover.networks import NetworkConfig
+from jaxcover.planner import PlannerConfig
 
 
 class ConfigError(ValueError):
@@ -28,7 +29,7 @@ class BCConfig:
     """Behaviour-cloning pre-training (Algorithm 1, line 1; eqn:bc_loss)."""
 
     enabled: bool = True
-    trajectories: int = 10000  # expert trajectories from the classical controller
+    trajectories: int = 10000  # expert trajectories (the classical controller by default)
     envs: tuple[str, ...] = ("square:6", "square:8", "square:9")  # "domain:agents"
     steps: int = 20000  # minibatch SGD steps (actor and critic together)
     batch_size: int = 512  # states per minibatch (all agents of each state)
@@ -41,6 +42,9 @@ class BCConfig:
     dagger_rounds: int = 0
     dagger_trajectories: int = 1000
     dagger_steps: int = 2000
+    # The demonstrator (beyond the paper: "planner" is jaxcover.planner, minimum-Phi targets
+    # with assignment and tracking, configured in the top-level planner section).
+    expert: Literal["controller", "planner"] = "controller"
 
     def __post_init__(self):
         if self.trajectories <= 0 or self.steps < 0 or self.batch_size <= 0:
@@ -134,6 +138,7 @@ class TrainConfig:
     seed: int = 0
     env: EnvConfig = field(default_factory=EnvConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)  # for bc.expert = planner
     network: NetworkConfig = field(default_factory=NetworkConfig)
     bc: BCConfig = field(default_factory=BCConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)

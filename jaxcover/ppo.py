@@ -131,6 +131,13 @@ def make_train(
         reps = -(-cfg_bc.trajectories // n_specs)
         full = tasks.params_from_specs(cfg_env, cfg_bc.envs, repeat=reps)
         bc_task = jax.tree.map(lambda x: x[: cfg_bc.trajectories], full)
+    bc_expert = None  # the classical controller
+    if cfg_bc.enabled and cfg_bc.expert == "planner" and not config.init_from:
+        from jaxcover import planner
+
+        pairs = [tasks.parse_spec(s) for s in cfg_bc.envs]  # targets computed here, on the host
+        table = planner.make_target_table(pairs, cfg_env.max_agents, config.planner.seed)
+        bc_expert = planner.make_planner_expert(table, config.planner, config.controller)
     actor, critic = Actor(cfg_net), Critic(cfg_net)
     steps_per_iter = cfg_ppo.epochs * cfg_ppo.minibatches
     anneal = cfg_ppo.iterations * steps_per_iter if cfg_ppo.anneal_lr else None
@@ -171,6 +178,7 @@ def make_train(
             cfg_ppo.reward_scale,
             cfg_ppo.reward_log_scale,
             cfg_ppo.objective,
+            bc_expert,
         )
         state = state.replace(
             actor_params=pa,

@@ -1,0 +1,34 @@
+# Behaviour cloning from the planner expert (jaxcover.planner, beyond the paper), no PPO.
+# The expert knows each training pair's minimum-Phi configuration, assigns agents to its points
+# from their current positions and tracks them near-bang-bang, handing over to the classical
+# controller within planner.blend of the target (bench/oracle_planner.py: the centralised
+# version covers every feasible pair at 0.46-0.82x the controller's time). The residual actor
+# (controller + learned correction) imitates it from its own observation on the paper's
+# training pairs (6, 8, 9 agents), then DAgger rounds on its own states.
+seed: 0
+env:
+  max_agents: 9
+network:
+  residual: true
+  residual_scale: 4.0
+planner:
+  gain: 4.0
+  alpha: 0.5
+  blend: 0.5
+bc:
+  expert: planner
+  trajectories: 1020
+  envs: ["square:9", "pentagon:9", "train_random104:9", "heptagon:8", "square:8", "pentagon:8",
+         "train_random107:8", "train_random108:8", "pentagon:6", "hexagon:6"]
+  steps: 4000
+  batch_size: 256
+  actor_lr: 1.0e-3
+  critic: false  # no PPO follows, so the critic is not pre-trained
+  dagger_rounds: 2
+  dagger_trajectories: 256
+  dagger_steps: 2000
+ppo:
+  iterations: 0
+eval:
+  episodes: 200
+  agents: [5, 6, 7, 8, 9]

@@ -1,0 +1,137 @@
+"""A target-assignment planner: a faster expert for behaviour cloning (beyond the paper).
+
+The classical controller (eqn:fi) settles into whichever local minimum of Phi its start line
+leads to, often one above the 0.15 threshold; imitating it caps the actor at the controller.
+This expert knows the domain's minimum-Phi configuration for n agents (the targets, from
+:func:`jaxcover.subcover.min_potential`) and, at every step, from the agents' current positions
+(all observable: each agent sees its own position and the others' relative positions):
+
+1. assigns agents to targets: agents and targets matched by rank in x, then improved by the
+   best pairwise swap of the cost |p_i - t_j|^4 until no swap helps (a 2-opt local optimum of a
+   cost close to the bottleneck one, the farthest trip);
+2. tracks the target with near-bang-bang rest-to-rest control,
+   a = sat_amax(k (v_ref - v)),  v_ref = e/|e| min(v_max, sqrt(2 alpha a_max |e|)),  e = t - p;
+3. hands over to the controller within ``blend`` metres of the target: there both descend the
+   same Phi, whose local minimum is the target configuration itself.
+
+The targets are looked up in a :class:`TargetTable` by the domain's signature (vertex centroid
+and count) and the agent count, so one jit-compiled expert serves a batch of mixed tasks.
+``bench/oracle_planner.py`` measures the centralised version (assignment once at t = 0) and
+``bench/planner_bc.py`` the cloned actor.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from jaxcover.controller import ControllerConfig, controller_action
+from jaxcover.env import Observation, clip_norm
+from jaxcover.geometry import Polygon
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    gain: float = 4.0  # k: velocity-tracking gain (1/s)
+    alpha: float = 0.5  # braking margin: plan with alpha * a_max
+    blend: float = 0.5  # metres from the target where the controller takes over
+    sweeps: int = 3  # pairwise-swap passes per agent
+    seed: int = 0  # of the multi-start minimum-Phi descent that gives the targets
+
+    def __post_init__(self):
+        if self.gain <= 0 or not 0 < self.alpha <= 1 or self.blend <= 0 or self.sweeps < 0:
+            raise ValueError(
+                "planner needs gain > 0, 0 < alpha <= 1, blend > 0 and sweeps >= 0, got "
+                f"gain={self.gain}, alpha={self.alpha}, blend={self.blend}, sweeps={self.sweeps}"
+            )
+
+
+@struct.dataclass
+class TargetTable:
+    signatures: jax.Array  # (D, 3) vertex centroid and vertex count of each domain
+    targets: jax.Array  # (D, max_agents + 1, max_agents, 2); [d, n, :n] are domain d's n targets
+
+
+def polygon_signature(polygon: Polygon) -> jax.Array:
+    """(3,) vertex centroid and vertex count: tells the domains of one table apart in jit."""
+    m = polygon.mask
+    c = jnp.sum(jnp.where(m[:, None], polygon.vertices, 0.0), axis=0) / jnp.sum(m)
+    return jnp.concatenate([c, jnp.sum(m, keepdims=True).astype(c.dtype)])
+
+
+def make_target_table(pairs, max_agents: int, seed: int = 0) -> TargetTable:
+    """Targets for (Domain, n) pairs: each pair's minimum-Phi configuration (host-side)."""
+    from jaxcover import subcover
+
+    by_name = {d.name: d for d, _ in pairs}
+    names = list(by_name)
+    table = np.zeros((len(names), max_agents + 1, max_agents, 2), np.float32)
+    for name, n in sorted({(d.name, int(n)) for d, n in pairs}):
+        if not 1 <= n <= max_agents:
+            raise ValueError(f"wrong agent count {n}: must be in 1..max_agents={max_agents}")
+        key = jax.random.fold_in(jax.random.PRNGKey(seed), n)
+        _, pos = subcover.min_potential(by_name[name].polygon(), n, key, return_positions=True)
+        table[names.index(name), n, :n] = pos
+    sigs = jnp.stack([polygon_signature(by_name[k].polygon()) for k in names])
+    return TargetTable(signatures=sigs, targets=jnp.asarray(table))
+
+
+def assignment(pos, targets, mask, sweeps: int = 3):
+    """perm (A,): real agent i goes to targets[perm[i]]; padded agents keep padded slots.
+
+    Rank matching in x, then ``sweeps * A`` best-pairwise-swap steps on |p_i - t_j|^4.
+    Real agents and targets are the first n slots (the env's agent mask).
+    """
+    a = pos.shape[0]
+    big = jnp.asarray(1e9, pos.dtype)
+    rank = jnp.argsort(jnp.argsort(jnp.where(mask, pos[:, 0], big)))
+    perm = jnp.argsort(jnp.where(mask, targets[:, 0], big))[rank]
+    d2 = jnp.sum(jnp.square(pos[:, None, :] - targets[None, :, :]), axis=-1)
+    cost = jnp.where(
+        mask[:, None] & mask[None, :],
+        d2 * d2,
+        jnp.where(mask[:, None] | mask[None, :], big, 0.0),
+    )
+
+    def body(perm, _):
+        cs = cost[:, perm]  # cs[i, k]: agent i on agent k's target
+        cur = jnp.diagonal(cs)
+        gain = cs + cs.T - cur[:, None] - cur[None, :]
+        i, k = jnp.divmod(jnp.argmin(gain), a)
+        swapped = perm.at[i].set(perm[k]).at[k].set(perm[i])
+        return jnp.where(gain[i, k] < -1e-9 * (1.0 + cur[i] + cur[k]), swapped, perm), None
+
+    perm, _ = jax.lax.scan(body, perm, None, length=sweeps * a)
+    return perm
+
+
+def planner_action(
+    obs: Observation, params, table: TargetTable, cfg: PlannerConfig, ctrl: ControllerConfig
+):
+    """The expert's (A, 2) accelerations for one environment (module docstring)."""
+    p, v, mask = obs.own[:, 0:2], obs.own[:, 2:4], obs.agent_mask
+    sig = polygon_signature(params.polygon)
+    d_idx = jnp.argmin(jnp.sum(jnp.abs(table.signatures - sig), axis=-1))
+    t = table.targets[d_idx, params.n_agents]
+    e = t[assignment(p, t, mask, cfg.sweeps)] - p
+    dist = jnp.sqrt(jnp.sum(e * e, axis=-1, keepdims=True) + 1e-12)
+    speed = jnp.minimum(params.v_max, jnp.sqrt(2.0 * cfg.alpha * params.a_max * dist))
+    a_plan = clip_norm(cfg.gain * (e / dist * speed - v), params.a_max)
+    w = jnp.clip(dist / cfg.blend, 0.0, 1.0)
+    a = w * a_plan + (1.0 - w) * controller_action(obs, params, ctrl)
+    return jnp.where(mask[:, None], clip_norm(a, params.a_max), 0.0)
+
+
+def make_planner_expert(table: TargetTable, cfg: PlannerConfig, ctrl: ControllerConfig):
+    """``expert(obs, params) -> action``, the form :func:`jaxcover.bc.pretrain` takes."""
+    return lambda obs, params: planner_action(obs, params, table, cfg, ctrl)
+
+
+def make_planner_policy(table: TargetTable, cfg: PlannerConfig, ctrl: ControllerConfig):
+    """The expert as ``policy(key, obs, params) -> action`` (rollouts, evaluation)."""
+    expert = make_planner_expert(table, cfg, ctrl)
+    return lambda key, obs, params: expert(obs, params)

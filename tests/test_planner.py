@@ -1,0 +1,104 @@
+"""The planner expert: assignment, tracking law, end-to-end coverage, BC from it."""
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxcover import domains as D
+from jaxcover import planner, tasks
+from jaxcover.config import ConfigError, load_config
+from jaxcover.controller import ControllerConfig, controller_action
+from jaxcover.env import CoverageEnv, EnvConfig
+from jaxcover.evaluation import make_episode_fn, run_episodes
+
+assign = jax.jit(planner.assignment, static_argnums=3)
+
+
+def _cost(pos, tgt, perm, n):
+    return float(np.sum(np.sum((pos[:n] - tgt[perm[:n]]) ** 2, axis=-1) ** 2))
+
+
+def test_assignment_recovers_a_shuffle_and_keeps_padding():
+    rng = np.random.default_rng(0)
+    a, n = 9, 7
+    pos = rng.uniform(-5, 5, (a, 2)).astype(np.float32)
+    mask = np.arange(a) < n
+    shuffle = rng.permutation(n)
+    tgt = np.concatenate([pos[:n][shuffle], np.zeros((a - n, 2), np.float32)])
+    perm = np.asarray(assign(pos, tgt, mask, 3))
+    np.testing.assert_array_equal(tgt[perm[:n]], pos[:n])  # every agent on its own position
+    assert sorted(perm[n:].tolist()) == list(range(n, a))  # padded agents on padded slots
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_assignment_is_a_local_optimum_near_the_best(seed):
+    """No pairwise swap improves the result; its cost is close to the brute-force optimum."""
+    rng = np.random.default_rng(seed)
+    a, n = 6, 6
+    pos = rng.uniform(-5, 5, (a, 2)).astype(np.float32)
+    tgt = rng.uniform(-5, 5, (a, 2)).astype(np.float32)
+    perm = np.asarray(assign(pos, tgt, np.ones(a, bool), 3))
+    assert sorted(perm.tolist()) == list(range(a))
+    c = _cost(pos, tgt, perm, n)
+    for i, k in itertools.combinations(range(n), 2):
+        q = perm.copy()
+        q[i], q[k] = q[k], q[i]
+        assert _cost(pos, tgt, q, n) >= c * (1 - 1e-5)
+    best = min(_cost(pos, tgt, np.array(p), n) for p in itertools.permutations(range(n)))
+    assert c <= 1.5 * best
+
+
+def _square_setup(n):
+    env = CoverageEnv(EnvConfig(max_agents=9))
+    table = planner.make_target_table([(D.square(), n)], 9)
+    return env, table
+
+
+def test_planner_action_tracks_then_hands_over_to_the_controller():
+    env, table = _square_setup(9)
+    params = tasks.params_for(env.config, [(D.square(), 9)])
+    params = jax.tree.map(lambda x: x[0], params)
+    cfg, ctrl = planner.PlannerConfig(), ControllerConfig()
+    t = table.targets[0, 9]
+    mask = jnp.ones(9, bool)
+    # at the targets, at rest: the controller's action (zero at its equilibrium, the 3x3 grid)
+    obs = env._observe(t, jnp.zeros_like(t), mask, params)[0]
+    a = planner.planner_action(obs, params, table, cfg, ctrl)
+    np.testing.assert_allclose(a, controller_action(obs, params, ctrl), atol=1e-6)
+    # far below the domain, at rest: full acceleration towards the assigned targets
+    start = t - jnp.array([0.0, 12.0])
+    obs = env._observe(start, jnp.zeros_like(t), mask, params)[0]
+    a = np.asarray(planner.planner_action(obs, params, table, cfg, ctrl))
+    np.testing.assert_allclose(np.linalg.norm(a, axis=-1), float(params.a_max), rtol=1e-4)
+    assert np.all(a[:, 1] > 0.9 * np.linalg.norm(a, axis=-1))  # upwards, to targets above
+
+
+def test_planner_covers_the_square_where_the_controller_stalls():
+    """square/8: the controller reaches a subcover in about a quarter of the episodes
+    (README); the planner in every one of these, and faster."""
+    env = CoverageEnv(EnvConfig(max_agents=9))
+    table = planner.make_target_table([(D.square(), 8), (D.pentagon(), 6)], 9)
+    pol = planner.make_planner_policy(table, planner.PlannerConfig(), ControllerConfig())
+    res = run_episodes(env, make_episode_fn(env, pol), jax.random.PRNGKey(0), [D.square()], 8, 8)
+    assert res.success.all(), res.final_phi
+    assert np.all(res.time < 20.0) and np.all(res.time >= res.lower_bound)
+
+
+def test_bc_from_the_planner():
+    from test_training import TINY
+
+    from jaxcover import ppo
+
+    with pytest.raises(ConfigError, match="planner"):
+        load_config(None, ["planner.alpha=0"])
+    with pytest.raises(ConfigError, match="bc.expert"):
+        load_config(None, ["bc.expert=oracle"])
+    cfg = load_config(None, TINY + ["bc.expert=planner", "network.residual=true"])
+    tr = ppo.make_train(cfg)
+    rs = jax.jit(tr.init_bc_free)(jax.random.PRNGKey(0))
+    _, m = jax.jit(tr.pretrain)(rs, jax.random.PRNGKey(1))
+    la = np.asarray(m["bc_actor_loss"])
+    assert np.all(np.isfinite(la)) and la[-10:].mean() < 0.7 * la[:10].mean()
