@@ -6,7 +6,7 @@ evaluation metric's own quantity: the mean number of steps with Phi >= 0.15 (det
 actor) over a fixed set of training episodes (feasible (domain, n) pairs at n = 5..9, as in the
 evaluation); a second, disjoint set of start lines twice as large is the validation set.
 
-    python bench/es_probe.py --policy policies/shipped.msgpack --iterations 40 --pairs 8 \
+    python bench/es_probe.py --policy policies/fast_ppo.msgpack --iterations 40 --pairs 8 \
         --episodes-per-n 12 --sigma 0.05 --lr 0.05 --out es.msgpack
 
 Prints the training and validation objective and success every 5 iterations, then writes the
@@ -49,7 +49,7 @@ def episode_batch(env_cfg, feas, seed: int, per_n: int):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--policy", default="policies/shipped.msgpack")
+    ap.add_argument("--policy", default="policies/fast_ppo.msgpack")
     ap.add_argument("--iterations", type=int, default=40)
     ap.add_argument("--pairs", type=int, default=8, help="antithetic pairs per iteration")
     ap.add_argument("--episodes-per-n", type=int, default=12)

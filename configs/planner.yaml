@@ -4,13 +4,15 @@
 # controller within planner.blend of the target (bench/oracle_planner.py: the centralised
 # version covers every feasible pair at 0.46-0.82x the controller's time). The residual actor
 # (controller + learned correction) imitates it from its own observation on the paper's
-# training pairs (6, 8, 9 agents), then DAgger rounds on its own states.
+# training pairs (6, 8, 9 agents), then DAgger rounds on its own states. This is the shipped
+# policy (policies/shipped.msgpack): python train.py --config configs/planner.yaml
 seed: 0
 env:
   max_agents: 9
 network:
   residual: true
   residual_scale: 4.0
+  use_ld: true  # l_d = sqrt(area / n) tells the actor about the domain's size and n
 planner:
   gain: 4.0
   alpha: 0.5
@@ -24,7 +26,7 @@ bc:
   batch_size: 256
   actor_lr: 1.0e-3
   critic: false  # no PPO follows, so the critic is not pre-trained
-  dagger_rounds: 2
+  dagger_rounds: 4
   dagger_trajectories: 256
   dagger_steps: 2000
 ppo:

@@ -258,7 +258,7 @@ def test_config_errors(tmp_path):
 
 
 def test_shipped_configs_load():
-    for name in ("smoke", "fast", "paper"):
+    for name in ("smoke", "fast", "paper", "planner"):
         load_config(os.path.join(ROOT, "configs", f"{name}.yaml"))
 
 

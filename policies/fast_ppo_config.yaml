@@ -18,36 +18,29 @@ controller:
   a_i: 8.0
   noise: 0.0
   obs_direction: paper
-planner:
-  gain: 4.0
-  alpha: 0.5
-  blend: 0.5
-  sweeps: 3
-  seed: 0
 network:
   lstm_hidden: 32
   lstm_embed: 32
   actor_hidden:
-  - 128
-  - 128
+  - 64
+  - 64
   critic_model: 32
   critic_key: 64
   critic_ff: 128
   critic_head: 128
   input_scale: 0.2
-  init_log_std: -1.2
+  init_log_std: -1.6
   min_log_std: -4.6
   max_log_std: -0.69
   a_max: 2.0
-  use_ld: false
+  use_ld: true
   residual: true
-  critic_time: false
-  residual_scale: 4.0
-  residual_gate: 0.0
-  residual_gate_phi: 0.0
+  critic_time: true
+  residual_scale: 2.0
+  residual_gate: 0.5
 bc:
   enabled: true
-  trajectories: 1020
+  trajectories: 1200
   envs:
   - square:9
   - pentagon:9
@@ -59,17 +52,13 @@ bc:
   - train_random108:8
   - pentagon:6
   - hexagon:6
-  steps: 4000
-  batch_size: 256
+  steps: 1500
+  batch_size: 128
   actor_lr: 0.001
   critic_lr: 0.001
-  critic: false
-  dagger_rounds: 2
-  dagger_trajectories: 256
-  dagger_steps: 2000
-  expert: planner
+  critic: true
 ppo:
-  iterations: 0
+  iterations: 60
   envs:
   - square:9
   - pentagon:9
@@ -85,22 +74,21 @@ ppo:
   - hexagon:6
   episodes_per_env: 4
   actor_lr: 0.0001
-  critic_lr: 0.0005
+  critic_lr: 0.001
   clip_eps: 0.2
   gamma: 0.99
-  epochs: 4
-  minibatches: 4
-  subsample: 1.0
-  ent_coef: 0.01
+  epochs: 2
+  minibatches: 2
+  subsample: 0.25
+  ent_coef: 0.0
   actor_grad_clip: 200.0
   critic_grad_clip: 500.0
-  advantage: mc
+  advantage: gae
   gae_lambda: 0.95
   normalize_advantage: true
-  per_timestep_advantage: false
+  per_timestep_advantage: true
   reward_scale: 0.01
   reward_log_scale: 0.0
-  objective: potential
   anneal_lr: false
 eval:
   episodes: 200
@@ -111,6 +99,5 @@ eval:
   - 8
   - 9
   domains: train
-checkpoint_every: 25
+checkpoint_every: 10
 log_every: 1
-init_from: null
