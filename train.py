@@ -32,12 +32,11 @@ class Logger:
     """Host side of the in-jit logging: JSONL metrics and a progress bar."""
 
     def __init__(self, path, total, seeds, env_steps_per_iter, start=0):
-        from tqdm import tqdm
-
         self.f = open(path, "a")
         self.seeds = seeds
         self.steps = env_steps_per_iter * seeds
-        self.bar = tqdm(total=total, initial=start, desc="ppo", unit="it", dynamic_ncols=True)
+        self.total, self.start = total, start
+        self.bar = None  # opened at the first PPO iteration, so that BC's output comes first
         self.last = time.perf_counter()
 
     def __call__(self, m):
@@ -46,6 +45,12 @@ class Logger:
         m["iteration"] = int(m["iteration"])
         now = time.perf_counter()
         if m["seed"] == 0:
+            if self.bar is None:
+                from tqdm import tqdm
+
+                self.bar = tqdm(
+                    total=self.total, initial=self.start, desc="ppo", unit="it", dynamic_ncols=True
+                )
             m["env_steps_per_s"] = self.steps / max(now - self.last, 1e-9)
             self.last = now
             self.bar.update(1)
@@ -60,7 +65,8 @@ class Logger:
         self.f.flush()
 
     def close(self):
-        self.bar.close()
+        if self.bar is not None:
+            self.bar.close()
         self.f.close()
 
 
