@@ -48,6 +48,17 @@ def time_call(fn, *args, min_time: float = 0.3, max_reps: int = 50) -> float:
     return time_call2(fn, *args, min_time=min_time, max_reps=max_reps)[0]
 
 
+def success_time_cells(succ, tconv, groups, counts, pct=".0f", t=".1f"):
+    """Markdown cells "success% / mean convergence time" for each agent count (episodes with
+    ``groups == n``) and over all episodes ("mean", always 0.1% / 0.01 s); failed episodes
+    carry NaN times (:func:`jaxcover.metrics.success_and_time`)."""
+    cells = [
+        f"{100 * succ[groups == n].mean():{pct}}% / {np.nanmean(tconv[groups == n]):{t}}"
+        for n in counts
+    ]
+    return cells, f"{100 * succ.mean():.1f}% / {np.nanmean(tconv):.2f}"
+
+
 # --------------------------------------------------------------------------------------------
 # NumPy reference
 # --------------------------------------------------------------------------------------------

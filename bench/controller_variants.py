@@ -24,6 +24,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _common import success_time_cells
 from calibrate_controller import build_batch, feasible_domains
 
 from jaxcover import geometry, subcover
@@ -102,11 +103,7 @@ def main(argv=None):
                 raise SystemExit(f"--{law} takes four comma-separated numbers, got {setting!r}")
             t0 = time.perf_counter()
             succ, tconv = map(np.asarray, success_and_time(run(keys, params, *x), env.config.dt))
-            cells = [
-                f"{100 * succ[nn == n].mean():.0f}% / {np.nanmean(tconv[nn == n]):.1f}"
-                for n in counts
-            ]
-            mean = f"{100 * succ.mean():.1f}% / {np.nanmean(tconv):.2f}"
+            cells, mean = success_time_cells(succ, tconv, nn, counts, ".0f", ".1f")
             dt = time.perf_counter() - t0
             print(f"| {law} | {setting} | " + " | ".join(cells) + f" | {mean} | {dt:.1f} |")
 

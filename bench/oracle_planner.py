@@ -29,15 +29,17 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _common import success_time_cells
 from calibrate_controller import build_batch, feasible_domains
 from scipy.optimize import linear_sum_assignment
 
 from jaxcover import subcover
 from jaxcover.controller import ControllerConfig, controller_action
 from jaxcover.domains import train_domains
-from jaxcover.env import CoverageEnv, EnvConfig, clip_norm
+from jaxcover.env import CoverageEnv, EnvConfig
 from jaxcover.evaluation import travel_lower_bound
 from jaxcover.metrics import success_and_time
+from jaxcover.planner import tracking_action
 
 
 def targets_for(domains, by_n, counts, seed):
@@ -63,9 +65,7 @@ def make_runner(env: CoverageEnv):
         def body(carry, _):
             state, obs = carry
             e = target - state.pos
-            d = jnp.sqrt(jnp.sum(e * e, axis=-1, keepdims=True) + 1e-12)
-            speed = jnp.minimum(p.v_max, jnp.sqrt(2.0 * alpha * p.a_max * d))
-            a_plan = clip_norm(gain * (e / d * speed - state.vel), p.a_max)
+            a_plan, _ = tracking_action(e, state.vel, p.v_max, p.a_max, gain, alpha)
             a = jnp.where(planner, a_plan, controller_action(obs, p, ControllerConfig()))
             a = jnp.where(state.agent_mask[:, None], a, 0.0)
             state, obs, _, _, info = env.step(state, a, p)
@@ -136,11 +136,7 @@ def main(argv=None):
         t1 = time.perf_counter()
         phi, lb = run(keys, params, tgt, jnp.float32(gain), jnp.float32(alpha), planner)
         succ, tconv = map(np.asarray, success_and_time(phi, env.config.dt))
-        cells = [
-            f"{100 * succ[nn == n].mean():.1f}% / {np.nanmean(np.where(succ, tconv, np.nan)[nn == n]):.2f}"
-            for n in counts
-        ]
-        mean = f"{100 * succ.mean():.1f}% / {np.nanmean(np.where(succ, tconv, np.nan)):.2f}"
+        cells, mean = success_time_cells(succ, tconv, nn, counts, ".1f", ".2f")
         dt = time.perf_counter() - t1
         print(f"| {method} | {setting} | " + " | ".join(cells) + f" | {mean} | {dt:.1f} |")
     lb = np.asarray(lb)

@@ -194,15 +194,8 @@ def pretrain(
     Returns (actor_params, critic_params, actor_loss_curve, critic_loss_curve). Jit-able.
     """
     k_data, k_fit, k_dagger = jax.random.split(key, 3)
-    if expert is None:
-        data = generate_expert_data(
-            env, ctrl, k_data, task, gamma, reward_scale, reward_log_scale, objective
-        )
-    else:
-        policy = lambda k, o, p: expert(o, p)  # noqa: E731
-        data = generate_data(
-            env, policy, k_data, task, gamma, reward_scale, reward_log_scale, objective
-        )
+    demo = make_controller_policy(ctrl) if expert is None else (lambda k, o, p: expert(o, p))
+    data = generate_data(env, demo, k_data, task, gamma, reward_scale, reward_log_scale, objective)
     run = make_bc_run(
         env,
         ctrl,

@@ -109,6 +109,15 @@ def assignment(pos, targets, mask, sweeps: int = 3):
     return perm
 
 
+def tracking_action(e, vel, v_max, a_max, gain, alpha):
+    """Near-bang-bang rest-to-rest tracking of offsets e = target - p (A, 2):
+    a = sat_amax(k (v_ref - v)), v_ref = e/|e| min(v_max, sqrt(2 alpha a_max |e|)).
+    Returns (accelerations (A, 2), distances |e| (A, 1))."""
+    dist = jnp.sqrt(jnp.sum(e * e, axis=-1, keepdims=True) + 1e-12)
+    speed = jnp.minimum(v_max, jnp.sqrt(2.0 * alpha * a_max * dist))
+    return clip_norm(gain * (e / dist * speed - vel), a_max), dist
+
+
 def planner_action(
     obs: Observation, params, table: TargetTable, cfg: PlannerConfig, ctrl: ControllerConfig
 ):
@@ -118,9 +127,7 @@ def planner_action(
     d_idx = jnp.argmin(jnp.sum(jnp.abs(table.signatures - sig), axis=-1))
     t = table.targets[d_idx, params.n_agents]
     e = t[assignment(p, t, mask, cfg.sweeps)] - p
-    dist = jnp.sqrt(jnp.sum(e * e, axis=-1, keepdims=True) + 1e-12)
-    speed = jnp.minimum(params.v_max, jnp.sqrt(2.0 * cfg.alpha * params.a_max * dist))
-    a_plan = clip_norm(cfg.gain * (e / dist * speed - v), params.a_max)
+    a_plan, dist = tracking_action(e, v, params.v_max, params.a_max, cfg.gain, cfg.alpha)
     w = jnp.clip(dist / cfg.blend, 0.0, 1.0)
     a = w * a_plan + (1.0 - w) * controller_action(obs, params, ctrl)
     return jnp.where(mask[:, None], clip_norm(a, params.a_max), 0.0)
