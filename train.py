@@ -101,7 +101,7 @@ def parse_args(argv=None):
 def main(argv=None):
     args = parse_args(argv)
     from jaxcover import checkpoint as ckpt
-    from jaxcover import parallel, ppo
+    from jaxcover import parallel, ppo, tasks
     from jaxcover.config import ConfigError, load_config, save_config, to_dict
 
     multihost = parallel.maybe_initialize_distributed()  # before any device is touched
@@ -116,7 +116,7 @@ def main(argv=None):
     try:
         mesh = parallel.make_mesh(args.devices)
         parallel.check_divisible(
-            len(cfg.ppo.envs) * cfg.ppo.episodes_per_env,
+            tasks.count_envs(cfg.ppo.envs, cfg.ppo.episodes_per_env),
             mesh,
             "len(ppo.envs) * ppo.episodes_per_env",
         )
@@ -131,7 +131,7 @@ def main(argv=None):
         )
 
     K = args.seeds
-    n_env = len(cfg.ppo.envs) * cfg.ppo.episodes_per_env
+    n_env = tasks.count_envs(cfg.ppo.envs, cfg.ppo.episodes_per_env)
     steps_per_iter = n_env * cfg.env.max_steps
     keys = (
         jax.random.split(jax.random.PRNGKey(cfg.seed), K)
@@ -140,6 +140,9 @@ def main(argv=None):
     )
     tags = jnp.arange(K, dtype=jnp.int32)
     logger = None  # attached once the start iteration is known (after --resume)
+    if cfg.bc.enabled and cfg.bc.expert == "planner" and not cfg.init_from:
+        n_pairs = len({(d.name, n) for d, n in tasks.expand_specs(cfg.bc.envs)})
+        print(f"planner expert: minimum-Phi targets for {n_pairs} pairs (about 1 s each) ...")
     trainer = ppo.make_train(cfg, log_fn=(lambda m: logger(m)) if main_proc else None, mesh=mesh)
     init_all = jax.vmap(lambda k, i: trainer.init_bc_free(k).replace(tag=i))
     template = jax.eval_shape(init_all, keys, tags)  # shapes only: nothing is computed

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxcover import ppo
+from jaxcover import ppo, tasks
 from jaxcover.config import ConfigError, load_config
 
 # A small setting that trains 9 runs in a few minutes on a 2-core CPU.
@@ -133,7 +133,7 @@ def main(argv=None):
         sys.exit(f"config error: {e}")
     if a.seeds < 1 or not lrs:
         sys.exit("need --seeds >= 1 and at least one learning rate")
-    n_env = len(cfg.ppo.envs) * cfg.ppo.episodes_per_env
+    n_env = tasks.count_envs(cfg.ppo.envs, cfg.ppo.episodes_per_env)
     print(
         f"sweep: {a.seeds} seeds x {len(lrs)} actor learning rates = {a.seeds * len(lrs)} runs "
         f"in one jit, {a.iterations} iterations, {n_env} envs x {cfg.env.max_steps} steps each"

@@ -9,6 +9,7 @@ area drawn from the released range (74 to 253).
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -132,6 +133,14 @@ def heldout_domains() -> list[Domain]:
     return [random_polygon(s, name=f"heldout_random{s}") for s in HELDOUT_RANDOM_SEEDS]
 
 
+def random_pool(start: int, stop: int) -> list[Domain]:
+    """Random polygons with seeds ``start .. stop - 1``, named ``random<seed>`` (the spec
+    ``random:START-STOP``): a large, reproducible set of training domains."""
+    if not 0 <= start < stop:
+        raise ValueError(f"random pool needs 0 <= start < stop, got {start}-{stop}")
+    return [random_polygon(s, name=f"random{s}") for s in range(start, stop)]
+
+
 def regular_domains() -> list[Domain]:
     return [square(), pentagon(), hexagon(), heptagon()]
 
@@ -151,12 +160,14 @@ def domain_by_name(name: str) -> Domain:
     for d in train_domains() + heldout_domains():
         if d.name == name:
             return d
+    if re.fullmatch(r"random\d+", name):
+        return random_polygon(int(name[6:]), name=name)
     raise ValueError(f"unknown domain {name!r}")
 
 
 def load_domains(spec: str) -> list[Domain]:
-    """Resolve a domain spec: a set name (train, heldout, regular, square, ...), a single
-    domain name, a comma-separated list of those, or a JSON file holding a list of vertex lists
+    """Resolve a domain spec: a set name (train, heldout, regular, square, ...), a random pool
+    ``random:START-STOP``, a single domain name, a comma-separated list of those, or a JSON file holding a list of vertex lists
     (or of {"name": ..., "vertices": ...} objects)."""
     if spec.endswith(".json"):
         try:
@@ -179,14 +190,18 @@ def load_domains(spec: str) -> list[Domain]:
     out = []
     for part in spec.split(","):
         part = part.strip()
+        pool = re.fullmatch(r"random:(\d+)-(\d+)", part)
         if part in _BUILTIN:
             out.extend(_BUILTIN[part]())
+        elif pool:
+            out.extend(random_pool(int(pool[1]), int(pool[2])))
         else:
             try:
                 out.append(domain_by_name(part))
             except ValueError:
                 known = ", ".join(sorted(_BUILTIN))
                 raise ValueError(
-                    f"unknown domain set {part!r}: use one of {known}, a domain name, or a .json file"
+                    f"unknown domain set {part!r}: use one of {known}, random:START-STOP, a "
+                    "domain name (e.g. random42), or a .json file"
                 ) from None
     return out

@@ -193,6 +193,19 @@ def _agents(s: str):
     return out
 
 
+def _planner_policy(env_cfg, ctrl_cfg, domains, agents):
+    """The planner expert with targets for every (domain, n) pair evaluated."""
+    from jaxcover import planner
+
+    if max(agents) > env_cfg.max_agents:
+        raise ValueError(f"wrong agent count {max(agents)}: at most {env_cfg.max_agents}")
+    pairs = [(d, n) for d in D.load_domains(domains) for n in agents]
+    print(f"planner: minimum-Phi targets for {len(pairs)} (domain, agents) pairs ...", flush=True)
+    cfg = planner.PlannerConfig()
+    table = planner.make_target_table(pairs, env_cfg.max_agents, cfg.seed)
+    return planner.make_planner_policy(table, cfg, ctrl_cfg)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(
         prog="eval.py",
@@ -203,7 +216,9 @@ def main(argv=None):
         "--policy",
         default=None,
         help="policy file, run directory (all its seeds), comma-separated list of these, or "
-        "'controller' (default: the shipped policy, or the controller if none is shipped). "
+        "'controller', or 'planner' (the planner expert of jaxcover.planner, beside the "
+        "controller; its targets are computed first, about 1 s per pair) "
+        "(default: the shipped policy, or the controller if none is shipped). "
         "Several policies: per-policy rows plus mean and spread across them",
     )
     ap.add_argument("--episodes", type=int, default=1000)
@@ -245,6 +260,12 @@ def main(argv=None):
         if policy_path == "controller":
             env_cfg, ctrl_cfg, net_cfg = EnvConfig(), ControllerConfig(), None
             pols = {"controller": make_controller_policy(ctrl_cfg)}
+        elif policy_path == "planner":
+            env_cfg, ctrl_cfg, net_cfg = EnvConfig(), ControllerConfig(), None
+            pols = {
+                "planner": _planner_policy(env_cfg, ctrl_cfg, a.domains, a.agents),
+                "controller": make_controller_policy(ctrl_cfg),
+            }
         else:
             paths = expand_policy_paths(policy_path)
             loaded = [load_policy_for_eval(p) for p in paths]

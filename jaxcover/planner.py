@@ -14,8 +14,10 @@ This expert knows the domain's minimum-Phi configuration for n agents (the targe
 3. hands over to the controller within ``blend`` metres of the target: there both descend the
    same Phi, whose local minimum is the target configuration itself.
 
-The targets are looked up in a :class:`TargetTable` by the domain's signature (vertex centroid
-and count) and the agent count, so one jit-compiled expert serves a batch of mixed tasks.
+The targets are looked up in a :class:`TargetTable` by the domain's signature (first vertex,
+mean squared vertex radius, vertex count) and the agent count, so one jit-compiled expert serves
+a batch of mixed tasks. A (domain, n) pair missing from the table (an unseen domain, an agent
+count without targets) gets the classical controller's action.
 ``bench/oracle_planner.py`` measures the centralised version (assignment once at t = 0) and
 ``bench/planner_bc.py`` the cloned actor.
 """
@@ -50,17 +52,24 @@ class PlannerConfig:
             )
 
 
+SIGNATURE_TOL = 1e-3  # L1 distance below which two signatures name the same domain
+
+
 @struct.dataclass
 class TargetTable:
-    signatures: jax.Array  # (D, 3) vertex centroid and vertex count of each domain
+    signatures: jax.Array  # (D, 4) signature of each domain (polygon_signature)
     targets: jax.Array  # (D, max_agents + 1, max_agents, 2); [d, n, :n] are domain d's n targets
+    known: jax.Array  # (D, max_agents + 1) bool: targets exist for (d, n)
 
 
 def polygon_signature(polygon: Polygon) -> jax.Array:
-    """(3,) vertex centroid and vertex count: tells the domains of one table apart in jit."""
+    """(4,) first vertex, mean squared vertex radius, vertex count: tells the domains of one
+    table apart in jit. (The centroid alone does not: generated polygons are all centred at the
+    origin.) Independent of the vertex padding."""
     m = polygon.mask
-    c = jnp.sum(jnp.where(m[:, None], polygon.vertices, 0.0), axis=0) / jnp.sum(m)
-    return jnp.concatenate([c, jnp.sum(m, keepdims=True).astype(c.dtype)])
+    v = polygon.vertices
+    r2 = jnp.sum(jnp.where(m, jnp.sum(v * v, axis=-1), 0.0)) / jnp.sum(m)
+    return jnp.concatenate([v[0], r2[None], jnp.sum(m, keepdims=True).astype(v.dtype)])
 
 
 def make_target_table(pairs, max_agents: int, seed: int = 0) -> TargetTable:
@@ -69,15 +78,26 @@ def make_target_table(pairs, max_agents: int, seed: int = 0) -> TargetTable:
 
     by_name = {d.name: d for d, _ in pairs}
     names = list(by_name)
+    sigs = np.stack([np.asarray(polygon_signature(by_name[k].polygon())) for k in names])
+    dist = np.abs(sigs[:, None] - sigs[None]).sum(-1) + np.eye(len(names)) * 1e9
+    if len(names) > 1 and dist.min() < SIGNATURE_TOL:
+        i, j = np.unravel_index(np.argmin(dist), dist.shape)
+        raise ValueError(
+            f"domains {names[i]!r} and {names[j]!r} have the same signature (same first vertex, "
+            "radius and vertex count): the planner cannot tell them apart"
+        )
     table = np.zeros((len(names), max_agents + 1, max_agents, 2), np.float32)
+    known = np.zeros((len(names), max_agents + 1), bool)
     for name, n in sorted({(d.name, int(n)) for d, n in pairs}):
         if not 1 <= n <= max_agents:
             raise ValueError(f"wrong agent count {n}: must be in 1..max_agents={max_agents}")
         key = jax.random.fold_in(jax.random.PRNGKey(seed), n)
         _, pos = subcover.min_potential(by_name[name].polygon(), n, key, return_positions=True)
         table[names.index(name), n, :n] = pos
-    sigs = jnp.stack([polygon_signature(by_name[k].polygon()) for k in names])
-    return TargetTable(signatures=sigs, targets=jnp.asarray(table))
+        known[names.index(name), n] = True
+    return TargetTable(
+        signatures=jnp.asarray(sigs), targets=jnp.asarray(table), known=jnp.asarray(known)
+    )
 
 
 def assignment(pos, targets, mask, sweeps: int = 3):
@@ -123,12 +143,18 @@ def planner_action(
 ):
     """The expert's (A, 2) accelerations for one environment (module docstring)."""
     p, v, mask = obs.own[:, 0:2], obs.own[:, 2:4], obs.agent_mask
-    sig = polygon_signature(params.polygon)
-    d_idx = jnp.argmin(jnp.sum(jnp.abs(table.signatures - sig), axis=-1))
-    t = table.targets[d_idx, params.n_agents]
+    diff = jnp.sum(jnp.abs(table.signatures - polygon_signature(params.polygon)), axis=-1)
+    d_idx = jnp.argmin(diff)
+    if p.shape[0] > table.targets.shape[2]:
+        raise ValueError(
+            f"wrong agent count: the env pads to {p.shape[0]} agents, the planner's target "
+            f"table to {table.targets.shape[2]} (make_target_table's max_agents)"
+        )
+    t = table.targets[d_idx, params.n_agents, : p.shape[0]]  # real targets are the first n
+    known = (diff[d_idx] < SIGNATURE_TOL) & table.known[d_idx, params.n_agents]
     e = t[assignment(p, t, mask, cfg.sweeps)] - p
     a_plan, dist = tracking_action(e, v, params.v_max, params.a_max, cfg.gain, cfg.alpha)
-    w = jnp.clip(dist / cfg.blend, 0.0, 1.0)
+    w = jnp.where(known, jnp.clip(dist / cfg.blend, 0.0, 1.0), 0.0)
     a = w * a_plan + (1.0 - w) * controller_action(obs, params, ctrl)
     return jnp.where(mask[:, None], clip_norm(a, params.a_max), 0.0)
 

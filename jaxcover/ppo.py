@@ -114,9 +114,9 @@ def make_train(
     once per iteration with host NumPy values.
 
     ``mesh`` (from :func:`jaxcover.parallel.make_mesh`): train data-parallel over its devices;
-    the environment batch ``len(ppo.envs) * ppo.episodes_per_env`` must divide evenly. Inputs
-    of the jitted functions should be replicated over the mesh (:func:`parallel.replicate`),
-    which multi-host runs require.
+    the environment batch (``ppo.envs``, sets expanded, times ``ppo.episodes_per_env``) must
+    divide evenly. Inputs of the jitted functions should be replicated over the mesh
+    (:func:`parallel.replicate`), which multi-host runs require.
 
     ``inject_lr``: keep the actor and critic learning rates in the optimiser states
     (``optax.inject_hyperparams``) so that :func:`set_learning_rates` can set them per run,
@@ -127,15 +127,13 @@ def make_train(
     task = tasks.params_from_specs(cfg_env, cfg_ppo.envs, repeat=cfg_ppo.episodes_per_env)
     bc_task = None
     if cfg_bc.enabled:
-        n_specs = len(cfg_bc.envs)
-        reps = -(-cfg_bc.trajectories // n_specs)
-        full = tasks.params_from_specs(cfg_env, cfg_bc.envs, repeat=reps)
-        bc_task = jax.tree.map(lambda x: x[: cfg_bc.trajectories], full)
+        bc_task = tasks.params_for(cfg_env, tasks.spread_specs(cfg_bc.envs, cfg_bc.trajectories))
     bc_expert = None  # the classical controller
     if cfg_bc.enabled and cfg_bc.expert == "planner" and not config.init_from:
         from jaxcover import planner
 
-        pairs = [tasks.parse_spec(s) for s in cfg_bc.envs]  # targets computed here, on the host
+        # targets computed here, on the host
+        pairs = tasks.expand_specs(cfg_bc.envs)
         table = planner.make_target_table(pairs, cfg_env.max_agents, config.planner.seed)
         bc_expert = planner.make_planner_expert(table, config.planner, config.controller)
     actor, critic = Actor(cfg_net), Critic(cfg_net)

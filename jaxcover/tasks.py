@@ -9,8 +9,8 @@ from jaxcover import domains as D
 from jaxcover.env import EnvConfig, EnvParams, make_params, stack_params
 
 
-def parse_spec(spec: str) -> tuple[D.Domain, int]:
-    """'square:9' -> (square domain, 9)."""
+def expand_spec(spec: str) -> list[tuple[D.Domain, int]]:
+    """'square:9' -> [(square, 9)]; a set: 'train:9', 'random:1000-1100:8' -> one pair per domain."""
     if ":" not in spec:
         raise ValueError(
             f"environment spec {spec!r} must look like 'domain:agents', e.g. 'square:9'"
@@ -22,7 +22,40 @@ def parse_spec(spec: str) -> tuple[D.Domain, int]:
         raise ValueError(
             f"environment spec {spec!r}: agent count {n!r} is not an integer"
         ) from None
-    return D.load_domains(name)[0], n_agents
+    return [(d, n_agents) for d in D.load_domains(name)]
+
+
+def parse_spec(spec: str) -> tuple[D.Domain, int]:
+    """'square:9' -> (square domain, 9); the spec must name one domain."""
+    pairs = expand_spec(spec)
+    if len(pairs) != 1:
+        raise ValueError(f"environment spec {spec!r} names {len(pairs)} domains, expected one")
+    return pairs[0]
+
+
+def expand_specs(specs) -> list[tuple[D.Domain, int]]:
+    return [p for s in specs for p in expand_spec(s)]
+
+
+def count_envs(specs, repeat: int = 1) -> int:
+    """Size of the batch :func:`params_from_specs` builds (sets expanded)."""
+    return len(expand_specs(specs)) * int(repeat)
+
+
+def _split(items, total: int) -> list:
+    q, r = divmod(int(total), len(items))
+    return [(x, q + (k < r)) for k, x in enumerate(items)]
+
+
+def spread_specs(specs, total: int) -> list[tuple[D.Domain, int]]:
+    """``total`` (domain, n) entries, spec by spec: each spec gets an equal share (the first
+    ``total % len(specs)`` one more), spread evenly over the domains of a set spec. So
+    'random:1000-1100:9' weighs as much as 'square:9' (BC trajectories)."""
+    out = []
+    for spec, count in _split(list(specs), total):
+        for pair, c in _split(expand_spec(spec), count):
+            out.extend([pair] * c)
+    return out
 
 
 def params_for(config: EnvConfig, pairs, max_vertices: int | None = None) -> EnvParams:
@@ -48,6 +81,7 @@ def params_for(config: EnvConfig, pairs, max_vertices: int | None = None) -> Env
 
 
 def params_from_specs(config: EnvConfig, specs, repeat: int = 1) -> EnvParams:
-    """Params for 'domain:agents' specs, each repeated ``repeat`` times (episodes per env)."""
-    pairs = [parse_spec(s) for s in specs]
+    """Params for 'domain:agents' specs (sets expanded, :func:`expand_spec`), each pair
+    repeated ``repeat`` times (episodes per env)."""
+    pairs = expand_specs(specs)
     return params_for(config, [p for p in pairs for _ in range(repeat)])

@@ -7,7 +7,7 @@ import pytest
 
 from jaxcover import domains as D
 from jaxcover import evaluation as EV
-from jaxcover import metrics
+from jaxcover import metrics, tasks
 from jaxcover.evalcli import main
 
 
@@ -198,3 +198,33 @@ def test_fast_paths_match_plain_path():
     r6 = EV.run_episodes(env6, EV.make_episode_fn(env6, pol), key, doms, 6, 8)
     np.testing.assert_array_equal(r9.success, r6.success)
     np.testing.assert_allclose(r9.final_phi, r6.final_phi, rtol=1e-3, atol=1e-4)
+
+
+def test_random_pool_specs_and_trajectory_spread():
+    pool = D.load_domains("random:1000-1004")
+    assert [d.name for d in pool] == ["random1000", "random1001", "random1002", "random1003"]
+    np.testing.assert_array_equal(D.domain_by_name("random1002").vertices, pool[2].vertices)
+    train_ids = {d.vertices.tobytes() for d in D.train_domains() + D.heldout_domains()}
+    assert not train_ids & {d.vertices.tobytes() for d in pool}
+    with pytest.raises(ValueError, match="start < stop"):
+        D.load_domains("random:5-5")
+    with pytest.raises(ValueError, match="names 4 domains"):
+        tasks.parse_spec("random:1000-1004:8")
+    # each spec gets an equal share, spread evenly over a set's domains
+    got = [(d.name, n) for d, n in tasks.spread_specs(["square:9", "random:1000-1004:8"], 11)]
+    assert got[:6] == [("square", 9)] * 6
+    counts = {name: sum(g == (name, 8) for g in got) for name in [d.name for d in pool]}
+    assert counts == {"random1000": 2, "random1001": 1, "random1002": 1, "random1003": 1}
+
+
+def test_eval_cli_planner_expert(tmp_path):
+    """``--policy planner``: the expert's rows beside the controller's (square/8, where the
+    planner covers every episode, tests/test_planner.py)."""
+    out = tmp_path / "p.json"
+    main(
+        ["--policy", "planner", "--episodes", "4", "--agents", "8", "--domains", "square"]
+        + ["--no-figures", "--out", str(tmp_path / "o"), "--json", str(out)]
+    )
+    rows = {r["method"]: r for r in json.loads(out.read_text())["rows"]}
+    assert set(rows) == {"planner", "controller"}
+    assert rows["planner"]["episodes"] == 4 and rows["planner"]["success_rate"] == 1.0

@@ -76,6 +76,32 @@ def test_planner_action_tracks_then_hands_over_to_the_controller():
     assert np.all(a[:, 1] > 0.9 * np.linalg.norm(a, axis=-1))  # upwards, to targets above
 
 
+def test_table_tells_domains_apart_and_falls_back_to_the_controller():
+    """Every built-in domain has its own signature, whatever the vertex padding; a pair
+    without targets (unseen domain, agent count not in the table) gets the controller."""
+    doms = D.train_domains() + D.heldout_domains()
+    sigs = np.stack([np.asarray(planner.polygon_signature(d.polygon())) for d in doms])
+    padded = np.stack([np.asarray(planner.polygon_signature(d.polygon(40))) for d in doms])
+    np.testing.assert_allclose(sigs, padded, atol=1e-6)
+    dist = np.abs(sigs[:, None] - sigs[None]).sum(-1) + np.eye(len(doms)) * 1e9
+    assert dist.min() > 100 * planner.SIGNATURE_TOL
+    with pytest.raises(ValueError, match="same signature"):
+        sq2 = D.Domain("square_copy", D.square().vertices)
+        planner.make_target_table([(D.square(), 4), (sq2, 4)], 9)
+    env, table = _square_setup(9)
+    cfg, ctrl = planner.PlannerConfig(), ControllerConfig()
+    for dom, n in [(D.square(), 8), (D.pentagon(), 9)]:
+        params = jax.tree.map(lambda x: x[0], tasks.params_for(env.config, [(dom, n)]))
+        mask = jnp.arange(9) < n
+        start = jnp.stack([jnp.linspace(-4.0, 4.0, 9), jnp.full(9, -8.0)], -1)
+        obs = env._observe(start, jnp.zeros_like(start), mask, params)[0]
+        np.testing.assert_allclose(
+            planner.planner_action(obs, params, table, cfg, ctrl),
+            jnp.where(mask[:, None], controller_action(obs, params, ctrl), 0.0),
+            atol=1e-6,
+        )
+
+
 def test_planner_covers_the_square_where_the_controller_stalls():
     """square/8: the controller reaches a subcover in about a quarter of the episodes
     (README); the planner in every one of these, and faster."""
