@@ -261,7 +261,8 @@ def main(argv=None):
         try:
             from jaxcover.plots import fig_training_curves
 
-            fig_training_curves(os.path.join(out, "training_curves.png"), out)
+            if it > 0:  # PPO curves; a BC-only run has its losses in bc_metrics.json
+                fig_training_curves(os.path.join(out, "training_curves.png"), out)
         except Exception as e:  # a figure must never cost a finished run
             print(f"warning: training curves not drawn: {e}")
     if multihost:
