@@ -26,7 +26,7 @@ bc:
   batch_size: 256
   actor_lr: 1.0e-3
   critic: false  # no PPO follows, so the critic is not pre-trained
-  dagger_rounds: 6
+  dagger_rounds: 10
   dagger_trajectories: 256
   dagger_steps: 2000
 ppo:

@@ -64,7 +64,7 @@ bc:
   actor_lr: 0.001
   critic_lr: 0.001
   critic: false
-  dagger_rounds: 6
+  dagger_rounds: 10
   dagger_trajectories: 256
   dagger_steps: 2000
   expert: planner

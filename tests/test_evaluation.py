@@ -210,6 +210,7 @@ def test_random_pool_specs_and_trajectory_spread():
         D.load_domains("random:5-5")
     with pytest.raises(ValueError, match="names 4 domains"):
         tasks.parse_spec("random:1000-1004:8")
+    assert tasks.count_envs(["square:9", "random:1000-1004:8", "train:6"], 2) == 2 * (1 + 4 + 12)
     # each spec gets an equal share, spread evenly over a set's domains
     got = [(d.name, n) for d, n in tasks.spread_specs(["square:9", "random:1000-1004:8"], 11)]
     assert got[:6] == [("square", 9)] * 6

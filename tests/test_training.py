@@ -258,8 +258,13 @@ def test_config_errors(tmp_path):
 
 
 def test_shipped_configs_load():
-    for name in ("smoke", "fast", "paper", "planner"):
+    from jaxcover.config import to_dict
+
+    for name in ("smoke", "fast", "paper", "planner", "planner_pool"):
         load_config(os.path.join(ROOT, "configs", f"{name}.yaml"))
+    # the shipped policy was trained with configs/planner.yaml as it stands
+    shipped = load_config(os.path.join(ROOT, "policies", "shipped_config.yaml"))
+    assert to_dict(shipped) == to_dict(load_config(os.path.join(ROOT, "configs", "planner.yaml")))
 
 
 def _train_main():
