@@ -118,7 +118,7 @@ def main(argv=None):
         parallel.check_divisible(
             tasks.count_envs(cfg.ppo.envs, cfg.ppo.episodes_per_env),
             mesh,
-            "len(ppo.envs) * ppo.episodes_per_env",
+            "the environment batch (ppo.envs, sets expanded, x ppo.episodes_per_env)",
         )
     except ValueError as e:
         sys.exit(f"error: {e}")
@@ -141,7 +141,8 @@ def main(argv=None):
     tags = jnp.arange(K, dtype=jnp.int32)
     logger = None  # attached once the start iteration is known (after --resume)
     if cfg.bc.enabled and cfg.bc.expert == "planner" and not cfg.init_from:
-        n_pairs = len({(d.name, n) for d, n in tasks.expand_specs(cfg.bc.envs)})
+        bc_pairs = tasks.spread_specs(cfg.bc.envs, cfg.bc.trajectories)
+        n_pairs = len({(d.name, n) for d, n in bc_pairs})
         print(f"planner expert: minimum-Phi targets for {n_pairs} pairs (about 1 s each) ...")
     trainer = ppo.make_train(cfg, log_fn=(lambda m: logger(m)) if main_proc else None, mesh=mesh)
     init_all = jax.vmap(lambda k, i: trainer.init_bc_free(k).replace(tag=i))

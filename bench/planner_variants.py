@@ -65,7 +65,7 @@ def main(argv=None):
                 args.episodes,
             )
             succ[m].append(res.success)
-            tconv[m].append(np.where(res.success, res.time, np.nan))
+            tconv[m].append(res.time)  # NaN where failed
         groups.append(np.full(args.episodes, n))
     groups = np.concatenate(groups)
     print(

@@ -167,8 +167,8 @@ def domain_by_name(name: str) -> Domain:
 
 def load_domains(spec: str) -> list[Domain]:
     """Resolve a domain spec: a set name (train, heldout, regular, square, ...), a random pool
-    ``random:START-STOP``, a single domain name, a comma-separated list of those, or a JSON file holding a list of vertex lists
-    (or of {"name": ..., "vertices": ...} objects)."""
+    ``random:START-STOP``, a single domain name, a comma-separated list of those, or a JSON
+    file holding a list of vertex lists (or of {"name": ..., "vertices": ...} objects)."""
     if spec.endswith(".json"):
         try:
             with open(spec) as f:

@@ -197,8 +197,6 @@ def _planner_policy(env_cfg, ctrl_cfg, domains, agents):
     """The planner expert with targets for every (domain, n) pair evaluated."""
     from jaxcover import planner
 
-    if max(agents) > env_cfg.max_agents:
-        raise ValueError(f"wrong agent count {max(agents)}: at most {env_cfg.max_agents}")
     pairs = [(d, n) for d in D.load_domains(domains) for n in agents]
     print(f"planner: minimum-Phi targets for {len(pairs)} (domain, agents) pairs ...", flush=True)
     cfg = planner.PlannerConfig()

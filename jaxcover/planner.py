@@ -86,11 +86,13 @@ def make_target_table(pairs, max_agents: int, seed: int = 0) -> TargetTable:
             f"domains {names[i]!r} and {names[j]!r} have the same signature (same first vertex, "
             "radius and vertex count): the planner cannot tell them apart"
         )
-    table = np.zeros((len(names), max_agents + 1, max_agents, 2), np.float32)
-    known = np.zeros((len(names), max_agents + 1), bool)
-    for name, n in sorted({(d.name, int(n)) for d, n in pairs}):
+    todo = sorted({(d.name, int(n)) for d, n in pairs})
+    for _, n in todo:  # before any target is computed
         if not 1 <= n <= max_agents:
             raise ValueError(f"wrong agent count {n}: must be in 1..max_agents={max_agents}")
+    table = np.zeros((len(names), max_agents + 1, max_agents, 2), np.float32)
+    known = np.zeros((len(names), max_agents + 1), bool)
+    for name, n in todo:
         key = jax.random.fold_in(jax.random.PRNGKey(seed), n)
         _, pos = subcover.min_potential(by_name[name].polygon(), n, key, return_positions=True)
         table[names.index(name), n, :n] = pos

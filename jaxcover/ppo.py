@@ -127,14 +127,14 @@ def make_train(
     task = tasks.params_from_specs(cfg_env, cfg_ppo.envs, repeat=cfg_ppo.episodes_per_env)
     bc_task = None
     if cfg_bc.enabled:
-        bc_task = tasks.params_for(cfg_env, tasks.spread_specs(cfg_bc.envs, cfg_bc.trajectories))
+        bc_pairs = tasks.spread_specs(cfg_bc.envs, cfg_bc.trajectories)
+        bc_task = tasks.params_for(cfg_env, bc_pairs)
     bc_expert = None  # the classical controller
     if cfg_bc.enabled and cfg_bc.expert == "planner" and not config.init_from:
         from jaxcover import planner
 
-        # targets computed here, on the host
-        pairs = tasks.expand_specs(cfg_bc.envs)
-        table = planner.make_target_table(pairs, cfg_env.max_agents, config.planner.seed)
+        # targets computed here, on the host, for the pairs that get trajectories
+        table = planner.make_target_table(bc_pairs, cfg_env.max_agents, config.planner.seed)
         bc_expert = planner.make_planner_expert(table, config.planner, config.controller)
     actor, critic = Actor(cfg_net), Critic(cfg_net)
     steps_per_iter = cfg_ppo.epochs * cfg_ppo.minibatches
