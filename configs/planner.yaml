@@ -6,6 +6,9 @@
 # (controller + learned correction) imitates it from its own observation on the paper's
 # training pairs (6, 8, 9 agents), then DAgger rounds on its own states. This is the shipped
 # policy (policies/shipped.msgpack): python train.py --config configs/planner.yaml
+# Since session 8 the correction is gated by the agent's own speed only (tanh(|v| / 1 m/s)):
+# at rest the actor is the controller, so it can only settle at the controller's rest points;
+# this took zero-shot n = 7 from 31.7% to 51.6% and the held-out domains from 0% to 59-99%.
 seed: 0
 env:
   max_agents: 9
@@ -13,6 +16,8 @@ network:
   residual: true
   residual_scale: 4.0
   use_ld: true  # l_d = sqrt(area / n) tells the actor about the domain's size and n
+  residual_gate: 1.0  # m/s
+  residual_gate_on_action: false
 planner:
   gain: 4.0
   alpha: 0.5

@@ -58,6 +58,12 @@ class NetworkConfig:
     # (computable from its observation) is high, tanh((|a_ctrl| + |v| + k Phi^i) / g): at a
     # local minimum of Phi the controller rests with Phi^i > 0, and the correction may push on.
     residual_gate_phi: float = 0.0
+    # Beyond the paper: with false, only the agent's own speed opens the gate, tanh(|v| / g)
+    # (plus k Phi^i when residual_gate_phi > 0): at every rest point of the closed loop the
+    # correction is zero, so the policy can only settle where the controller does (a critical
+    # point of Phi), never in a configuration that a learned correction holds against the
+    # controller's force (session 8: the zero-shot n = 7 failures of the planner-cloned actor).
+    residual_gate_on_action: bool = True
 
     def __post_init__(self):
         if self.residual_gate < 0:
@@ -136,7 +142,9 @@ class Actor(nn.Module):
             corr = c.residual_scale * head
             if c.residual_gate > 0:
                 # safe_norm: finite gradients w.r.t. the inputs at rest (differentiable rollouts)
-                speed = safe_norm(base) + safe_norm(own[..., 2:4])
+                speed = safe_norm(own[..., 2:4])
+                if c.residual_gate_on_action:
+                    speed = speed + safe_norm(base)
                 if c.residual_gate_phi > 0:
                     speed = speed + c.residual_gate_phi * own_potential(
                         own, others, others_mask, l_d

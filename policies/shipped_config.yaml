@@ -43,8 +43,9 @@ network:
   residual: true
   critic_time: false
   residual_scale: 4.0
-  residual_gate: 0.0
+  residual_gate: 1.0
   residual_gate_phi: 0.0
+  residual_gate_on_action: false
 bc:
   enabled: true
   trajectories: 1020

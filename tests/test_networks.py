@@ -123,6 +123,22 @@ def test_residual_gate_vanishes_at_rest(nets):
         NetworkConfig(residual_gate=-1.0)
 
 
+def test_speed_gate_keeps_only_controller_rest_points(nets):
+    """residual_gate_on_action=False: an agent at rest gets exactly the controller's action even
+    where that action is non-zero, so no learned correction can hold it against the controller;
+    the default gate (|a_ctrl| + |v|) stays open there."""
+    obs, params = _obs(9)
+    cfg = dataclasses.replace(CFG, residual=True, residual_scale=2.0, residual_gate=0.5)
+    rest = obs.replace(own=obs.own.at[:, 2:4].set(0.0))
+    base = jax.random.normal(jax.random.PRNGKey(3), (9, 2))
+    speed_only = dataclasses.replace(cfg, residual_gate_on_action=False)
+    np.testing.assert_array_equal(_apply(nets, rest, params, speed_only, base)[0], base)
+    default = _apply(nets, rest, params, cfg, base)[0]
+    assert np.abs(np.asarray(default - base)[:N]).max() > 1e-3
+    moving = _apply(nets, obs, params, speed_only, base)[0]  # |v| > 0 opens it
+    assert np.abs(np.asarray(moving - base)[:N]).max() > 1e-3
+
+
 def test_own_potential_matches_env():
     """The Phi^i the gate reads from an agent's observation is the env's Phi^i (eqn:energy-i)."""
     from jaxcover.env import potentials
