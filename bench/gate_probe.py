@@ -23,7 +23,7 @@ import time
 import jax
 import numpy as np
 
-from jaxcover import checkpoint, domains, metrics, tasks
+from jaxcover import checkpoint, domains
 from jaxcover import evaluation as EV
 from jaxcover.controller import make_controller_policy
 from jaxcover.env import CoverageEnv
@@ -61,12 +61,11 @@ def main(argv=None):
     for name, n in args.pairs:
         dom = domains.load_domains(name)[0]
         env = EV.trimmed_env(CoverageEnv(cfg.env), n)
-        params = tasks.params_for(env.config, [(dom, n)] * args.episodes)
         for m, policy in methods.items():
-            phi, _ = EV.make_episode_fn(env, policy)(jax.random.PRNGKey(args.seed), params)
-            succ, t = (np.asarray(x) for x in metrics.success_and_time(phi, env.config.dt))
-            tm = f"{np.nanmean(t):.2f}" if succ.any() else "-"
-            rows[m].append(f"{100 * succ.mean():.0f}% / {tm}")
+            fn = EV.make_episode_fn(env, policy)
+            res = EV.run_episodes(env, fn, jax.random.PRNGKey(args.seed), [dom], n, args.episodes)
+            tm = f"{np.nanmean(res.time):.2f}" if res.success.any() else "-"
+            rows[m].append(f"{100 * res.success.mean():.0f}% / {tm}")
     head = [f"{d}/{n}" for d, n in args.pairs]
     print(f"\n{args.policy}, {args.episodes} episodes per pair\n")
     print("| actor | " + " | ".join(head) + " |")
