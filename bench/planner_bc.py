@@ -29,7 +29,7 @@ from jaxcover import bc, domains, planner, tasks
 from jaxcover import evaluation as EV
 from jaxcover.config import BCConfig
 from jaxcover.controller import ControllerConfig, make_controller_policy
-from jaxcover.env import CoverageEnv, EnvConfig
+from jaxcover.env import CoverageEnv, EnvConfig, own_width
 from jaxcover.evalcli import feasibility_table
 from jaxcover.networks import NetworkConfig, init_networks, make_actor_policy
 
@@ -77,7 +77,7 @@ def main(argv=None):
     )
     key = jax.random.PRNGKey(args.seed)
     k_init, k_bc, k_eval = jax.random.split(key, 3)
-    pa, pc = init_networks(net, k_init, env.config.max_agents)
+    pa, pc = init_networks(net, k_init, env.config.max_agents, own_width(env.config))
     train_pairs = [(d, n) for n in args.counts for d in keep[n]]
     per = max(1, args.trajectories // len(train_pairs))
     task = tasks.params_for(env.config, [p for p in train_pairs for _ in range(per)])

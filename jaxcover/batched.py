@@ -36,7 +36,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxcover.controller import ControllerConfig
-from jaxcover.env import EnvConfig, EnvParams, EnvState, Observation, u_h, u_i
+from jaxcover.env import OWN_FEATURES, EnvConfig, EnvParams, EnvState, Observation, u_h, u_i
 from jaxcover.geometry import Polygon, safe_sqrt
 
 _TINY = 1e-12  # as geometry._TINY
@@ -181,10 +181,11 @@ def to_env_state(bstate: BatchState) -> EnvState:
 
 
 def from_env_obs(obs: Observation) -> BatchObservation:
-    """Batched Observation (leading axis B) -> :class:`BatchObservation`."""
+    """Batched Observation (leading axis B) -> :class:`BatchObservation` (the paper's 8 own
+    features: a range sensor, ``EnvConfig.obs_rays``, is not carried by the kernel)."""
     cols = lambda x: tuple(x[:, :, k].T for k in range(x.shape[2]))
     return BatchObservation(
-        own=cols(obs.own),
+        own=cols(obs.own[..., :OWN_FEATURES]),
         others_x=cols(obs.others[..., 0]),
         others_y=cols(obs.others[..., 1]),
         others_mask=cols(obs.others_mask),

@@ -29,6 +29,11 @@ from jaxcover.geometry import Polygon
 OWN_FEATURES = 8  # p (2), v (2), unit d (2), |d| (1), indicator (1)
 
 
+def own_width(config: EnvConfig) -> int:
+    """Width of ``Observation.own``: the 8 paper features plus ``obs_rays`` range readings."""
+    return OWN_FEATURES + config.obs_rays
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """Static environment settings (hashable; changing them recompiles)."""
@@ -52,6 +57,11 @@ class EnvConfig:
     init_gap: float = 5.0
     init_span: float = 4.0
     init_jitter: float = 0.1
+    # Beyond the paper: K > 0 appends a range sensor to s^i, the distance from the agent to the
+    # boundary along K fixed world-frame directions (geometry.ray_distances), capped at
+    # obs_ray_range: the actor then sees the domain's shape around it, not only P(p).
+    obs_rays: int = 0
+    obs_ray_range: float = 20.0
 
     def __post_init__(self):
         if self.max_agents < 2:
@@ -60,6 +70,11 @@ class EnvConfig:
             raise ValueError("dt and max_steps must be positive")
         if not (self.a_max > 0 and self.v_max > 0):
             raise ValueError(f"a_max and v_max must be positive, got {self.a_max}, {self.v_max}")
+        if self.obs_rays < 0 or not self.obs_ray_range > 0:
+            raise ValueError(
+                f"obs_rays must be >= 0 and obs_ray_range > 0, got {self.obs_rays}, "
+                f"{self.obs_ray_range}"
+            )
         if self.reward not in ("paper", "released"):
             raise ValueError(f"reward must be 'paper' or 'released', got {self.reward!r}")
         if self.obs_direction not in ("paper", "inward"):
@@ -94,7 +109,7 @@ class EnvState:
 class Observation:
     """Per-agent local observation o^i = (s^i, o~^i), padded to max_agents."""
 
-    own: jax.Array  # (A, 8) internal state s^i; zeros for padded agents
+    own: jax.Array  # (A, 8 + obs_rays) internal state s^i (+ range sensor); 0 for padded agents
     others: jax.Array  # (A, A-1, 2) p^i - p^j sorted by descending norm, padding first
     others_mask: jax.Array  # (A, A-1) True for real entries
     agent_mask: jax.Array  # (A,)
@@ -245,6 +260,11 @@ class CoverageEnv:
     def _observe(self, pos, vel, mask, params: EnvParams):
         feats = geometry.boundary_features(params.polygon, pos)
         own = own_features(pos, vel, feats, mask, self.config.obs_direction)
+        if self.config.obs_rays:
+            rays = geometry.ray_distances(
+                params.polygon, pos, self.config.obs_rays, self.config.obs_ray_range
+            )
+            own = jnp.concatenate([own, jnp.where(mask[:, None], rays, 0.0)], axis=-1)
         others, omask = sort_others(pos, mask)
         obs = Observation(own=own, others=others, others_mask=omask, agent_mask=mask)
         return obs, feats

@@ -268,3 +268,40 @@ def boundary_features(polygon: Polygon, points) -> BoundaryFeatures:
 def signed_distance(polygon: Polygon, points) -> jax.Array:
     """Signed distance to the boundary, positive outside, shape (...)."""
     return boundary_features(polygon, points).signed
+
+
+def ray_directions(n_rays: int) -> jax.Array:
+    """(K, 2) unit vectors at angles 2 pi k / K (world frame, k = 0 points along +x)."""
+    ang = 2.0 * jnp.pi * jnp.arange(n_rays) / n_rays
+    return jnp.stack([jnp.cos(ang), jnp.sin(ang)], axis=-1)
+
+
+def _cross(x, y):
+    return x[..., 0] * y[..., 1] - x[..., 1] * y[..., 0]
+
+
+def ray_distances(polygon: Polygon, points, n_rays: int, max_range: float) -> jax.Array:
+    """Distance along each of ``n_rays`` rays from each point to the first boundary crossing,
+    capped at ``max_range`` (a range sensor; beyond the paper). Shape (..., K).
+
+    Ray p + t u meets edge a + s (b - a) at t = (w x e) / (u x e), s = (w x u) / (u x e) with
+    w = a - p, e = b - a; hits need t >= 0 and 0 <= s <= 1. Degenerate (padding) edges and
+    edges parallel to the ray never hit. Finite for any finite input.
+    """
+    dirs = ray_directions(n_rays)
+
+    def one(poly, p):
+        a, b = _edges(poly)
+        e = b - a  # (E, 2)
+        w = a - p
+        den = _cross(dirs[:, None, :], e[None])  # (K, E)
+        scale = jnp.sqrt(jnp.sum(e * e, axis=-1))[None]
+        ok = jnp.abs(den) > 1e-9 * jnp.maximum(scale, _TINY)
+        safe = jnp.where(ok, den, 1.0)
+        t = _cross(w, e)[None] / safe
+        s = _cross(w[None], dirs[:, None, :]) / safe
+        # a ray through a vertex must not slip between its two edges by rounding
+        hit = ok & (t >= 0.0) & (s >= -1e-6) & (s <= 1.0 + 1e-6)
+        return jnp.minimum(jnp.min(jnp.where(hit, t, jnp.inf), axis=-1), max_range)
+
+    return _map_points(one, polygon, points)

@@ -201,11 +201,12 @@ def gaussian_entropy(log_std):
     return jnp.sum(log_std + 0.5 * np.log(2 * np.pi * np.e), axis=-1)
 
 
-def init_networks(cfg: NetworkConfig, key, max_agents: int):
-    """Initial (actor_params, critic_params) for agents padded to max_agents."""
+def init_networks(cfg: NetworkConfig, key, max_agents: int, own_features: int = OWN_FEATURES):
+    """Initial (actor_params, critic_params) for agents padded to max_agents; ``own_features``
+    is the observation's own width (:func:`jaxcover.env.own_width`)."""
     actor, critic = Actor(cfg), Critic(cfg)
     k1, k2 = jax.random.split(key)
-    own = jnp.zeros((1, max_agents, OWN_FEATURES))
+    own = jnp.zeros((1, max_agents, own_features))
     others = jnp.zeros((1, max_agents, max_agents - 1, 2))
     omask = jnp.ones((1, max_agents, max_agents - 1), bool)
     amask = jnp.ones((1, max_agents), bool)

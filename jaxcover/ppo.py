@@ -28,7 +28,7 @@ from flax import struct
 
 from jaxcover import bc, losses, metrics, parallel, tasks
 from jaxcover.config import TrainConfig
-from jaxcover.env import CoverageEnv, EnvParams, Observation
+from jaxcover.env import CoverageEnv, EnvParams, Observation, own_width
 from jaxcover.networks import Actor, Critic, base_action, gaussian_log_prob, init_networks
 
 
@@ -149,7 +149,7 @@ def make_train(
 
     def init_bc_free(key):
         k_net, k_run = jax.random.split(key)
-        pa, pc = init_networks(cfg_net, k_net, cfg_env.max_agents)
+        pa, pc = init_networks(cfg_net, k_net, cfg_env.max_agents, own_width(cfg_env))
         return replicated(
             RunnerState(
                 actor_params=pa,

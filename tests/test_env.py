@@ -6,6 +6,7 @@ the same vertex count, so the whole file compiles only a few times.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import chex
@@ -21,6 +22,7 @@ from jaxcover.env import (
     EnvConfig,
     EnvState,
     make_params,
+    own_width,
     sup_potential,
     total_potential,
 )
@@ -437,6 +439,23 @@ def test_agent_padding_invariance():
     assert not obs16.others_mask[:, n:].any()
 
 
+def test_range_sensor_observation():
+    """obs_rays = K appends K range readings to s^i and leaves the paper's 8 features alone;
+    padded agents read zeros."""
+    n, dom = 6, _domain("random")
+    cfg0, params, _ = _setup(dom, n, 9)
+    cfg = dataclasses.replace(cfg0, obs_rays=12, obs_ray_range=15.0)
+    state, obs0 = CoverageEnv(cfg0).reset(jax.random.PRNGKey(1), params)
+    obs = CoverageEnv(cfg).observe(state, params)
+    own = np.asarray(obs.own)
+    assert own.shape == (9, own_width(cfg)) == (9, 20)
+    np.testing.assert_array_equal(own[:, :8], np.asarray(obs0.own))
+    rays = np.asarray(geometry.ray_distances(params.polygon, state.pos, 12, 15.0))
+    np.testing.assert_array_equal(own[:n, 8:], rays[:n])
+    np.testing.assert_array_equal(own[n:], 0.0)
+    assert (own[:n, 8:] > 0).all() and (own[:n, 8:] <= 15.0).all()
+
+
 # ------------------------------------------------------------------------------------------
 # (4) No retracing; (5) determinism
 # ------------------------------------------------------------------------------------------
@@ -510,6 +529,8 @@ def test_bad_bounds_in_make_params():
         ({"v_max": -1.0}, "v_max"),
         ({"reward": "dense"}, "reward"),
         ({"obs_direction": "outward"}, "obs_direction"),
+        ({"obs_rays": -1}, "obs_rays"),
+        ({"obs_ray_range": 0.0}, "obs_ray_range"),
     ],
 )
 def test_bad_env_config(kw, match):

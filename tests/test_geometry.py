@@ -450,3 +450,57 @@ def test_make_polygon_accepts_closed_ring_and_both_orientations():
     np.testing.assert_array_equal(a.vertices, geometry.make_polygon(sq).vertices)
     b = geometry.make_polygon(sq[::-1])
     assert bool(b.mask.all()) and b.vertices.dtype == jnp.float32
+
+
+_rays_one = jax.jit(geometry.ray_distances, static_argnums=(2, 3))
+
+
+def _shapely_rays(v, pts, n_rays, max_range):
+    """Reference range readings: nearest intersection of each ray segment with the boundary."""
+    ring = shapely.LinearRing(v)
+    ang = 2 * np.pi * np.arange(n_rays) / n_rays
+    dirs = np.stack([np.cos(ang), np.sin(ang)], 1)
+    out = np.full((len(pts), n_rays), max_range)
+    for i, p in enumerate(pts):
+        for k, u in enumerate(dirs):
+            hit = shapely.LineString([p, p + max_range * u]).intersection(ring)
+            xy = shapely.get_coordinates(hit)
+            if len(xy):
+                out[i, k] = np.min(np.linalg.norm(xy - p, axis=1))
+    return out
+
+
+@settings(
+    max_examples=40, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow]
+)
+@given(v=star_polygons(), seed=st.integers(0, 2**32 - 1))
+def test_ray_distances_vs_shapely(v, seed):
+    try:
+        pg = geometry.make_polygon(v, V)
+    except ValueError:
+        assume(False)
+    v32 = geometry.polygon_vertices_np(pg).astype(np.float64)
+    s = _scale(v32)
+    rng = np.random.default_rng(seed)
+    lo, hi = v32.min(0) - 0.5 * s, v32.max(0) + 0.5 * s
+    pts = rng.uniform(lo, hi, (24, 2)).astype(np.float32).astype(np.float64)
+    ring = shapely.LinearRing(v32)
+    pts = pts[[ring.distance(shapely.Point(p)) > 1e-3 * s for p in pts]]
+    assume(len(pts) > 0)
+    max_range = 2.0 * s
+    got = np.asarray(_rays_one(pg, jnp.asarray(pts, jnp.float32), 16, max_range))
+    want = _shapely_rays(v32, pts, 16, max_range)
+    np.testing.assert_allclose(got, want, atol=1e-4 * s, rtol=0)
+    assert np.isfinite(got).all()
+
+
+def test_ray_distances_square_and_padding():
+    """Readings from the square's centre and a corner region; padding vertices change nothing."""
+    sq = domains.square().polygon()
+    pts = jnp.array([[0.0, 0.0], [4.0, -3.0], [20.0, 0.0]])
+    r = np.asarray(geometry.ray_distances(sq, pts, 4, 30.0))
+    np.testing.assert_allclose(r[0], [5, 5, 5, 5], atol=1e-5)
+    np.testing.assert_allclose(r[1], [1, 8, 9, 2], atol=1e-5)
+    np.testing.assert_allclose(r[2], [30, 30, 15, 30], atol=1e-5)  # outside: the -x ray hits
+    padded = geometry.pad_polygon(sq, 40)
+    np.testing.assert_allclose(np.asarray(geometry.ray_distances(padded, pts, 4, 30.0)), r)
