@@ -187,3 +187,25 @@ def test_rollout_differentiable_at_rest(nets):
 
     leaves = jax.tree.leaves(jax.grad(total_phi)(nets[0]))
     assert all(bool(jnp.all(jnp.isfinite(g))) for g in leaves)
+
+
+def test_range_sensor_widens_the_input():
+    """With env.obs_rays = K the networks take 8 + K own features (init_networks' width), and
+    a 6-agent task padded to 9 or 16 agents still gives the same real-agent outputs."""
+    from jaxcover.env import own_width
+
+    cfg9 = EnvConfig(max_agents=9, obs_rays=8)
+    pa, pc = init_networks(CFG, jax.random.PRNGKey(2), 9, own_width(cfg9))
+    # MLP input: LSTM embedding, 8 + 8 own features and l_d (CFG.use_ld)
+    assert pa["params"]["Dense_1"]["kernel"].shape[0] == CFG.lstm_embed + 16 + 1
+    out = {}
+    for a in (9, 16):
+        env = CoverageEnv(dataclasses.replace(cfg9, max_agents=a))
+        params = make_params(env.config, domains.square().polygon(), N)
+        pos = jnp.zeros((a, 2)).at[:N].set(jnp.linspace(-4.0, 4.0, 2 * N).reshape(N, 2))
+        state, _ = env.reset_to(pos, params)
+        obs = env.observe(state, params)
+        chex.assert_shape(obs.own, (a, 16))
+        out[a] = _apply((pa, pc), obs, params)
+    for x9, x16 in zip(out[9], out[16], strict=True):
+        np.testing.assert_allclose(x9[:N], x16[:N], rtol=1e-5, atol=1e-6)
