@@ -122,7 +122,7 @@ class Actor(nn.Module):
 
     @nn.compact
     def __call__(self, own, others, others_mask, l_d=None, base=None):
-        """own (..., 8), others (..., L, 2), others_mask (..., L) -> (mean, log_std) (..., 2).
+        """own (..., 8 [+ obs_rays]), others (..., L, 2), others_mask (..., L) -> (mean, log_std).
 
         ``base`` (..., 2) is the controller's action, used when ``cfg.residual``.
         """
@@ -163,7 +163,7 @@ class Critic(nn.Module):
 
     @nn.compact
     def __call__(self, own, agent_mask, l_d=None, tfrac=None):
-        """own (..., A, 8), agent_mask (..., A) -> per-agent values V_phi(z^i) (..., A).
+        """own (..., A, 8 [+ obs_rays]), agent_mask (..., A) -> per-agent values V_phi(z^i) (..., A).
 
         ``l_d`` (...) is used when ``cfg.use_ld``; ``tfrac`` (...) = t / T when ``cfg.critic_time``.
         """

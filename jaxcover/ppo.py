@@ -45,7 +45,7 @@ class RunnerState:
 
 @struct.dataclass
 class Batch:
-    own: jax.Array  # (N, A, 8)
+    own: jax.Array  # (N, A, 8 + obs_rays)
     others: jax.Array  # (N, A, A-1, 2)
     others_mask: jax.Array  # (N, A, A-1)
     agent_mask: jax.Array  # (N, A)
