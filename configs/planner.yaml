@@ -9,9 +9,13 @@
 # Since session 8 the correction is gated by the agent's own speed only (tanh(|v| / 1 m/s)):
 # at rest the actor is the controller, so it can only settle at the controller's rest points;
 # this took zero-shot n = 7 from 31.7% to 51.6% and the held-out domains from 0% to 59-99%.
+# Since session 9 the actor also reads 16 boundary distances (env.obs_rays, a range sensor) and
+# DAgger runs 16 rounds: 99.7% / 0.80x, 95.2% / 0.71x and 99.6% / 0.71x the controller's time
+# at 6, 8, 9 agents (README, Session 9).
 seed: 0
 env:
   max_agents: 9
+  obs_rays: 16  # range sensor: distance to the boundary along 16 directions
 network:
   residual: true
   residual_scale: 4.0
@@ -31,7 +35,7 @@ bc:
   batch_size: 256
   actor_lr: 1.0e-3
   critic: false  # no PPO follows, so the critic is not pre-trained
-  dagger_rounds: 10
+  dagger_rounds: 16
   dagger_trajectories: 256
   dagger_steps: 2000
 ppo:

@@ -12,6 +12,8 @@ env:
   init_gap: 5.0
   init_span: 4.0
   init_jitter: 0.1
+  obs_rays: 16
+  obs_ray_range: 20.0
 controller:
   c: 2.0
   a_h: 8.0
@@ -65,7 +67,7 @@ bc:
   actor_lr: 0.001
   critic_lr: 0.001
   critic: false
-  dagger_rounds: 10
+  dagger_rounds: 16
   dagger_trajectories: 256
   dagger_steps: 2000
   expert: planner
