@@ -185,6 +185,16 @@ def star_polygons(draw):
     return v
 
 
+def _polygon_or_skip(v):
+    """The padded polygon of a drawn vertex list and its float32 vertices as float64; drawn
+    lists that make_polygon rejects (e.g. a collinear star) are skipped."""
+    try:
+        pg = geometry.make_polygon(v, V)
+    except ValueError:
+        assume(False)
+    return pg, geometry.polygon_vertices_np(pg).astype(np.float64)
+
+
 @settings(
     max_examples=150,
     deadline=None,
@@ -193,11 +203,7 @@ def star_polygons(draw):
 )
 @given(v=star_polygons(), seed=st.integers(0, 2**32 - 1))
 def test_star_polygons_vs_shapely_and_reference(v, seed):
-    try:
-        pg = geometry.make_polygon(v, V)
-    except ValueError:
-        assume(False)
-    v32 = geometry.polygon_vertices_np(pg).astype(np.float64)
+    pg, v32 = _polygon_or_skip(v)
     pts, kinds = _sample_points(v32, np.random.default_rng(seed))
     feats = _np(_bf_one(pg, jnp.asarray(pts)))
     _check_against_shapely(v32, pts, kinds, feats)
@@ -455,9 +461,9 @@ def test_make_polygon_accepts_closed_ring_and_both_orientations():
 _rays_one = jax.jit(geometry.ray_distances, static_argnums=(2, 3))
 
 
-def _shapely_rays(v, pts, n_rays, max_range):
-    """Reference range readings: nearest intersection of each ray segment with the boundary."""
-    ring = shapely.LinearRing(v)
+def _shapely_rays(ring, pts, n_rays, max_range):
+    """Reference range readings: nearest intersection of each ray segment with the boundary
+    ``ring`` (a shapely LinearRing)."""
     ang = 2 * np.pi * np.arange(n_rays) / n_rays
     dirs = np.stack([np.cos(ang), np.sin(ang)], 1)
     out = np.full((len(pts), n_rays), max_range)
@@ -475,11 +481,7 @@ def _shapely_rays(v, pts, n_rays, max_range):
 )
 @given(v=star_polygons(), seed=st.integers(0, 2**32 - 1))
 def test_ray_distances_vs_shapely(v, seed):
-    try:
-        pg = geometry.make_polygon(v, V)
-    except ValueError:
-        assume(False)
-    v32 = geometry.polygon_vertices_np(pg).astype(np.float64)
+    pg, v32 = _polygon_or_skip(v)
     s = _scale(v32)
     rng = np.random.default_rng(seed)
     lo, hi = v32.min(0) - 0.5 * s, v32.max(0) + 0.5 * s
@@ -489,7 +491,7 @@ def test_ray_distances_vs_shapely(v, seed):
     assume(len(pts) > 0)
     max_range = 2.0 * s
     got = np.asarray(_rays_one(pg, jnp.asarray(pts, jnp.float32), 16, max_range))
-    want = _shapely_rays(v32, pts, 16, max_range)
+    want = _shapely_rays(ring, pts, 16, max_range)
     np.testing.assert_allclose(got, want, atol=1e-4 * s, rtol=0)
     assert np.isfinite(got).all()
 
