@@ -7,7 +7,9 @@ Writes into the run directory: config.yaml, metrics.jsonl (one line per seed and
 bc_metrics.json, checkpoints/ (atomic, every ``checkpoint_every`` iterations), policy.msgpack
 (policy_seedK.msgpack for K > 0) and eval/ (the success/convergence table beside the
 controller). ``--resume`` continues from the newest readable checkpoint;
-``--set init_from=RUN_DIR_OR_CKPT`` starts PPO from another run's actor and critic (BC skipped).
+``--set init_from=RUN_DIR_OR_CKPT`` starts PPO from another run's actor and critic (BC skipped);
+a policy file (e.g. ``policies/shipped.msgpack``) gives the actor only, with a fresh critic
+(``--set ppo.actor_warmup=K`` fits it alone for the first K iterations).
 
 ``--devices N`` (default: all visible) trains data-parallel: the environment batch is split over
 the devices, parameters are replicated and gradients all-reduced (same result as one device).
@@ -206,8 +208,10 @@ def main(argv=None):
         t0 = time.perf_counter()
         state = jax.jit(init_all)(keys, tags)
         if warm is not None:
-            pa, pc = parallel.replicate(warm, mesh)
-            state = state.replace(actor_params=pa, critic_params=pc)
+            pa, pc = parallel.replicate(warm, mesh)  # pc is None for a policy file
+            state = state.replace(
+                actor_params=pa, critic_params=state.critic_params if pc is None else pc
+            )
             if main_proc:
                 print(f"warm start from {cfg.init_from} (BC skipped)")
         elif cfg.bc.enabled and cfg.bc.steps > 0:

@@ -76,12 +76,14 @@ def latest_checkpoint(run_dir: str, template):
 
 
 def resolve_checkpoint(path: str) -> str:
-    """A checkpoint file, or a run directory (its newest checkpoint)."""
+    """A checkpoint file, or a run directory (its newest checkpoint, else its policy file)."""
     if os.path.isdir(path):
         found = list_checkpoints(path)
-        if not found:
-            raise ValueError(f"no checkpoints in run directory {path!r}")
-        return found[-1][1]
+        if found:
+            return found[-1][1]
+        if os.path.exists(os.path.join(path, "policy.msgpack")):  # e.g. a BC-only run
+            return os.path.join(path, "policy.msgpack")
+        raise ValueError(f"no checkpoints in run directory {path!r}")
     if not os.path.exists(path):
         raise ValueError(f"no such checkpoint or run directory: {path!r}")
     return path
@@ -94,14 +96,23 @@ def load_init_params(path: str, template):
     seeds (taken one to one) or one seed (copied to all K). The network shapes must match the
     new run's ``network`` config; a mismatch is a clear error naming the first differing
     parameter. Returns (actor_params, critic_params) with the template's leading seed axis.
+    ``path`` may also be a policy file (:func:`save_policy`): it holds no critic, so
+    critic_params is then None (fine-tune a shipped actor with a fresh critic, e.g. with
+    ``ppo.actor_warmup`` iterations that train the critic alone first).
     """
     path = resolve_checkpoint(path)
     raw = load_checkpoint_raw(path)
-    if not isinstance(raw, dict) or "actor_params" not in raw or "critic_params" not in raw:
+    policy_file = isinstance(raw, dict) and raw.get("format") == POLICY_FORMAT
+    if policy_file:  # a policy file: the actor alone, one seed, no leading seed axis
+        raw = {"actor_params": jax.tree.map(lambda x: np.asarray(x)[None], raw["actor_params"])}
+    elif not isinstance(raw, dict) or "actor_params" not in raw or "critic_params" not in raw:
         raise ValueError(f"unreadable checkpoint {path!r}: no actor/critic parameters")
     k = jax.tree.leaves(template.actor_params)[0].shape[0]
     out = []
     for name in ("actor_params", "critic_params"):
+        if name not in raw:  # policy file: the caller keeps its freshly initialised critic
+            out.append(None)
+            continue
         want = serialization.to_state_dict(getattr(template, name))
         got = raw[name]
         flat_w = {jax.tree_util.keystr(p): x for p, x in jax.tree_util.tree_leaves_with_path(want)}

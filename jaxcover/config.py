@@ -104,10 +104,15 @@ class PPOConfig:
     # Phi >= 0.15, shared by the agents (losses.time_reward), i.e. the convergence time itself.
     objective: Literal["potential", "time"] = "potential"
     anneal_lr: bool = False
+    # Beyond the paper: the first actor_warmup iterations update the critic only (a fresh critic
+    # learns the warm-started actor's values before the actor follows its advantages).
+    actor_warmup: int = 0
 
     def __post_init__(self):
         if self.iterations < 0 or self.episodes_per_env <= 0 or self.epochs <= 0:
             raise ConfigError("ppo.iterations >= 0, ppo.episodes_per_env and ppo.epochs > 0")
+        if self.actor_warmup < 0:
+            raise ConfigError(f"ppo.actor_warmup must be >= 0, got {self.actor_warmup}")
         if self.minibatches <= 0:
             raise ConfigError("ppo.minibatches must be positive")
         if not 0 < self.subsample <= 1:

@@ -204,8 +204,10 @@ def make_train(
         k_init, k_bc = jax.random.split(key)
         state = init_bc_free(k_init)
         if config.init_from:  # warm start instead of BC (fresh optimiser states)
-            pa, pc = warm_params()
-            state = state.replace(actor_params=pa, critic_params=pc)
+            pa, pc = warm_params()  # pc is None for a policy file: keep the fresh critic
+            state = state.replace(
+                actor_params=pa, critic_params=state.critic_params if pc is None else pc
+            )
         elif cfg_bc.enabled and cfg_bc.steps > 0:
             state, _ = pretrain(state, k_bc)
         return state
@@ -320,8 +322,13 @@ def make_train(
 
             (loss_a, aux), ga = jax.value_and_grad(la, has_aux=True)(pa)
             loss_c, gc = jax.value_and_grad(lc)(pc)
-            ua, oa = actor_tx.update(ga, oa, pa)
+            ua, oa_new = actor_tx.update(ga, oa, pa)
             uc, oc = critic_tx.update(gc, oc, pc)
+            # ppo.actor_warmup: the first iterations fit the critic alone (actor and its
+            # optimiser state untouched), e.g. after a warm start from a policy file
+            on = rs.iteration >= cfg_ppo.actor_warmup
+            ua = jax.tree.map(lambda u: jnp.where(on, u, jnp.zeros_like(u)), ua)
+            oa = jax.tree.map(lambda new, old: jnp.where(on, new, old), oa_new, oa)
             pa, pc = optax.apply_updates(pa, ua), optax.apply_updates(pc, uc)
             return replicated((pa, pc, oa, oc)), (loss_a, loss_c) + aux
 

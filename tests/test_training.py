@@ -120,6 +120,31 @@ def test_library_init_from_checkpoint(tmp_path, jitted):
         bad.init(jax.random.PRNGKey(0))
 
 
+def test_init_from_policy_file_with_actor_warmup(tmp_path, jitted, trainer):
+    """A policy file warm-starts the actor (fresh critic); ppo.actor_warmup freezes the actor."""
+    from jaxcover.config import to_dict
+
+    rs = jitted["init"](jax.random.PRNGKey(4))
+    p = tmp_path / "policy.msgpack"
+    ckpt.save_policy(str(p), rs.actor_params, to_dict(trainer.config))
+    tr = ppo.make_train(load_config(None, TINY + [f"init_from={p}", "ppo.actor_warmup=1"]))
+    key = jax.random.PRNGKey(9)
+    st = jax.jit(tr.init)(key)
+    chex.assert_trees_all_equal(st.actor_params, rs.actor_params)
+    fresh = jax.jit(tr.init_bc_free)(jax.random.split(key)[0])  # init's own fresh critic
+    chex.assert_trees_all_equal(st.critic_params, fresh.critic_params)
+    changed = lambda a, b: max(
+        jax.tree.leaves(jax.tree.map(lambda x, y: float(jnp.max(jnp.abs(x - y))), a, b))
+    )
+    update = jax.jit(tr.update)
+    st1, _ = update(st)  # iteration 0 < warmup: the critic alone moves
+    assert changed(st1.actor_params, st.actor_params) == 0
+    chex.assert_trees_all_equal(st1.actor_opt, st.actor_opt)
+    assert changed(st1.critic_params, st.critic_params) > 0
+    st2, _ = update(st1)  # then the actor follows
+    assert changed(st2.actor_params, st1.actor_params) > 0
+
+
 def test_ppo_iteration_finite_and_changes_params(jitted):
     rs = jitted["init"](jax.random.PRNGKey(0))
     rs2, m = jitted["update"](rs)
@@ -249,6 +274,8 @@ def test_config_errors(tmp_path):
         load_config(None, ["ppo.iterations=abc"])
     with pytest.raises(ConfigError, match="max_agents"):
         load_config(None, ["env.max_agents=1"])
+    with pytest.raises(ConfigError, match="ppo.actor_warmup"):
+        load_config(None, ["ppo.actor_warmup=-1"])
     f = tmp_path / "c.yaml"
     f.write_text("ppo: [1, 2]\n")
     with pytest.raises(ConfigError, match="mapping"):
