@@ -8,6 +8,7 @@ episodes over N devices (same results); multi-host launches as for ``train.py``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import glob
 import os
 import re
@@ -64,9 +65,20 @@ def evaluate_methods(
     return EV.evaluate(env, policies, domain_list, agents, episodes, key, feas, mesh=mesh)
 
 
-def load_policy_for_eval(path: str):
-    """(policy fn, TrainConfig) for a policy file or run directory."""
+def load_policy_for_eval(path: str, gate: float | None = None):
+    """(policy fn, TrainConfig) for a policy file or run directory.
+
+    ``gate``: run a residual actor with its correction's gate g set to this value instead of
+    the trained one (``network.residual_gate``; the gate has no parameters, so no retraining;
+    0 removes it). The returned config carries the gate used.
+    """
     params, cfg, _ = ckpt.load_policy(path)
+    if gate is not None:
+        if not cfg.network.residual:
+            raise ValueError(f"--gate: {path!r} is not a residual actor (no correction to gate)")
+        if gate < 0:
+            raise ValueError(f"--gate must be >= 0, got {gate}")
+        cfg = dataclasses.replace(cfg, network=dataclasses.replace(cfg.network, residual_gate=gate))
     return make_actor_policy(cfg.network, params, ctrl_cfg=cfg.controller), cfg
 
 
@@ -234,6 +246,14 @@ def main(argv=None):
     )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument(
+        "--gate",
+        type=float,
+        default=None,
+        metavar="G",
+        help="run residual actors with the correction's gate set to G m/s instead of the "
+        "trained network.residual_gate (no retraining; 0 removes the gate)",
+    )
+    ap.add_argument(
         "--devices",
         type=int,
         default=None,
@@ -254,6 +274,8 @@ def main(argv=None):
     if policy_path is None:
         policy_path = SHIPPED_POLICY if os.path.exists(SHIPPED_POLICY) else "controller"
     labels, paths, fig_pols = [], [], None
+    if a.gate is not None and policy_path in ("controller", "planner"):
+        sys.exit(f"error: --gate applies to a residual actor, not to --policy {policy_path}")
     try:
         if policy_path == "controller":
             env_cfg, ctrl_cfg, net_cfg = EnvConfig(), ControllerConfig(), None
@@ -266,7 +288,7 @@ def main(argv=None):
             }
         else:
             paths = expand_policy_paths(policy_path)
-            loaded = [load_policy_for_eval(p) for p in paths]
+            loaded = [load_policy_for_eval(p, a.gate) for p in paths]
             cfg = loaded[0][1]
             for p, (_, c) in zip(paths[1:], loaded[1:], strict=True):
                 if (c.env, c.controller) != (cfg.env, cfg.controller):
@@ -306,6 +328,8 @@ def main(argv=None):
     if not main_proc:  # other hosts helped compute; process 0 reports
         return
     extra = {"policy": policy_path, "domains": a.domains, "eval_seconds": wall}
+    if a.gate is not None:
+        extra["gate"] = a.gate
     extra["devices"] = parallel.mesh_size(mesh)
     summary = None
     if labels:

@@ -229,3 +229,37 @@ def test_eval_cli_planner_expert(tmp_path):
     rows = {r["method"]: r for r in json.loads(out.read_text())["rows"]}
     assert set(rows) == {"planner", "controller"}
     assert rows["planner"]["episodes"] == 4 and rows["planner"]["success_rate"] == 1.0
+
+
+def test_eval_gate_override():
+    """--gate re-runs a residual actor with another speed gate: same action at rest, not moving."""
+    import os
+
+    import jax
+
+    from jaxcover.controller import make_controller_policy
+    from jaxcover.env import CoverageEnv
+    from jaxcover.evalcli import SHIPPED_POLICY, load_policy_for_eval
+
+    if not os.path.exists(SHIPPED_POLICY):
+        pytest.skip("no shipped policy")
+    trained, cfg = load_policy_for_eval(SHIPPED_POLICY)
+    regated, cfg2 = load_policy_for_eval(SHIPPED_POLICY, gate=2.5)
+    ungated, _ = load_policy_for_eval(SHIPPED_POLICY, gate=0.0)
+    assert cfg.network.residual_gate not in (0.0, 2.5) and not cfg.network.residual_gate_on_action
+    assert cfg2.network.residual_gate == 2.5 and cfg2.env == cfg.env
+    env = CoverageEnv(cfg.env)
+    p = jax.tree.map(lambda x: x[0], tasks.params_from_specs(cfg.env, ["square:9"]))
+    key = jax.random.PRNGKey(0)
+    state, obs = env.reset(key, p)  # at rest: the speed gate is closed for every g > 0
+    act = lambda pol, o: np.asarray(pol(key, o, p))
+    np.testing.assert_allclose(act(trained, obs), act(regated, obs), atol=1e-6)
+    assert np.abs(act(trained, obs) - act(ungated, obs)).max() > 1e-3
+    ctrl = make_controller_policy(cfg.controller)
+    for _ in range(20):  # the controller sets the agents moving
+        state, obs, *_ = env.step(state, ctrl(key, obs, p), p)
+    assert np.abs(act(trained, obs) - act(regated, obs)).max() > 1e-3
+    with pytest.raises(SystemExit, match="--gate"):
+        main(["--policy", "controller", "--gate", "1", "--no-figures"])
+    with pytest.raises(ValueError, match="--gate must be >= 0"):
+        load_policy_for_eval(SHIPPED_POLICY, gate=-1.0)
