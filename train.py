@@ -146,7 +146,26 @@ def main(argv=None):
         bc_pairs = tasks.spread_specs(cfg.bc.envs, cfg.bc.trajectories)
         n_pairs = len({(d.name, n) for d, n in bc_pairs})
         print(f"planner expert: minimum-Phi targets for {n_pairs} pairs (about 1 s each) ...")
-    trainer = ppo.make_train(cfg, log_fn=(lambda m: logger(m)) if main_proc else None, mesh=mesh)
+    dagger_log, bc_clock = [], [time.perf_counter()]  # the learner after each DAgger fit
+
+    def bc_log(m):  # called from inside the jitted BC + DAgger (one call per fit, per seed)
+        row = {k: np.asarray(v).tolist() for k, v in m.items()}
+        row["seconds"] = round(time.perf_counter() - bc_clock[0], 1)
+        dagger_log.append(row)
+        sr, ct = np.atleast_1d(row["success_rate"]), np.atleast_1d(row["convergence_time"])
+        print(
+            f"  after {int(np.max(row['round']))}/{cfg.bc.dagger_rounds} DAgger rounds "
+            f"({row['seconds']:.0f}s): learner success {', '.join(f'{x:.1%}' for x in sr)}, "
+            f"convergence time {', '.join(f'{x:.2f}' for x in ct)} s",
+            flush=True,
+        )
+
+    trainer = ppo.make_train(
+        cfg,
+        log_fn=(lambda m: logger(m)) if main_proc else None,
+        mesh=mesh,
+        bc_log_fn=bc_log if main_proc else None,
+    )
     init_all = jax.vmap(lambda k, i: trainer.init_bc_free(k).replace(tag=i))
     template = jax.eval_shape(init_all, keys, tags)  # shapes only: nothing is computed
     warm = None
@@ -220,12 +239,20 @@ def main(argv=None):
                     f"behaviour cloning: {cfg.bc.trajectories} expert trajectories, {cfg.bc.steps} steps ..."
                 )
             bc_keys = jax.jit(jax.vmap(lambda k: jax.random.fold_in(k, 1)))(keys)
+            bc_clock[0] = time.perf_counter()
             state, bcm = jax.jit(jax.vmap(trainer.pretrain))(state, bc_keys)
             bcm = parallel.to_host(bcm)
             la, lc = np.asarray(bcm["bc_actor_loss"]), np.asarray(bcm["bc_critic_loss"])
             if main_proc:
+                bc_json = {"actor_loss": la.tolist(), "critic_loss": lc.tolist()}
+                if "dagger_success_rate" in bcm:  # per seed, after 0..dagger_rounds rounds
+                    bc_json["dagger_success_rate"] = np.asarray(bcm["dagger_success_rate"]).tolist()
+                    bc_json["dagger_convergence_time"] = np.asarray(
+                        bcm["dagger_convergence_time"]
+                    ).tolist()
+                    bc_json["dagger_progress"] = dagger_log  # with seconds since BC started
                 with open(os.path.join(out, "bc_metrics.json"), "w") as f:
-                    json.dump({"actor_loss": la.tolist(), "critic_loss": lc.tolist()}, f)
+                    json.dump(bc_json, f)
                 print(
                     f"  done in {time.perf_counter() - t0:.0f}s; BC actor loss {la[:, :50].mean():.4f} -> "
                     f"{la[:, -50:].mean():.4f}, critic loss {lc[:, :50].mean():.3f} -> {lc[:, -50:].mean():.3f}"

@@ -86,7 +86,7 @@ def main(argv=None):
             env, ctrl, net, bc_cfg, task, k, pa, pc, 0.99, 0.01, expert=expert
         )
     )
-    pa, _, curve, _ = fit(pa, pc, k_bc)
+    pa, _, curve, _, _ = fit(pa, pc, k_bc)
     c = np.split(
         np.asarray(curve), np.cumsum([args.steps] + [args.dagger_steps] * (args.dagger_rounds - 1))
     )

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from jaxcover import losses
+from jaxcover import losses, metrics
 from jaxcover.controller import ControllerConfig, controller_action, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvParams
 from jaxcover.networks import Actor, Critic, NetworkConfig, make_actor_policy
@@ -35,6 +35,7 @@ class ExpertData:
     vel: jax.Array  # (N, T, A, 2)
     returns: jax.Array  # (N, T, A) individual discounted returns of scaled rewards
     task: EnvParams  # batched (N,)
+    phi: jax.Array  # (N, T + 1) Phi at reset and after every step (the rollout's success)
 
 
 def discounted_returns(rewards, gamma):
@@ -66,6 +67,7 @@ def generate_data(
     def one(k, params):
         k_reset, k_run = jax.random.split(k)
         state, obs = env.reset(k_reset, params)
+        phi0 = env.potential(state, params)
 
         def body(carry, kk):
             state, obs = carry
@@ -73,19 +75,20 @@ def generate_data(
             new_state, obs, r, _, info = env.step(state, a, params)
             if objective == "time":
                 r = losses.time_reward(info["phi"], state.agent_mask)
-            return (new_state, obs), (state.pos, state.vel, r)
+            return (new_state, obs), (state.pos, state.vel, r, info["phi"])
 
         ks = jax.random.split(k_run, env.config.max_steps)
-        _, (pos, vel, rew) = jax.lax.scan(body, (state, obs), ks)
+        _, (pos, vel, rew, phi) = jax.lax.scan(body, (state, obs), ks)
         return (
             pos,
             vel,
             discounted_returns(losses.shape_reward(rew, reward_scale, reward_log_scale), gamma),
+            jnp.concatenate([phi0[None], phi]),
         )
 
     n = jax.tree.leaves(task)[0].shape[0]
-    pos, vel, ret = jax.vmap(one)(jax.random.split(key, n), task)
-    return ExpertData(pos=pos, vel=vel, returns=ret, task=task)
+    pos, vel, ret, phi = jax.vmap(one)(jax.random.split(key, n), task)
+    return ExpertData(pos=pos, vel=vel, returns=ret, task=task, phi=phi)
 
 
 def generate_expert_data(
@@ -185,13 +188,19 @@ def pretrain(
     reward_log_scale: float = 0.0,
     objective: str = "potential",
     expert=None,
+    log_fn=None,
 ):
     """Generate D_E on ``task`` (one trajectory per entry) and fit actor and critic to it,
     then run ``bc_cfg.dagger_rounds`` DAgger rounds (module docstring).
 
     ``expert(obs, params) -> action`` is the demonstrator (e.g. :mod:`jaxcover.planner`);
     None is the classical controller, as in the paper.
-    Returns (actor_params, critic_params, actor_loss_curve, critic_loss_curve). Jit-able.
+    Returns (actor_params, critic_params, actor_loss_curve, critic_loss_curve, learner) where
+    ``learner`` holds, with DAgger, the success rate and mean convergence time of the actor's
+    own rollouts (mean action, the round's tasks) after each fit: ``success_rate`` and
+    ``convergence_time`` of shape (dagger_rounds + 1,), entry r after r rounds (0: plain BC;
+    the last one costs one extra rollout). ``log_fn(dict)`` (host callback) is called with
+    them as each fit's rollout finishes: progress from inside jit. Jit-able.
     """
     k_data, k_fit, k_dagger = jax.random.split(key, 3)
     demo = make_controller_policy(ctrl) if expert is None else (lambda k, o, p: expert(o, p))
@@ -208,17 +217,29 @@ def pretrain(
     )
     pa, pc, loss_a, loss_c = run(actor_params, critic_params, data, k_fit, bc_cfg.steps)
     if not bc_cfg.dagger_rounds:
-        return pa, pc, loss_a, loss_c
-    curves_a, curves_c = [loss_a], [loss_c]
+        return pa, pc, loss_a, loss_c, {}
+    curves_a, curves_c, succ, ctime = [loss_a], [loss_c], [], []
     dagger_task = spread_subset(task, bc_cfg.dagger_trajectories)
-    for r in range(bc_cfg.dagger_rounds):  # static: each round adds states and fits again
-        k_roll, k_fit_r = jax.random.split(jax.random.fold_in(k_dagger, r))
+
+    def learner_rollout(pa, k):
         learner = make_actor_policy(net, pa, deterministic=True, ctrl_cfg=ctrl)
         new = generate_data(
-            env, learner, k_roll, dagger_task, gamma, reward_scale, reward_log_scale, objective
+            env, learner, k, dagger_task, gamma, reward_scale, reward_log_scale, objective
         )
-        data = concat_data(data, new)
+        s, t = metrics.success_and_time(new.phi, env.config.dt)
+        succ.append(jnp.mean(s.astype(jnp.float32)))
+        ctime.append(jnp.nanmean(t))
+        if log_fn is not None:
+            m = {"round": len(succ) - 1, "success_rate": succ[-1], "convergence_time": ctime[-1]}
+            jax.debug.callback(log_fn, m)
+        return new
+
+    for r in range(bc_cfg.dagger_rounds):  # static: each round adds states and fits again
+        k_roll, k_fit_r = jax.random.split(jax.random.fold_in(k_dagger, r))
+        data = concat_data(data, learner_rollout(pa, k_roll))
         pa, pc, loss_a, loss_c = run(pa, pc, data, k_fit_r, bc_cfg.dagger_steps)
         curves_a.append(loss_a)
         curves_c.append(loss_c)
-    return pa, pc, jnp.concatenate(curves_a), jnp.concatenate(curves_c)
+    learner_rollout(pa, jax.random.fold_in(k_dagger, bc_cfg.dagger_rounds))  # the final actor
+    learner = {"success_rate": jnp.stack(succ), "convergence_time": jnp.stack(ctime)}
+    return pa, pc, jnp.concatenate(curves_a), jnp.concatenate(curves_c), learner

@@ -106,12 +106,14 @@ def make_train(
     config: TrainConfig,
     log_fn: Callable | None = None,
     mesh: jax.sharding.Mesh | None = None,
+    bc_log_fn: Callable | None = None,
     inject_lr: bool = False,
 ) -> Trainer:
     """Build the training functions for ``config``.
 
     ``log_fn(metrics: dict)``, if given, is called from inside jit (via ``jax.debug.callback``)
-    once per iteration with host NumPy values.
+    once per iteration with host NumPy values. ``bc_log_fn(metrics: dict)`` likewise once per
+    DAgger fit (the learner's success rate and convergence time, :func:`jaxcover.bc.pretrain`).
 
     ``mesh`` (from :func:`jaxcover.parallel.make_mesh`): train data-parallel over its devices;
     the environment batch (``ppo.envs``, sets expanded, times ``ppo.episodes_per_env``) must
@@ -163,7 +165,7 @@ def make_train(
         )
 
     def pretrain(state: RunnerState, key):
-        pa, pc, la, lc = bc.pretrain(
+        pa, pc, la, lc, learner = bc.pretrain(
             env,
             config.controller,
             cfg_net,
@@ -177,6 +179,7 @@ def make_train(
             cfg_ppo.reward_log_scale,
             cfg_ppo.objective,
             bc_expert,
+            bc_log_fn,
         )
         state = state.replace(
             actor_params=pa,
@@ -184,7 +187,9 @@ def make_train(
             actor_opt=actor_tx.init(pa),
             critic_opt=critic_tx.init(pc),
         )
-        return replicated(state), {"bc_actor_loss": la, "bc_critic_loss": lc}
+        m = {"bc_actor_loss": la, "bc_critic_loss": lc}
+        m.update({f"dagger_{k}": v for k, v in learner.items()})  # learner after each fit
+        return replicated(state), m
 
     warm = {}  # config.init_from: parameters read once, on the host, when init is first traced
 

@@ -75,11 +75,18 @@ def test_dagger_rounds_aggregate_and_fit(trainer):
     cfg = load_config(
         None, TINY + ["bc.dagger_rounds=2", "bc.dagger_trajectories=4", "bc.dagger_steps=20"]
     )
-    tr = ppo.make_train(cfg)
+    logged = []
+    tr = ppo.make_train(cfg, bc_log_fn=logged.append)
     rs = jax.jit(tr.init_bc_free)(jax.random.PRNGKey(0))
     rs2, m = jax.jit(tr.pretrain)(rs, jax.random.PRNGKey(1))
     la = np.asarray(m["bc_actor_loss"])
     assert la.shape == (60 + 2 * 20,) and np.all(np.isfinite(la))
+    # the learner's own rollouts after each fit (0, 1, 2 rounds), logged from inside jit
+    sr = np.asarray(m["dagger_success_rate"])
+    assert sr.shape == (3,) and np.all((sr >= 0) & (sr <= 1))
+    assert sorted(int(x["round"]) for x in logged) == [0, 1, 2]
+    by_round = {int(x["round"]): float(x["success_rate"]) for x in logged}
+    np.testing.assert_allclose([by_round[r] for r in range(3)], sr)
     # the learner's rounds resume from the plain-BC fit: its first 60 steps are plain BC
     rs_plain, m_plain = jax.jit(trainer.pretrain)(rs, jax.random.PRNGKey(1))
     # two XLA programs agree up to float32 rounding (~1e-7); a different start or data set
