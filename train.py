@@ -152,11 +152,10 @@ def main(argv=None):
         row = {k: np.asarray(v).tolist() for k, v in m.items()}
         row["seconds"] = round(time.perf_counter() - bc_clock[0], 1)
         dagger_log.append(row)
-        sr, ct = np.atleast_1d(row["success_rate"]), np.atleast_1d(row["convergence_time"])
         print(
-            f"  after {int(np.max(row['round']))}/{cfg.bc.dagger_rounds} DAgger rounds "
-            f"({row['seconds']:.0f}s): learner success {', '.join(f'{x:.1%}' for x in sr)}, "
-            f"convergence time {', '.join(f'{x:.2f}' for x in ct)} s",
+            f"  seed {row.get('seed', 0)}, after {row['round']}/{cfg.bc.dagger_rounds} DAgger "
+            f"rounds ({row['seconds']:.0f}s): learner success {row['success_rate']:.1%}, "
+            f"convergence time {row['convergence_time']:.2f} s",
             flush=True,
         )
 
@@ -291,10 +290,12 @@ def main(argv=None):
         if K > 1:
             print(f"all {K} seeds: python eval.py --policy {out}  (mean and spread across seeds)")
         try:
-            from jaxcover.plots import fig_training_curves
+            from jaxcover.plots import fig_dagger_progress, fig_training_curves
 
             if it > 0:  # PPO curves; a BC-only run has its losses in bc_metrics.json
                 fig_training_curves(os.path.join(out, "training_curves.png"), out)
+            if dagger_log:  # the learner's success after each DAgger fit, against wall-clock
+                fig_dagger_progress(os.path.join(out, "dagger_progress.png"), out)
         except Exception as e:  # a figure must never cost a finished run
             print(f"warning: training curves not drawn: {e}")
     if multihost:

@@ -189,6 +189,7 @@ def pretrain(
     objective: str = "potential",
     expert=None,
     log_fn=None,
+    log_tag=None,
 ):
     """Generate D_E on ``task`` (one trajectory per entry) and fit actor and critic to it,
     then run ``bc_cfg.dagger_rounds`` DAgger rounds (module docstring).
@@ -200,7 +201,8 @@ def pretrain(
     own rollouts (mean action, the round's tasks) after each fit: ``success_rate`` and
     ``convergence_time`` of shape (dagger_rounds + 1,), entry r after r rounds (0: plain BC;
     the last one costs one extra rollout). ``log_fn(dict)`` (host callback) is called with
-    them as each fit's rollout finishes: progress from inside jit. Jit-able.
+    them as each fit's rollout finishes (plus ``seed``: ``log_tag``, e.g. the run's seed index
+    under vmap): progress from inside jit. Jit-able.
     """
     k_data, k_fit, k_dagger = jax.random.split(key, 3)
     demo = make_controller_policy(ctrl) if expert is None else (lambda k, o, p: expert(o, p))
@@ -231,6 +233,8 @@ def pretrain(
         ctime.append(jnp.nanmean(t))
         if log_fn is not None:
             m = {"round": len(succ) - 1, "success_rate": succ[-1], "convergence_time": ctime[-1]}
+            if log_tag is not None:
+                m["seed"] = log_tag
             jax.debug.callback(log_fn, m)
         return new
 

@@ -507,6 +507,39 @@ def fig_training_curves(path, run_dir, keys=("episode_return", "success_rate", "
     return _save(fig, path)
 
 
+def fig_dagger_progress(path, bc_metrics):
+    """The learner's success rate and mean convergence time on its own DAgger rollouts after
+    each fit, against the wall-clock since BC started (``bc_metrics.json``'s
+    ``dagger_progress``, written by ``train.py``; one line per seed)."""
+    src = os.path.join(bc_metrics, "bc_metrics.json") if os.path.isdir(bc_metrics) else bc_metrics
+    with open(src) as f:
+        rows = json.load(f).get("dagger_progress") or []
+    if not rows:
+        raise ValueError(f"no dagger_progress in {src}")
+    seeds = sorted({int(r.get("seed", 0)) for r in rows})
+    fig, axes = plt.subplots(1, 2, figsize=(6.0, 2.6))
+    for ax, key, title in (
+        (axes[0], "success_rate", "learner success rate"),
+        (axes[1], "convergence_time", "convergence time (s)"),
+    ):
+        for s in seeds:
+            pts = sorted(
+                (r["round"], r["seconds"] / 60, r[key]) for r in rows if int(r.get("seed", 0)) == s
+            )
+            _, t, val = np.asarray(pts, np.float64).T
+            ax.plot(t, val, marker="o", ms=2.5, lw=1.0, label=f"seed {s}")
+        if key == "success_rate":
+            ax.set_ylim(-0.03, 1.03)
+        ax.set_xlabel("minutes since BC started", fontsize=8)
+        ax.set_title(title, fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3, lw=0.5)
+    if len(seeds) > 1:
+        axes[0].legend(fontsize=6)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 # --------------------------------------------------------------------------------------------
 # Driver
 # --------------------------------------------------------------------------------------------

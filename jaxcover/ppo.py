@@ -180,6 +180,7 @@ def make_train(
             cfg_ppo.objective,
             bc_expert,
             bc_log_fn,
+            state.tag,
         )
         state = state.replace(
             actor_params=pa,

@@ -149,3 +149,22 @@ def test_make_all_figures_respects_max_agents(tmp_path):
     assert set(written) == {"fig1", "fig8"}
     for p in written.values():
         check_image(p)
+
+
+def test_fig_dagger_progress(tmp_path):
+    rows = [  # two seeds, one with no successful rollout (NaN time)
+        {
+            "seed": s,
+            "round": r,
+            "seconds": 30.0 * r + s,
+            "success_rate": r / 4 * (1 - s),
+            "convergence_time": 20.0 - r if s == 0 else float("nan"),
+        }
+        for r in range(5)
+        for s in (0, 1)
+    ]
+    (tmp_path / "bc_metrics.json").write_text(json.dumps({"dagger_progress": rows}))
+    check_image(plots.fig_dagger_progress(tmp_path / "dagger.png", str(tmp_path)))
+    (tmp_path / "bc_metrics.json").write_text(json.dumps({"actor_loss": [1.0]}))
+    with pytest.raises(ValueError, match="dagger_progress"):
+        plots.fig_dagger_progress(tmp_path / "none.png", str(tmp_path))
