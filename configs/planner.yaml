@@ -11,7 +11,8 @@
 # this took zero-shot n = 7 from 31.7% to 51.6% and the held-out domains from 0% to 59-99%.
 # Since session 9 the actor also reads 16 boundary distances (env.obs_rays, a range sensor) and
 # DAgger runs 16 rounds: 99.7% / 0.80x, 95.2% / 0.71x and 99.6% / 0.71x the controller's time
-# at 6, 8, 9 agents (README, Session 9).
+# at 6, 8, 9 agents (README, Session 9). Since session 10 the gate is 2 m/s (tanh(|v| / 2)):
+# 99.9% / 0.80x, 99.0% / 0.63x and 99.9% / 0.69x (README, Session 10).
 seed: 0
 env:
   max_agents: 9
@@ -20,7 +21,7 @@ network:
   residual: true
   residual_scale: 4.0
   use_ld: true  # l_d = sqrt(area / n) tells the actor about the domain's size and n
-  residual_gate: 1.0  # m/s
+  residual_gate: 2.0  # m/s
   residual_gate_on_action: false
 planner:
   gain: 4.0

@@ -45,7 +45,7 @@ network:
   residual: true
   critic_time: false
   residual_scale: 4.0
-  residual_gate: 1.0
+  residual_gate: 2.0
   residual_gate_phi: 0.0
   residual_gate_on_action: false
 bc:
@@ -105,6 +105,7 @@ ppo:
   reward_log_scale: 0.0
   objective: potential
   anneal_lr: false
+  actor_warmup: 0
 eval:
   episodes: 200
   agents:
