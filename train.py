@@ -152,8 +152,9 @@ def main(argv=None):
         row = {k: np.asarray(v).tolist() for k, v in m.items()}
         row["seconds"] = round(time.perf_counter() - bc_clock[0], 1)
         dagger_log.append(row)
+        who = f"seed index {row.get('seed', 0)}, " if K > 1 else ""  # of --seeds K
         print(
-            f"  seed {row.get('seed', 0)}, after {row['round']}/{cfg.bc.dagger_rounds} DAgger "
+            f"  {who}after {row['round']}/{cfg.bc.dagger_rounds} DAgger "
             f"rounds ({row['seconds']:.0f}s): learner success {row['success_rate']:.1%}, "
             f"convergence time {row['convergence_time']:.2f} s",
             flush=True,
