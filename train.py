@@ -227,10 +227,7 @@ def main(argv=None):
         t0 = time.perf_counter()
         state = jax.jit(init_all)(keys, tags)
         if warm is not None:
-            pa, pc = parallel.replicate(warm, mesh)  # pc is None for a policy file
-            state = state.replace(
-                actor_params=pa, critic_params=state.critic_params if pc is None else pc
-            )
+            state = ppo.warm_start(state, *parallel.replicate(warm, mesh))
             if main_proc:
                 print(f"warm start from {cfg.init_from} (BC skipped)")
         elif cfg.bc.enabled and cfg.bc.steps > 0:

@@ -102,6 +102,14 @@ def set_learning_rates(rs: RunnerState, actor_lr=None, critic_lr=None) -> Runner
     )
 
 
+def warm_start(rs: RunnerState, actor_params, critic_params) -> RunnerState:
+    """``rs`` with the ``init_from`` parameters (:func:`jaxcover.checkpoint.load_init_params`);
+    ``critic_params`` None (a policy file) keeps ``rs``'s freshly initialised critic."""
+    if critic_params is None:
+        critic_params = rs.critic_params
+    return rs.replace(actor_params=actor_params, critic_params=critic_params)
+
+
 def make_train(
     config: TrainConfig,
     log_fn: Callable | None = None,
@@ -210,10 +218,7 @@ def make_train(
         k_init, k_bc = jax.random.split(key)
         state = init_bc_free(k_init)
         if config.init_from:  # warm start instead of BC (fresh optimiser states)
-            pa, pc = warm_params()  # pc is None for a policy file: keep the fresh critic
-            state = state.replace(
-                actor_params=pa, critic_params=state.critic_params if pc is None else pc
-            )
+            state = warm_start(state, *warm_params())
         elif cfg_bc.enabled and cfg_bc.steps > 0:
             state, _ = pretrain(state, k_bc)
         return state
