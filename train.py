@@ -100,7 +100,32 @@ def parse_args(argv=None):
     return ap.parse_args(argv)
 
 
+def write_dagger_actors(out, stacked, cfg, dagger_log):
+    """The actor after each DAgger fit as a policy file: ``OUT/dagger/round_RR.msgpack``
+    (``round_RR_seedS.msgpack`` for seed index S of ``--seeds``), with the wall-clock at which
+    its rollout ended, for ``bench/time_to_bar.py`` and ``eval.py --policy``."""
+    from jaxcover import checkpoint as ckpt
+    from jaxcover.config import to_dict
+
+    leaves = jax.tree.leaves(stacked)
+    seeds, rounds = leaves[0].shape[:2]  # (seed, round, ...)
+    when = {(int(r.get("seed", 0)), int(r["round"])): r for r in dagger_log}
+    os.makedirs(os.path.join(out, "dagger"), exist_ok=True)
+    cfg_dict = to_dict(cfg)
+    for s in range(seeds):
+        for r in range(rounds):
+            actor = jax.tree.map(lambda x, s=s, r=r: np.asarray(x[s, r]), stacked)
+            row = when.get((s, r), {})
+            extra = {"seed": cfg.seed, "seed_index": s, "dagger_round": r}
+            for k in ("seconds", "seconds_since_start", "success_rate", "convergence_time"):
+                if k in row:
+                    extra[k] = np.asarray(row[k]).tolist()
+            name = f"round_{r:02d}.msgpack" if s == 0 else f"round_{r:02d}_seed{s}.msgpack"
+            ckpt.save_policy(os.path.join(out, "dagger", name), actor, cfg_dict, extra)
+
+
 def main(argv=None):
+    t_proc = time.perf_counter()  # time-to-bar counts from here (bench/time_to_bar.py)
     args = parse_args(argv)
     from jaxcover import checkpoint as ckpt
     from jaxcover import parallel, ppo, tasks
@@ -151,6 +176,7 @@ def main(argv=None):
     def bc_log(m):  # called from inside the jitted BC + DAgger (one call per fit, per seed)
         row = {k: np.asarray(v).tolist() for k, v in m.items()}
         row["seconds"] = round(time.perf_counter() - bc_clock[0], 1)
+        row["seconds_since_start"] = round(time.perf_counter() - t_proc, 1)  # train.py's start
         dagger_log.append(row)
         who = f"seed index {row.get('seed', 0)}, " if K > 1 else ""  # of --seeds K
         print(
@@ -248,6 +274,7 @@ def main(argv=None):
                         bcm["dagger_convergence_time"]
                     ).tolist()
                     bc_json["dagger_progress"] = dagger_log  # with seconds since BC started
+                    write_dagger_actors(out, bcm["dagger_actor_params"], cfg, dagger_log)
                 with open(os.path.join(out, "bc_metrics.json"), "w") as f:
                     json.dump(bc_json, f)
                 print(

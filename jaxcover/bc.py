@@ -202,7 +202,10 @@ def pretrain(
     ``convergence_time`` of shape (dagger_rounds + 1,), entry r after r rounds (0: plain BC;
     the last one costs one extra rollout). ``log_fn(dict)`` (host callback) is called with
     them as each fit's rollout finishes (plus ``seed``: ``log_tag``, e.g. the run's seed index
-    under vmap): progress from inside jit. Jit-able.
+    under vmap): progress from inside jit. ``learner["actor_params"]`` stacks the actor after
+    each fit (leading axis dagger_rounds + 1, entry r after r rounds), so that every round can be
+    evaluated afterwards (``train.py`` writes them as policy files; ``bench/time_to_bar.py``).
+    Jit-able.
     """
     k_data, k_fit, k_dagger = jax.random.split(key, 3)
     demo = make_controller_policy(ctrl) if expert is None else (lambda k, o, p: expert(o, p))
@@ -220,7 +223,7 @@ def pretrain(
     pa, pc, loss_a, loss_c = run(actor_params, critic_params, data, k_fit, bc_cfg.steps)
     if not bc_cfg.dagger_rounds:
         return pa, pc, loss_a, loss_c, {}
-    curves_a, curves_c, succ, ctime = [loss_a], [loss_c], [], []
+    curves_a, curves_c, succ, ctime, snaps = [loss_a], [loss_c], [], [], [pa]
     dagger_task = spread_subset(task, bc_cfg.dagger_trajectories)
 
     def learner_rollout(pa, k):
@@ -244,6 +247,11 @@ def pretrain(
         pa, pc, loss_a, loss_c = run(pa, pc, data, k_fit_r, bc_cfg.dagger_steps)
         curves_a.append(loss_a)
         curves_c.append(loss_c)
+        snaps.append(pa)
     learner_rollout(pa, jax.random.fold_in(k_dagger, bc_cfg.dagger_rounds))  # the final actor
-    learner = {"success_rate": jnp.stack(succ), "convergence_time": jnp.stack(ctime)}
+    learner = {
+        "success_rate": jnp.stack(succ),
+        "convergence_time": jnp.stack(ctime),
+        "actor_params": jax.tree.map(lambda *x: jnp.stack(x), *snaps),
+    }
     return pa, pc, jnp.concatenate(curves_a), jnp.concatenate(curves_c), learner

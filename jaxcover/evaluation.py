@@ -231,6 +231,17 @@ def evaluate(
     return rows, excluded
 
 
+def meets_bar(policy_row: dict, controller_row: dict, min_success=0.9, time_ratio=0.8) -> bool:
+    """The issues' bar for one agent count: the policy's success rate at least the controller's
+    and at least ``min_success``, and its mean convergence time at most ``time_ratio`` times the
+    controller's (rows of :func:`evaluate` on the same episodes)."""
+    s, c = policy_row["success_rate"], controller_row["success_rate"]
+    t, tc = policy_row["convergence_time_mean"], controller_row["convergence_time_mean"]
+    if not (np.isfinite(t) and np.isfinite(tc)):
+        return False
+    return bool(s >= c and s >= min_success and t <= time_ratio * tc)
+
+
 def format_table(rows) -> str:
     """Markdown table, methods side by side per agent count."""
     lines = [

@@ -263,3 +263,18 @@ def test_eval_gate_override():
         main(["--policy", "controller", "--gate", "1", "--no-figures"])
     with pytest.raises(ValueError, match="--gate must be >= 0"):
         load_policy_for_eval(SHIPPED_POLICY, gate=-1.0)
+
+
+def test_meets_bar():
+    """The issues' bar per count: success >= controller's and >= 90%, time <= 0.8x."""
+    ctrl = {"success_rate": 0.7, "convergence_time_mean": 20.0}
+
+    def row(s, t):
+        return {"success_rate": s, "convergence_time_mean": t}
+
+    assert EV.meets_bar(row(0.95, 16.0), ctrl)  # 0.8x exactly is allowed
+    assert not EV.meets_bar(row(0.95, 16.1), ctrl)  # too slow
+    assert not EV.meets_bar(row(0.89, 10.0), ctrl)  # below 90%
+    assert not EV.meets_bar(row(0.95, 10.0), {"success_rate": 0.97, "convergence_time_mean": 20})
+    assert not EV.meets_bar(row(0.95, float("nan")), ctrl)  # no episode converged
+    assert EV.meets_bar(row(0.5, 10.0), ctrl, min_success=0.5, time_ratio=0.5)

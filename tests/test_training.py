@@ -68,7 +68,7 @@ def test_bc_loss_falls(jitted):
     assert lc[-10:].mean() < lc[:10].mean()
 
 
-def test_dagger_rounds_aggregate_and_fit(trainer):
+def test_dagger_rounds_aggregate_and_fit(trainer, tmp_path):
     from jaxcover import bc
     from jaxcover.controller import make_controller_policy
 
@@ -87,6 +87,53 @@ def test_dagger_rounds_aggregate_and_fit(trainer):
     assert sorted(int(x["round"]) for x in logged) == [0, 1, 2]
     by_round = {int(x["round"]): float(x["success_rate"]) for x in logged}
     np.testing.assert_allclose([by_round[r] for r in range(3)], sr)
+    # the actor after each fit, stacked: the last is the returned actor, the rounds differ
+    snaps = m["dagger_actor_params"]
+    for s_leaf, a_leaf in zip(
+        jax.tree.leaves(snaps), jax.tree.leaves(rs2.actor_params), strict=True
+    ):
+        assert s_leaf.shape == (3, *a_leaf.shape)
+        np.testing.assert_array_equal(np.asarray(s_leaf[-1]), np.asarray(a_leaf))
+    assert any(float(jnp.max(jnp.abs(x[0] - x[1]))) > 0 for x in jax.tree.leaves(snaps))
+    # train.py writes them as policy files (one seed here); bench/time_to_bar.py reads them
+    out = tmp_path / "run"
+    logged_rows = [dict(x, seconds=1.0 + int(x["round"])) for x in logged]
+    _train_module().write_dagger_actors(
+        str(out), jax.tree.map(lambda x: x[None], snaps), cfg, logged_rows
+    )
+    files = sorted(os.listdir(out / "dagger"))
+    assert files == ["round_00.msgpack", "round_01.msgpack", "round_02.msgpack"]
+    p1, cfg1, extra = ckpt.load_policy(str(out / "dagger" / "round_01.msgpack"))
+    assert extra["dagger_round"] == 1 and extra["seconds"] == 2.0
+    assert cfg1.bc.dagger_rounds == 2
+    for x, y in zip(jax.tree.leaves(p1), jax.tree.leaves(snaps), strict=True):
+        np.testing.assert_array_equal(x, np.asarray(y[1]))
+    # every second round (and the last) evaluated beside the controller on the same episodes
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "time_to_bar", os.path.join(ROOT, "bench", "time_to_bar.py")
+    )
+    ttb = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ttb)
+    ttb.main(
+        [
+            str(out),
+            "--episodes",
+            "4",
+            "--agents",
+            "4",
+            "--domains",
+            "square",
+            "--every",
+            "2",
+            "--json",
+            str(out / "ttb.json"),
+        ]
+    )
+    res = json.loads((out / "ttb.json").read_text())
+    assert [r["round"] for r in res["rounds"]] == [0, 2]
+    assert [r["agents"] for r in res["controller"]] == [4]
     # the learner's rounds resume from the plain-BC fit: its first 60 steps are plain BC
     rs_plain, m_plain = jax.jit(trainer.pretrain)(rs, jax.random.PRNGKey(1))
     # two XLA programs agree up to float32 rounding (~1e-7); a different start or data set
@@ -301,14 +348,18 @@ def test_shipped_configs_load():
     assert to_dict(shipped) == to_dict(load_config(os.path.join(ROOT, "configs", "planner.yaml")))
 
 
-def _train_main():
-    """train.py's main(argv), loaded from the repository root (it is a script, not a module)."""
+def _train_module():
+    """train.py, loaded from the repository root (it is a script, not a module)."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("train_script", os.path.join(ROOT, "train.py"))
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    return mod.main
+    return mod
+
+
+def _train_main():
+    return _train_module().main
 
 
 def test_train_cli_end_to_end(tmp_path, capsys):
