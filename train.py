@@ -1,11 +1,12 @@
 """Train a coverage policy: BC pre-training, then MAPPO (Algorithm 1).
 
-    python train.py --config configs/fast.yaml [--set ppo.iterations=50 ...] [--seeds K]
+    python train.py --config configs/fast_ppo.yaml [--set ppo.iterations=50 ...] [--seeds K]
                     [--out runs/NAME] [--resume] [--no-eval] [--devices N]
 
 Writes into the run directory: config.yaml, metrics.jsonl (one line per seed and iteration),
 bc_metrics.json, checkpoints/ (atomic, every ``checkpoint_every`` iterations), policy.msgpack
-(policy_seedK.msgpack for K > 0) and eval/ (the success/convergence table beside the
+(policy_seedK.msgpack for K > 0), with DAgger rounds dagger/round_RR.msgpack (the actor after
+round RR) and eval/ (the success/convergence table beside the
 controller). ``--resume`` continues from the newest readable checkpoint;
 ``--set init_from=RUN_DIR_OR_CKPT`` starts PPO from another run's actor and critic (BC skipped);
 a policy file (e.g. ``policies/shipped.msgpack``) gives the actor only, with a fresh critic

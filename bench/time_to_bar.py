@@ -49,6 +49,7 @@ def main(argv=None):
     ap.add_argument("--agents", type=int, nargs="+", default=[6, 8, 9])
     ap.add_argument("--domains", default="train")
     ap.add_argument("--every", type=int, default=1, help="evaluate every k-th round (and the last)")
+    ap.add_argument("--rounds", type=int, nargs="+", default=None, help="only these rounds")
     ap.add_argument("--seed-index", type=int, default=0, help="of a --seeds K run")
     ap.add_argument("--json", default=None, help="write the rows here")
     args = ap.parse_args(argv)
@@ -57,6 +58,10 @@ def main(argv=None):
         sys.exit(f"error: no dagger/round_*.msgpack in {args.run_dir!r} (a BC + DAgger run)")
     last = files[-1][0]
     files = [(r, f) for r, f in files if r % args.every == 0 or r == last]
+    if args.rounds is not None:
+        files = [(r, f) for r, f in files if r in args.rounds]
+        if not files:
+            sys.exit(f"error: none of rounds {args.rounds} in {args.run_dir!r}/dagger")
     t0 = time.perf_counter()
     policies, info, cfg = {}, {}, None
     for r, f in files:
@@ -104,6 +109,8 @@ def main(argv=None):
         )
     if first is None:
         print("time-to-bar: the bar is not met by any evaluated round")
+    elif files[0][0] > 0 or args.every > 1:
+        print(f"time-to-bar: round {first[0]} (first of the evaluated rounds), {first[1]} s")
     else:
         print(f"time-to-bar: round {first[0]}, {first[1]} s after train.py started")
     if args.json:

@@ -1,48 +1,40 @@
-# Fast setting for a 2-core CPU (tens of minutes, not hours). Differences from paper.yaml, all
-# documented options beyond the paper:
-#  - network.residual: the actor's mean is the classical controller's action plus a learned,
-#    bounded correction, so training starts from the controller rather than from an imitation
-#    of it (BC still runs; with a residual actor it only fits the critic in earnest);
-#  - network.residual_gate: the correction fades out where the controller and the agent are at
-#    rest, so the controller's equilibria are kept (without it the learned correction leaves a
-#    small steady offset that costs the held-out 7-agent polygon its subcover);
-#  - network.use_ld / critic_time: l_d (which the controller knows) for both networks, t/T for
-#    the critic (the horizon is fixed at 30 s with no bootstrap);
-#  - smaller networks, BC on the training domains, GAE, per-time-step advantage normalisation,
-#    subsampled PPO epochs.
+# Fast setting: the bar of the trainer issue (success >= the controller's and >= 90%, mean
+# convergence time <= 0.8x the controller's at 6, 8 and 9 agents) within 30 minutes on a 2-core
+# CPU. Behaviour cloning from the planner expert plus DAgger (configs/planner.yaml, the shipped
+# policy's setting) with two changes: the 6-agent pairs get twice the share of the expert and
+# DAgger trajectories (every DAgger round evaluated with bench/time_to_bar.py: n = 6's time is
+# the last part of the bar to be met), and 18 DAgger rounds. No PPO: on this CPU PPO did not
+# improve on the imitated actor in 30 minutes (README, Training; configs/fast_ppo.yaml is the
+# PPO setting). Both seeds tried meet the bar at round 18 (README, Time-to-bar).
 seed: 0
 env:
   max_agents: 9
-  reward: paper
+  obs_rays: 16  # range sensor: distance to the boundary along 16 directions
 network:
-  lstm_hidden: 32
-  lstm_embed: 32
-  actor_hidden: [64, 64]
-  use_ld: true
   residual: true
-  residual_scale: 2.0
-  residual_gate: 0.5
-  critic_time: true
-  init_log_std: -1.6
+  residual_scale: 4.0
+  use_ld: true  # l_d = sqrt(area / n) tells the actor about the domain's size and n
+  residual_gate: 2.0  # m/s
+  residual_gate_on_action: false
+planner:
+  gain: 4.0
+  alpha: 0.5
+  blend: 0.5
 bc:
-  trajectories: 1200
+  expert: planner
+  trajectories: 1020
   envs: ["square:9", "pentagon:9", "train_random104:9", "heptagon:8", "square:8", "pentagon:8",
-         "train_random107:8", "train_random108:8", "pentagon:6", "hexagon:6"]
-  steps: 1500
-  batch_size: 128
+         "train_random107:8", "train_random108:8", "pentagon:6", "hexagon:6",
+         "pentagon:6", "hexagon:6"]  # the 6-agent pairs twice: n = 6's time is what binds
+  steps: 4000
+  batch_size: 256
+  actor_lr: 1.0e-3
+  critic: false  # no PPO follows, so the critic is not pre-trained
+  dagger_rounds: 18
+  dagger_trajectories: 256
+  dagger_steps: 2000
 ppo:
-  iterations: 60
-  episodes_per_env: 4
-  actor_lr: 1.0e-4
-  critic_lr: 1.0e-3
-  epochs: 2
-  minibatches: 2
-  subsample: 0.25
-  ent_coef: 0.0
-  advantage: gae
-  reward_scale: 0.01
-  per_timestep_advantage: true
-checkpoint_every: 10
+  iterations: 0
 eval:
   episodes: 200
   agents: [5, 6, 7, 8, 9]

@@ -341,11 +341,16 @@ def test_config_errors(tmp_path):
 def test_shipped_configs_load():
     from jaxcover.config import to_dict
 
-    for name in ("smoke", "fast", "paper", "planner", "planner_pool"):
-        load_config(os.path.join(ROOT, "configs", f"{name}.yaml"))
-    # the shipped policy was trained with configs/planner.yaml as it stands
-    shipped = load_config(os.path.join(ROOT, "policies", "shipped_config.yaml"))
-    assert to_dict(shipped) == to_dict(load_config(os.path.join(ROOT, "configs", "planner.yaml")))
+    names = sorted(f for f in os.listdir(os.path.join(ROOT, "configs")) if f.endswith(".yaml"))
+    assert {"smoke.yaml", "fast.yaml", "paper.yaml", "planner.yaml"} <= set(names)
+    for name in names:
+        load_config(os.path.join(ROOT, "configs", name))
+    # the shipped policies were trained with these configs as they stand
+    for policy, config in (("shipped", "planner"), ("fast_ppo", "fast_ppo")):
+        shipped = load_config(os.path.join(ROOT, "policies", f"{policy}_config.yaml"))
+        assert to_dict(shipped) == to_dict(
+            load_config(os.path.join(ROOT, "configs", f"{config}.yaml"))
+        )
 
 
 def _train_module():
