@@ -277,4 +277,6 @@ def test_meets_bar():
     assert not EV.meets_bar(row(0.89, 10.0), ctrl)  # below 90%
     assert not EV.meets_bar(row(0.95, 10.0), {"success_rate": 0.97, "convergence_time_mean": 20})
     assert not EV.meets_bar(row(0.95, float("nan")), ctrl)  # no episode converged
-    assert EV.meets_bar(row(0.5, 10.0), ctrl, min_success=0.5, time_ratio=0.5)
+    weak = {"success_rate": 0.4, "convergence_time_mean": 20.0}
+    assert EV.meets_bar(row(0.5, 10.0), weak, min_success=0.5, time_ratio=0.5)
+    assert not EV.meets_bar(row(0.5, 10.1), weak, min_success=0.5, time_ratio=0.5)
