@@ -98,7 +98,7 @@ def test_dagger_rounds_aggregate_and_fit(trainer, tmp_path):
     # train.py writes them as policy files (one seed here); bench/time_to_bar.py reads them
     out = tmp_path / "run"
     logged_rows = [dict(x, seconds=1.0 + int(x["round"])) for x in logged]
-    _train_module().write_dagger_actors(
+    _load_script("train.py").write_dagger_actors(
         str(out), jax.tree.map(lambda x: x[None], snaps), cfg, logged_rows
     )
     files = sorted(os.listdir(out / "dagger"))
@@ -109,14 +109,7 @@ def test_dagger_rounds_aggregate_and_fit(trainer, tmp_path):
     for x, y in zip(jax.tree.leaves(p1), jax.tree.leaves(snaps), strict=True):
         np.testing.assert_array_equal(x, np.asarray(y[1]))
     # every second round (and the last) evaluated beside the controller on the same episodes
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(
-        "time_to_bar", os.path.join(ROOT, "bench", "time_to_bar.py")
-    )
-    ttb = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(ttb)
-    ttb.main(
+    _load_script("bench/time_to_bar.py").main(
         [
             str(out),
             "--episodes",
@@ -353,18 +346,20 @@ def test_shipped_configs_load():
         )
 
 
-def _train_module():
-    """train.py, loaded from the repository root (it is a script, not a module)."""
+def _load_script(relpath: str):
+    """A script of the repository (train.py, bench/...) loaded as a module: they are not in
+    the package."""
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("train_script", os.path.join(ROOT, "train.py"))
+    name = os.path.splitext(os.path.basename(relpath))[0] + "_script"
+    spec = importlib.util.spec_from_file_location(name, os.path.join(ROOT, relpath))
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
 
 
 def _train_main():
-    return _train_module().main
+    return _load_script("train.py").main
 
 
 def test_train_cli_end_to_end(tmp_path, capsys):
