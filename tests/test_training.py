@@ -449,3 +449,28 @@ def test_shape_reward_log_keeps_order_and_compresses():
     assert abs(s[0]) / abs(s[3]) < 25 and abs(r[0]) / abs(r[3]) > 4e4
     with pytest.raises(ConfigError, match="reward_log_scale"):
         load_config(None, ["ppo.reward_log_scale=-1"])
+
+
+def test_hold_minimum_probe_holds_the_square_grid():
+    """bench/hold_minimum.py: started at the 9-agent square's minimum (the 3x3 grid, Phi = 0),
+    the controller stays there; a start 1 cm off settles back below the threshold."""
+    rows = _load_script("bench/hold_minimum.py").main(
+        [
+            "--policy",
+            "none",
+            "--domains",
+            "square",
+            "--counts",
+            "9",
+            "--sigma",
+            "0",
+            "0.01",
+            "--starts",
+            "2",
+        ]
+    )
+    assert [(r["pair"], r["sigma"]) for r in rows] == [("square/9", 0.0), ("square/9", 0.01)]
+    exact, noisy = rows
+    assert exact["min_phi"] < 1e-3
+    assert exact["controller"]["end_phi"] < 1e-3 and exact["controller"]["end_speed"] < 1e-3
+    assert noisy["controller"]["success_rate"] == 1.0
