@@ -62,6 +62,8 @@ def main(argv=None):
     ap.add_argument("--sigma", type=float, nargs="+", default=[0.0, 0.01], help="start noise (m)")
     ap.add_argument("--starts", type=int, default=8, help="noisy starts per pair and sigma > 0")
     args = ap.parse_args(argv)
+    if args.starts < 1 or min(args.sigma) < 0:
+        ap.error("--starts must be >= 1 and --sigma >= 0")
     t0 = time.perf_counter()
     env_cfg, ctrl_cfg = EnvConfig(max_agents=max(args.counts)), ControllerConfig()
     methods = {}
