@@ -474,3 +474,23 @@ def test_hold_minimum_probe_holds_the_square_grid():
     assert exact["min_phi"] < 1e-3
     assert exact["controller"]["end_phi"] < 1e-3 and exact["controller"]["end_speed"] < 1e-3
     assert noisy["controller"]["success_rate"] == 1.0
+
+
+def test_final_layouts_counts_inner_agents_of_the_square_grid():
+    """bench/final_layouts.py: in the 3x3 grid of the square (l_d = side / 3) only the centre
+    agent is deeper than l_d; pushing the centre agent onto the ring leaves none."""
+    from jaxcover import domains
+
+    inner_count = _load_script("bench/final_layouts.py").inner_count
+    sq = domains.square()
+    side = float(np.ptp(sq.vertices[:, 0]))
+    lo = sq.vertices.min(axis=0)
+    l_d = side / 3.0
+    grid = np.array(
+        [[lo[0] + (i + 0.5) * l_d, lo[1] + (j + 0.5) * l_d] for i in range(3) for j in range(3)]
+    )
+    assert int(inner_count(sq.polygon(), grid, l_d)) == 1
+    ring = grid.copy()
+    ring[4] = ring[1]  # the centre agent onto an edge cell
+    both = inner_count(sq.polygon(), np.stack([grid, ring]), l_d)
+    np.testing.assert_array_equal(both, [1, 0])
