@@ -18,6 +18,17 @@ import time
 import jax
 import numpy as np
 
+
+def parse_pair(spec: str) -> tuple[str, int]:
+    """argparse type for a ``DOMAIN/N`` pair (the probes' ``--pairs``): ``(domain name, n)``."""
+    import argparse
+
+    name, _, n = spec.partition("/")
+    if not n.isdigit():
+        raise argparse.ArgumentTypeError(f"pair must be DOMAIN/N, got {spec!r}")
+    return name, int(n)
+
+
 # --------------------------------------------------------------------------------------------
 # Timing
 # --------------------------------------------------------------------------------------------

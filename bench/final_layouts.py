@@ -21,6 +21,8 @@ middle empty (Phi about 0.35, a rest point the controller then holds).
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import time
 
 import jax
@@ -35,6 +37,10 @@ from jaxcover.geometry import signed_distance
 from jaxcover.metrics import success_and_time
 from jaxcover.rollout import batched_rollout
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from _common import parse_pair  # noqa: E402
+
 
 def inner_count(polygon, pos, l_d) -> np.ndarray:
     """Agents deeper inside than l_d, per configuration: pos (..., n, 2) -> (...)."""
@@ -43,20 +49,13 @@ def inner_count(polygon, pos, l_d) -> np.ndarray:
     return np.sum(sd < -l_d, axis=-1)
 
 
-def _pair(spec: str):
-    name, _, n = spec.partition("/")
-    if not n.isdigit():
-        raise argparse.ArgumentTypeError(f"pair must be DOMAIN/N, got {spec!r}")
-    return D.domain_by_name(name), int(n)
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument(
         "--policy", default=evalcli.SHIPPED_POLICY, help="policy files, comma-separated"
     )
     ap.add_argument(
-        "--pairs", type=_pair, nargs="+", default=[_pair(s) for s in ("heptagon/7", "heptagon/8")]
+        "--pairs", type=parse_pair, nargs="+", default=[("heptagon", 7), ("heptagon", 8)]
     )
     ap.add_argument("--episodes", type=int, default=200)
     args = ap.parse_args(argv)
@@ -81,7 +80,8 @@ def main(argv=None):
         "| pair | min Phi (inner agents) | method | success | median end Phi | end inner agents |"
     )
     print("|---|---|---|---|---|---|")
-    for d, n in args.pairs:
+    for name, n in args.pairs:
+        d = D.domain_by_name(name)
         env = EV.trimmed_env(CoverageEnv(env_cfg), n)
         params = tasks.params_for(env.config, [(d, n)] * args.episodes)
         l_d = float(np.asarray(params.l_d)[0])

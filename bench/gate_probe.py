@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
+import sys
 import time
 
 import jax
@@ -29,19 +31,16 @@ from jaxcover.controller import make_controller_policy
 from jaxcover.env import CoverageEnv
 from jaxcover.networks import make_actor_policy
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-def _pair(s: str):
-    name, _, n = s.partition("/")
-    if not n.isdigit():
-        raise argparse.ArgumentTypeError(f"pair must be DOMAIN/N, got {s!r}")
-    return name, int(n)
+from _common import parse_pair  # noqa: E402
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--policy", default="policies/shipped.msgpack")
     ap.add_argument("--gates", type=float, nargs="+", default=[0.0, 1.0, 2.0])
-    ap.add_argument("--pairs", type=_pair, nargs="+", default=[("pentagon", 7), ("square", 8)])
+    ap.add_argument("--pairs", type=parse_pair, nargs="+", default=[("pentagon", 7), ("square", 8)])
     ap.add_argument("--episodes", type=int, default=100, help="episodes per pair")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
