@@ -90,10 +90,10 @@ def main(argv=None):
         phi_min, pos_min = subcover.min_potential(poly, n, key, return_positions=True)
         inner_min = int(inner_count(poly, pos_min, l_d))
         for m, pol in methods.items():
-            run = jax.jit(lambda k, p, pol=pol, env=env: batched_rollout(env, pol, k, p, True))
+            run = jax.jit(lambda k, p, pol=pol, env=env: batched_rollout(env, pol, k, p))
             tr = jax.device_get(run(jax.random.PRNGKey(0), params))
             ok, _ = success_and_time(np.asarray(tr.phi), env_cfg.dt)
-            inner = inner_count(poly, np.asarray(tr.pos)[:, -1], l_d)
+            inner = inner_count(poly, np.asarray(tr.final_state.pos), l_d)
             hist = np.bincount(inner, minlength=n + 1)
             row = {
                 "pair": f"{d.name}/{n}",

@@ -33,25 +33,20 @@ from jaxcover.controller import ControllerConfig, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig
 from jaxcover.metrics import success_and_time
 from jaxcover.networks import make_actor_policy
+from jaxcover.rollout import batched_rollout
 
 
 def make_hold_fn(env: CoverageEnv, policy):
-    """jit ``f(pos0 (N, A, 2), params (N, ...)) -> (phi (N, T), end speed (N,))``."""
+    """jit ``f(pos0 (N, A, 2), params (N, ...)) -> (phi (N, T+1), end speed (N,))``."""
 
-    def one(pos0, params):
-        state, obs = env.reset_to(pos0, params)
+    def run(pos0, params):
+        start, _ = jax.vmap(env.reset_to)(pos0, params)
+        tr = batched_rollout(env, policy, jax.random.PRNGKey(0), params, start=start)
+        s = tr.final_state
+        speed = jnp.where(s.agent_mask, jnp.linalg.norm(s.vel, axis=-1), 0.0)
+        return tr.phi, jnp.sum(speed, axis=-1) / jnp.sum(s.agent_mask, axis=-1)
 
-        def body(carry, k):
-            state, obs = carry
-            state, obs, _, _, info = env.step(state, policy(k, obs, params), params)
-            return (state, obs), info["phi"]
-
-        keys = jax.random.split(jax.random.PRNGKey(0), env.config.max_steps)
-        (state, _), phi = jax.lax.scan(body, (state, obs), keys)
-        speed = jnp.linalg.norm(state.vel, axis=-1)
-        return phi, jnp.sum(jnp.where(state.agent_mask, speed, 0.0)) / jnp.sum(state.agent_mask)
-
-    return jax.jit(jax.vmap(one))
+    return jax.jit(run)
 
 
 def main(argv=None):

@@ -200,7 +200,8 @@ def pretrain(
     ``learner`` holds, with DAgger, the success rate and mean convergence time of the actor's
     own rollouts (mean action, the round's tasks) after each fit: ``success_rate`` and
     ``convergence_time`` of shape (dagger_rounds + 1,), entry r after r rounds (0: plain BC;
-    the last one costs one extra rollout). ``log_fn(dict)`` (host callback) is called with
+    the last one costs one extra rollout, on the start lines the next round would use, so
+    entry r is the same in runs of any length). ``log_fn(dict)`` (host callback) is called with
     them as each fit's rollout finishes (plus ``seed``: ``log_tag``, e.g. the run's seed index
     under vmap): progress from inside jit. ``learner["actor_params"]`` stacks the actor after
     each fit (leading axis dagger_rounds + 1, entry r after r rounds), so that every round can be
@@ -248,7 +249,8 @@ def pretrain(
         curves_a.append(loss_a)
         curves_c.append(loss_c)
         snaps.append(pa)
-    learner_rollout(pa, jax.random.fold_in(k_dagger, bc_cfg.dagger_rounds))  # the final actor
+    # the final actor, on the start lines a next round would use
+    learner_rollout(pa, jax.random.split(jax.random.fold_in(k_dagger, bc_cfg.dagger_rounds))[0])
     learner = {
         "success_rate": jnp.stack(succ),
         "convergence_time": jnp.stack(ctime),

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxcover.env import CoverageEnv, EnvParams
+from jaxcover.env import CoverageEnv, EnvParams, EnvState
 
 Policy = Callable  # (key, obs, params) -> action
 
@@ -23,12 +23,27 @@ class Trajectory:
     reward: jax.Array  # (T, A)
     pos: jax.Array | None = None  # (T+1, A, 2) when recorded
     agent_mask: jax.Array | None = None
+    final_state: EnvState | None = None  # the state after the last step
 
 
-def rollout(env: CoverageEnv, policy: Policy, key, params: EnvParams, record_positions=False):
-    """Run one full episode; returns a :class:`Trajectory`."""
+def rollout(
+    env: CoverageEnv,
+    policy: Policy,
+    key,
+    params: EnvParams,
+    record_positions=False,
+    start: EnvState | None = None,
+):
+    """Run one full episode of ``env.config.max_steps`` steps; returns a :class:`Trajectory`.
+
+    ``start`` (e.g. from ``env.reset_to``) replaces the random start line of ``env.reset``; the
+    policy's keys are the same either way. ``Trajectory.final_state`` is the state at the end.
+    """
     k_reset, k_run = jax.random.split(key)
-    state, obs = env.reset(k_reset, params)
+    if start is None:
+        state, obs = env.reset(k_reset, params)
+    else:
+        state, obs = start, env.observe(start, params)
     phi0 = env.potential(state, params)
 
     def body(carry, k):
@@ -39,15 +54,26 @@ def rollout(env: CoverageEnv, policy: Policy, key, params: EnvParams, record_pos
         return (state, obs), out
 
     keys = jax.random.split(k_run, env.config.max_steps)
-    _, (phi, reward, pos) = jax.lax.scan(body, (state, obs), keys)
+    (final, _), (phi, reward, pos) = jax.lax.scan(body, (state, obs), keys)
     phi = jnp.concatenate([phi0[None], phi])
     if record_positions:
         pos = jnp.concatenate([state.pos[None], pos])
-    return Trajectory(phi=phi, reward=reward, pos=pos, agent_mask=state.agent_mask)
+    return Trajectory(
+        phi=phi, reward=reward, pos=pos, agent_mask=state.agent_mask, final_state=final
+    )
 
 
-def batched_rollout(env, policy, key, params: EnvParams, record_positions=False):
-    """Rollouts for a batch of params (leading axis = episodes), one key each."""
+def batched_rollout(
+    env, policy, key, params: EnvParams, record_positions=False, start: EnvState | None = None
+):
+    """Rollouts for a batch of params (leading axis = episodes), one key each.
+
+    ``start``, if given, is a batch of start states with the same leading axis.
+    """
     n = jax.tree.leaves(params)[0].shape[0]
     keys = jax.random.split(key, n)
-    return jax.vmap(lambda k, p: rollout(env, policy, k, p, record_positions))(keys, params)
+    if start is None:
+        return jax.vmap(lambda k, p: rollout(env, policy, k, p, record_positions))(keys, params)
+    return jax.vmap(lambda k, p, s: rollout(env, policy, k, p, record_positions, s))(
+        keys, params, start
+    )

@@ -123,6 +123,19 @@ def signed_distance(points, verts):
     return boundary(points, verts).signed
 
 
+def square_grid(verts, k: int = 3) -> np.ndarray:
+    """Centres of the k x k cells of an axis-aligned square, row by row (x fastest): (k^2, 2).
+
+    With n = k^2 agents l_d = side / k, so every agent is l_d / 2 from the boundary or deeper and
+    neighbours are exactly l_d apart: an exact l_d-subcover, Phi = 0 (the analytic test case).
+    """
+    v = np.asarray(verts, np.float64)
+    lo, side = v.min(axis=0), float(np.ptp(v[:, 0]))
+    c = (np.arange(k) + 0.5) * side / k
+    xs, ys = np.meshgrid(lo[0] + c, lo[1] + c)
+    return np.stack([xs.ravel(), ys.ravel()], axis=1)
+
+
 # ------------------------------------------------------------------------------------------
 # Potentials and reward (eqn:Vh, eqn:VI, eqn:energy-i, eqn:energy-total, eqn:reward-i)
 # ------------------------------------------------------------------------------------------

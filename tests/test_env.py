@@ -355,8 +355,7 @@ def test_sup_potential_is_the_supremum_inside():
 
 
 def _grid():
-    s = 10.0 / 3.0
-    return np.array([[x, y] for y in (-s, 0.0, s) for x in (-s, 0.0, s)])
+    return ref.square_grid(domains.square().vertices)
 
 
 def _grid_and_moves():
@@ -495,6 +494,37 @@ def test_rollout_deterministic():
     assert t1.phi.shape == (STEPS + 1,) and t1.pos.shape == (STEPS + 1, 9, 2)
     assert not np.array_equal(t1.pos[0], t3.pos[0])
     assert not np.array_equal(t1.phi, t3.phi)
+    np.testing.assert_array_equal(t1.final_state.pos, t1.pos[-1])
+    assert int(t1.final_state.t) == STEPS
+
+
+def test_rollout_from_a_given_start():
+    """``rollout(start=...)`` replaces the start line and keeps the policy's keys: from
+    env.reset's own start a noisy controller gives the default rollout's episode (to float32
+    rounding: the two are different XLA programs); from rest at the 3x3 grid of the square
+    (Phi = 0, no controller force) the noiseless controller stays there for the whole episode."""
+    cfg, params, _ = _setup(domains.square(), 9, 9)
+    env = _fns(cfg)[0]
+    ctrl = controller.make_controller_policy(
+        controller.ControllerConfig(obs_direction=cfg.obs_direction)
+    )
+
+    def noisy(scale):
+        return lambda k, obs, p: ctrl(k, obs, p) + scale * jax.random.normal(k, (9, 2))
+
+    run = jax.jit(lambda k, p, c: rollout.rollout(env, noisy(c), k, p, True))
+    run_from = jax.jit(lambda k, p, c, s: rollout.rollout(env, noisy(c), k, p, True, s))
+    key = jax.random.PRNGKey(7)
+    own_start, _ = env.reset(jax.random.split(key)[0], params)
+    default, same = run(key, params, 1.0), run_from(key, params, 1.0, own_start)
+    chex.assert_trees_all_close(default, same, rtol=1e-5, atol=1e-5)
+    other = run_from(jax.random.PRNGKey(8), params, 1.0, own_start)  # other policy keys
+    assert float(jnp.max(jnp.abs(other.pos[-1] - default.pos[-1]))) > 1e-2
+    grid = jnp.asarray(_grid(), jnp.float32)
+    held = run_from(key, params, 0.0, env.reset_to(grid, params)[0])
+    assert float(jnp.max(held.phi)) == 0.0
+    np.testing.assert_array_equal(np.asarray(held.final_state.pos), np.asarray(grid))
+    assert not np.array_equal(np.asarray(default.pos[0]), np.asarray(grid))
 
 
 # ------------------------------------------------------------------------------------------

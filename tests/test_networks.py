@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import reference_numpy as ref
 
 from jaxcover import domains
 from jaxcover.env import CoverageEnv, EnvConfig, make_params
@@ -167,8 +168,7 @@ def test_rollout_differentiable_at_rest(nets):
 
     env = CoverageEnv(EnvConfig(max_agents=9))
     params = make_params(env.config, domains.square().polygon(), 9)
-    c = 10.0 / 3.0 * (np.arange(3) - 1.0)  # cell centres of the 10x10 square
-    grid = jnp.asarray(np.stack(np.meshgrid(c, c), -1).reshape(9, 2), jnp.float32)
+    grid = jnp.asarray(ref.square_grid(domains.square().vertices), jnp.float32)
     cfg = dataclasses.replace(CFG, residual=True, residual_scale=2.0, residual_gate=0.5)
     policy0 = make_actor_policy(cfg, nets[0], True, ControllerConfig())
     state, obs = env.reset_to(grid, params)

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import reference_numpy as ref
 import yaml
 
 from jaxcover import checkpoint as ckpt
@@ -483,12 +484,8 @@ def test_final_layouts_counts_inner_agents_of_the_square_grid():
 
     inner_count = _load_script("bench/final_layouts.py").inner_count
     sq = domains.square()
-    side = float(np.ptp(sq.vertices[:, 0]))
-    lo = sq.vertices.min(axis=0)
-    l_d = side / 3.0
-    grid = np.array(
-        [[lo[0] + (i + 0.5) * l_d, lo[1] + (j + 0.5) * l_d] for i in range(3) for j in range(3)]
-    )
+    l_d = float(np.ptp(sq.vertices[:, 0])) / 3.0
+    grid = ref.square_grid(sq.vertices)
     assert int(inner_count(sq.polygon(), grid, l_d)) == 1
     ring = grid.copy()
     ring[4] = ring[1]  # the centre agent onto an edge cell
