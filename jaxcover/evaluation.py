@@ -159,6 +159,26 @@ def per_domain_summary(domain_list, res: EpisodeResults) -> dict:
     return out
 
 
+def paired_times(res: EpisodeResults, ref: EpisodeResults) -> dict:
+    """Convergence times on the episodes that both methods solve (same keys, same starts).
+
+    The paper's mean convergence time averages over each method's own successes, so a method
+    that also solves the hard starts pays for them in time; on the common successes the ratio
+    compares the two on identical episodes. Returns ``paired_episodes``, ``paired_time_mean``,
+    ``paired_ref_time_mean`` and ``paired_time_ratio`` (NaN where no episode is shared).
+    """
+    both = res.success & ref.success
+    k = int(both.sum())
+    t = float(np.mean(res.time[both])) if k else float("nan")
+    t_ref = float(np.mean(ref.time[both])) if k else float("nan")
+    return {
+        "paired_episodes": k,
+        "paired_time_mean": t,
+        "paired_ref_time_mean": t_ref,
+        "paired_time_ratio": t / t_ref if k and t_ref > 0 else float("nan"),
+    }
+
+
 def feasible_domains(domain_list: list[Domain], n_agents: int, table: dict | None):
     """Domains on which an l_d-subcover exists at n (all, if no table is given)."""
     if table is None:
@@ -204,6 +224,8 @@ def evaluate(
     policy runs with exactly n agent slots (:func:`trimmed_env`; same results as padding to
     max_agents, one compile per count); the controller on the batch-minor kernel is cheap to
     run but slow to compile, so it keeps one padded program for all counts.
+    With a method named ``"controller"``, every other method's row also carries
+    :func:`paired_times` against it (the controller's own row: NaN, 0 episodes).
     Returns (rows, excluded) where excluded lists the (domain, n) pairs left out as infeasible.
     """
     rows, excluded = [], []
@@ -214,6 +236,7 @@ def evaluate(
         if not keep:
             continue
         k = jax.random.fold_in(key, n)
+        results = {}
         for method, fn in fns.items():
             env_n = env
             if trim_padding and n < env.config.max_agents and not _is_controller(fns[method]):
@@ -228,6 +251,13 @@ def evaluate(
                 if entry is not None:
                     e["min_phi"] = float(entry["min_phi"])
             rows.append(row)
+            results[method] = res
+        if "controller" in results:
+            ref = results["controller"]
+            none = dataclasses.replace(ref, success=np.zeros_like(ref.success))
+            for row in rows[-len(results) :]:
+                other = none if row["method"] == "controller" else ref
+                row.update(paired_times(results[row["method"]], other))
     return rows, excluded
 
 
@@ -245,15 +275,18 @@ def meets_bar(policy_row: dict, controller_row: dict, min_success=0.9, time_rati
 def format_table(rows) -> str:
     """Markdown table, methods side by side per agent count."""
     lines = [
-        "| agents | method | episodes | success | 95% CI | conv. time (s) | 95% CI | lower bound (s) | time/bound |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| agents | method | episodes | success | 95% CI | conv. time (s) | 95% CI | lower bound (s) "
+        "| time/bound | paired time ratio (episodes) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
+        k = r.get("paired_episodes", 0)
+        paired = f"{r['paired_time_ratio']:.2f} ({k})" if k else "-"
         lines.append(
             f"| {r['agents']} | {r['method']} | {r['episodes']} | {100 * r['success_rate']:.1f}% "
             f"| {100 * r['success_ci_low']:.1f}-{100 * r['success_ci_high']:.1f}% "
             f"| {r['convergence_time_mean']:.2f} | {r['convergence_time_ci_low']:.2f}-{r['convergence_time_ci_high']:.2f} "
-            f"| {r['lower_bound_mean']:.2f} | {r['lower_bound_ratio']:.2f} |"
+            f"| {r['lower_bound_mean']:.2f} | {r['lower_bound_ratio']:.2f} | {paired} |"
         )
     return "\n".join(lines)
 

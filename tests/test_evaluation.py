@@ -60,6 +60,7 @@ def test_eval_cli_controller_json(tmp_path, capsys):
         assert r["success_ci_low"] <= r["success_rate"] <= r["success_ci_high"]
         for k in ("convergence_time_mean", "lower_bound_mean", "lower_bound_ratio"):
             assert k in r
+        assert r["paired_episodes"] == 0 and np.isnan(r["paired_time_ratio"])  # no other method
         per = r["per_domain"]  # where the failures are: one entry per evaluated domain
         assert sorted(per) == ["pentagon", "square"]
         assert sum(e["episodes"] for e in per.values()) == r["episodes"]
@@ -229,6 +230,13 @@ def test_eval_cli_planner_expert(tmp_path):
     rows = {r["method"]: r for r in json.loads(out.read_text())["rows"]}
     assert set(rows) == {"planner", "controller"}
     assert rows["planner"]["episodes"] == 4 and rows["planner"]["success_rate"] == 1.0
+    # paired against the controller on the starts both solve (the planner solves all four)
+    wins = round(4 * rows["controller"]["success_rate"])
+    assert rows["planner"]["paired_episodes"] == wins
+    if wins:
+        ratio = rows["planner"]["paired_time_mean"] / rows["planner"]["paired_ref_time_mean"]
+        assert rows["planner"]["paired_time_ratio"] == pytest.approx(ratio)
+    assert rows["controller"]["paired_episodes"] == 0
 
 
 def test_eval_gate_override():
@@ -263,6 +271,36 @@ def test_eval_gate_override():
         main(["--policy", "controller", "--gate", "1", "--no-figures"])
     with pytest.raises(ValueError, match="--gate must be >= 0"):
         load_policy_for_eval(SHIPPED_POLICY, gate=-1.0)
+
+
+def test_paired_times_on_hand_made_episodes():
+    """Only episodes that both methods solve enter the paired ratio; the methods' own means
+    (the paper's metric) average over different episodes."""
+    nan = float("nan")
+
+    def res(success, time):
+        n = len(success)
+        return EV.EpisodeResults(
+            success=np.array(success),
+            time=np.array(time),
+            lower_bound=np.ones(n),
+            final_phi=np.zeros(n),
+            domain_index=np.zeros(n, int),
+        )
+
+    # the policy also solves a hard start (slowly), the controller an easy one it fails
+    policy = res([True, True, True, False], [8.0, 9.0, 25.0, nan])
+    ctrl = res([True, True, False, True], [10.0, 10.0, nan, 5.0])
+    p = EV.paired_times(policy, ctrl)
+    assert p["paired_episodes"] == 2
+    assert p["paired_time_mean"] == pytest.approx(8.5)
+    assert p["paired_ref_time_mean"] == pytest.approx(10.0)
+    assert p["paired_time_ratio"] == pytest.approx(0.85)
+    # the paper's per-method means say the opposite: 14.0 s against 8.33 s
+    assert metrics.summarize(policy.success, policy.time)["convergence_time_mean"] == 14.0
+    assert metrics.summarize(ctrl.success, ctrl.time)["convergence_time_mean"] < 8.4
+    none = EV.paired_times(policy, res([False] * 4, [nan] * 4))
+    assert none["paired_episodes"] == 0 and np.isnan(none["paired_time_ratio"])
 
 
 def test_meets_bar():
