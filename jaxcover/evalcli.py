@@ -153,6 +153,7 @@ def summarize_across_seeds(rows, labels) -> list[dict]:
         s_mean, s_sd, _ = _mean_sd(succ)
         t_mean, t_sd, t_n = _mean_sd([r["convergence_time_mean"] for r in sel])
         p_mean, p_sd, _ = _mean_sd([r["final_phi_median"] for r in sel])
+        r_mean, r_sd, _ = _mean_sd([r.get("paired_time_ratio", float("nan")) for r in sel])
         out.append(
             {
                 "agents": n,
@@ -167,6 +168,8 @@ def summarize_across_seeds(rows, labels) -> list[dict]:
                 "convergence_time_policies": t_n,
                 "final_phi_median_mean": p_mean,
                 "final_phi_median_sd": p_sd,
+                "paired_time_ratio_mean": r_mean,  # against the controller, episodes both solve
+                "paired_time_ratio_sd": r_sd,
             }
         )
     return out
@@ -176,8 +179,9 @@ def format_seed_table(summary, controller_rows=()) -> str:
     ctrl = {r["agents"]: r for r in controller_rows}
     lines = [
         "| agents | policies | episodes each | success mean ± sd | success min-max "
-        "| conv. time (s) mean ± sd | final Phi median, mean ± sd | controller success |",
-        "|---|---|---|---|---|---|---|---|",
+        "| conv. time (s) mean ± sd | paired time ratio mean ± sd | final Phi median, mean ± sd "
+        "| controller success |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in summary:
         c = ctrl.get(r["agents"])
@@ -187,6 +191,7 @@ def format_seed_table(summary, controller_rows=()) -> str:
             f"| {100 * r['success_rate_mean']:.1f}% ± {100 * r['success_rate_sd']:.1f} "
             f"| {100 * r['success_rate_min']:.1f}-{100 * r['success_rate_max']:.1f}% "
             f"| {r['convergence_time_mean']:.2f} ± {r['convergence_time_sd']:.2f} "
+            f"| {r['paired_time_ratio_mean']:.2f} ± {r['paired_time_ratio_sd']:.2f} "
             f"| {r['final_phi_median_mean']:.3f} ± {r['final_phi_median_sd']:.3f} "
             f"| {c_txt} |"
         )

@@ -10,6 +10,8 @@ from jaxcover import evaluation as EV
 from jaxcover import metrics, tasks
 from jaxcover.evalcli import main
 
+nan = float("nan")
+
 
 def test_min_time_rest_to_rest_analytic():
     # bang-bang: d = a t^2 / 4  ->  t = 2 sqrt(d / a)
@@ -276,7 +278,6 @@ def test_eval_gate_override():
 def test_paired_times_on_hand_made_episodes():
     """Only episodes that both methods solve enter the paired ratio; the methods' own means
     (the paper's metric) average over different episodes."""
-    nan = float("nan")
 
     def res(success, time):
         n = len(success)
@@ -301,6 +302,29 @@ def test_paired_times_on_hand_made_episodes():
     assert metrics.summarize(ctrl.success, ctrl.time)["convergence_time_mean"] < 8.4
     none = EV.paired_times(policy, res([False] * 4, [nan] * 4))
     assert none["paired_episodes"] == 0 and np.isnan(none["paired_time_ratio"])
+
+
+def test_summary_across_seeds_averages_paired_ratios():
+    from jaxcover.evalcli import format_seed_table, summarize_across_seeds
+
+    def row(m, s, t, ratio):
+        return {
+            "method": m,
+            "agents": 7,
+            "episodes": 100,
+            "success_rate": s,
+            "convergence_time_mean": t,
+            "final_phi_median": 0.1,
+            "paired_time_ratio": ratio,
+        }
+
+    rows = [row("a", 0.5, 14.0, 0.9), row("b", 0.7, 15.0, 1.1), row("controller", 0.6, 14.5, nan)]
+    (summ,) = summarize_across_seeds(rows, ["a", "b"])
+    assert summ["policies"] == 2
+    assert summ["paired_time_ratio_mean"] == pytest.approx(1.0)
+    assert summ["paired_time_ratio_sd"] == pytest.approx(np.std([0.9, 1.1], ddof=1))
+    line = format_seed_table([summ], [rows[-1]]).splitlines()[-1]
+    assert "| 1.00 ± 0.14 |" in line and line.endswith("| 60.0% |")
 
 
 def test_meets_bar():
