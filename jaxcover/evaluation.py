@@ -251,13 +251,12 @@ def evaluate(
                 if entry is not None:
                     e["min_phi"] = float(entry["min_phi"])
             rows.append(row)
-            results[method] = res
+            results[method] = (res, row)
         if "controller" in results:
-            ref = results["controller"]
-            none = dataclasses.replace(ref, success=np.zeros_like(ref.success))
-            for row in rows[-len(results) :]:
-                other = none if row["method"] == "controller" else ref
-                row.update(paired_times(results[row["method"]], other))
+            ref = results["controller"][0]
+            none = dataclasses.replace(ref, success=np.zeros_like(ref.success))  # NaN, 0 episodes
+            for method, (res, row) in results.items():
+                row.update(paired_times(res, none if method == "controller" else ref))
     return rows, excluded
 
 

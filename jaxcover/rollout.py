@@ -72,8 +72,7 @@ def batched_rollout(
     """
     n = jax.tree.leaves(params)[0].shape[0]
     keys = jax.random.split(key, n)
-    if start is None:
-        return jax.vmap(lambda k, p: rollout(env, policy, k, p, record_positions))(keys, params)
+    # start=None is an empty pytree, so one vmap serves both cases
     return jax.vmap(lambda k, p, s: rollout(env, policy, k, p, record_positions, s))(
         keys, params, start
     )
