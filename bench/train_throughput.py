@@ -1,8 +1,11 @@
 """Training-loop throughput: env-steps/s of rollout + update, and the split between them.
 
     python bench/train_throughput.py [--config configs/paper.yaml] [--iters 3] [--set k=v ...]
+                                     [--frozen-actor]
 
 One env-step = one environment advancing one step with all its agents. Prints a Markdown table.
+``--frozen-actor`` adds, for each config, a row with every iteration inside ``ppo.actor_warmup``
+(the critic alone is updated), which is what the warm-up iterations of a fine-tuning run cost.
 """
 
 from __future__ import annotations
@@ -17,8 +20,9 @@ from jaxcover import ppo
 from jaxcover.config import load_config
 
 
-def measure(config_path, overrides, iters):
-    cfg = load_config(config_path, list(overrides) + ["bc.enabled=false"])
+def measure(config_path, overrides, iters, frozen=False):
+    extra = ["ppo.actor_warmup=1000000"] if frozen else []
+    cfg = load_config(config_path, list(overrides) + ["bc.enabled=false"] + extra)
     tr = ppo.make_train(cfg)
     rs = jax.jit(tr.init_bc_free)(jax.random.PRNGKey(0))
     n_env = jax.tree.leaves(tr.task)[0].shape[0]
@@ -41,7 +45,7 @@ def measure(config_path, overrides, iters):
     jax.block_until_ready(out)
     roll_s = (time.perf_counter() - t0) / iters
     return {
-        "config": config_path or "defaults",
+        "config": (config_path or "defaults") + (" (actor frozen)" if frozen else ""),
         "envs": n_env,
         "env_steps_per_iter": steps,
         "compile_s": compile_s,
@@ -59,10 +63,12 @@ def main():
     ap.add_argument("--iters", type=int, default=3)
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--json")
+    ap.add_argument("--frozen-actor", action="store_true")
     a = ap.parse_args()
     rows = [
-        measure(c, a.set, a.iters)
+        measure(c, a.set, a.iters, frozen)
         for c in (a.config or ["configs/smoke.yaml", "configs/paper.yaml"])
+        for frozen in ([False, True] if a.frozen_actor else [False])
     ]
     print(f"device: {jax.devices()[0].device_kind} x{jax.device_count()}")
     print(

@@ -331,17 +331,25 @@ def make_train(
                 v = critic.apply(p, mb_batch.own, mb_batch.agent_mask, mb_batch.l_d, mb_batch.tfrac)
                 return losses.value_loss(v, mb_batch.target, mb_batch.agent_mask)
 
-            (loss_a, aux), ga = jax.value_and_grad(la, has_aux=True)(pa)
-            loss_c, gc = jax.value_and_grad(lc)(pc)
-            ua, oa_new = actor_tx.update(ga, oa, pa)
-            uc, oc = critic_tx.update(gc, oc, pc)
+            def actor_step(pa, oa):
+                (loss_a, aux), ga = jax.value_and_grad(la, has_aux=True)(pa)
+                ua, oa = actor_tx.update(ga, oa, pa)
+                return optax.apply_updates(pa, ua), oa, (loss_a,) + aux
+
+            def actor_frozen(pa, oa):
+                # neither forward nor backward pass; its diagnostics are not computed (NaN)
+                return pa, oa, (jnp.full((), jnp.nan),) * 4
+
             # ppo.actor_warmup: the first iterations fit the critic alone (actor and its
-            # optimiser state untouched), e.g. after a warm start from a policy file
+            # optimiser state untouched), e.g. after a warm start from a policy file. A traced
+            # predicate: one compiled update, and XLA runs only the branch taken (under a vmap
+            # over seeds the cond becomes a select and both run, which costs the same as before)
             on = rs.iteration >= cfg_ppo.actor_warmup
-            ua = jax.tree.map(lambda u: jnp.where(on, u, jnp.zeros_like(u)), ua)
-            oa = jax.tree.map(lambda new, old: jnp.where(on, new, old), oa_new, oa)
-            pa, pc = optax.apply_updates(pa, ua), optax.apply_updates(pc, uc)
-            return replicated((pa, pc, oa, oc)), (loss_a, loss_c) + aux
+            pa, oa, (loss_a, *aux) = jax.lax.cond(on, actor_step, actor_frozen, pa, oa)
+            loss_c, gc = jax.value_and_grad(lc)(pc)
+            uc, oc = critic_tx.update(gc, oc, pc)
+            pc = optax.apply_updates(pc, uc)
+            return replicated((pa, pc, oa, oc)), (loss_a, loss_c, *aux)
 
         def epoch(carry, k):
             perm = jax.random.permutation(k, n)[: mb * cfg_ppo.minibatches]

@@ -185,12 +185,15 @@ def test_init_from_policy_file_with_actor_warmup(tmp_path, jitted, trainer):
         jax.tree.leaves(jax.tree.map(lambda x, y: float(jnp.max(jnp.abs(x - y))), a, b))
     )
     update = jax.jit(tr.update)
-    st1, _ = update(st)  # iteration 0 < warmup: the critic alone moves
+    st1, m1 = update(st)  # iteration 0 < warmup: the critic alone moves
     assert changed(st1.actor_params, st.actor_params) == 0
     chex.assert_trees_all_equal(st1.actor_opt, st.actor_opt)
     assert changed(st1.critic_params, st.critic_params) > 0
-    st2, _ = update(st1)  # then the actor follows
+    # the frozen actor's loss is not computed at all (lax.cond skips its passes)
+    assert np.isnan(float(m1["actor_loss"])) and np.isfinite(float(m1["critic_loss"]))
+    st2, m2 = update(st1)  # then the actor follows
     assert changed(st2.actor_params, st1.actor_params) > 0
+    assert np.isfinite(float(m2["actor_loss"])) and np.isfinite(float(m2["entropy"]))
 
 
 def test_ppo_iteration_finite_and_changes_params(jitted):
