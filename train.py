@@ -285,12 +285,13 @@ def main(argv=None):
         host_state = parallel.to_host(state)
         if main_proc:
             ckpt.save_checkpoint(out, host_state, 0)
-    run = jax.jit(jax.vmap(trainer.run, in_axes=(0, None)), static_argnums=1)
+    # the iteration goes in unbatched, so that ppo.actor_warmup skips the frozen actor's passes
+    run = jax.jit(jax.vmap(trainer.run, in_axes=(0, None, None)), static_argnums=1)
     it = start
     try:
         while it < cfg.ppo.iterations:
             n = min(cfg.checkpoint_every, cfg.ppo.iterations - it)
-            state, _ = run(state, n)
+            state, _ = run(state, n, np.int32(it))
             jax.block_until_ready(state)
             it += n
             host_state = parallel.to_host(state)

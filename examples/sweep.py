@@ -78,8 +78,8 @@ def run_sweep(cfg, seeds: int, lrs, iterations: int):
     def sweep(keys, lrs):
         states = jax.vmap(lambda k, i: tr.init(k).replace(tag=i))(keys, jnp.arange(seeds))
 
-        def one(rs, lr):  # one (seed, learning rate) run
-            return tr.run(ppo.set_learning_rates(rs, actor_lr=lr), iterations)
+        def one(rs, lr):  # one (seed, learning rate) run, from iteration 0 (unbatched)
+            return tr.run(ppo.set_learning_rates(rs, actor_lr=lr), iterations, 0)
 
         per_seed = lambda rs: jax.vmap(one, in_axes=(None, 0))(rs, lrs)
         final, m = jax.vmap(per_seed)(states)

@@ -66,8 +66,8 @@ class Trainer(NamedTuple):
     init_bc_free: Callable  # key -> RunnerState without BC
     pretrain: Callable  # (RunnerState, key) -> (RunnerState, bc_metrics)
     collect: Callable  # (actor_params, key) -> (trajectory, phi0): one rollout
-    update: Callable  # RunnerState -> (RunnerState, metrics)
-    run: Callable  # (RunnerState, n_iterations) -> (RunnerState, stacked metrics)
+    update: Callable  # (RunnerState[, iteration]) -> (RunnerState, metrics)
+    run: Callable  # (RunnerState, n_iterations[, start]) -> (RunnerState, stacked metrics)
     train: Callable  # key -> (RunnerState, metrics)
     mesh: object = None  # jax.sharding.Mesh of a data-parallel trainer, else None
 
@@ -254,7 +254,10 @@ def make_train(
         return traj, phi0
 
     # ---------------------------------------------------------------- update
-    def update(rs: RunnerState):
+    def update(rs: RunnerState, iteration=None):
+        """One PPO iteration. ``iteration``, if given, is ``rs.iteration`` passed unbatched, so
+        that under a vmap over seeds ``ppo.actor_warmup`` stays a real branch (see ``run``)."""
+        it = rs.iteration if iteration is None else iteration
         key, k_roll, k_perm = jax.random.split(rs.key, 3)
         (own, others, omask, action, base, logp, reward, phi), phi0 = collect(
             rs.actor_params, k_roll
@@ -342,9 +345,9 @@ def make_train(
 
             # ppo.actor_warmup: the first iterations fit the critic alone (actor and its
             # optimiser state untouched), e.g. after a warm start from a policy file. A traced
-            # predicate: one compiled update, and XLA runs only the branch taken (under a vmap
-            # over seeds the cond becomes a select and both run, which costs the same as before)
-            on = rs.iteration >= cfg_ppo.actor_warmup
+            # predicate: one compiled update, and XLA runs only the branch taken. (Under a vmap
+            # whose predicate is batched the cond becomes a select and both branches run.)
+            on = it >= cfg_ppo.actor_warmup
             pa, oa, (loss_a, *aux) = jax.lax.cond(on, actor_step, actor_frozen, pa, oa)
             loss_c, gc = jax.value_and_grad(lc)(pc)
             uc, oc = critic_tx.update(gc, oc, pc)
@@ -391,8 +394,14 @@ def make_train(
         )
         return replicated(rs), m
 
-    def run(rs: RunnerState, n_iterations: int):
-        return jax.lax.scan(lambda s, _: update(s), rs, None, length=n_iterations)
+    def run(rs: RunnerState, n_iterations: int, start=None):
+        """``n_iterations`` updates in a ``lax.scan``. ``start``, if given, is the iteration
+        ``rs`` is at, unbatched (all seeds of a vmapped run advance together): pass it when
+        vmapping over seeds so that ``ppo.actor_warmup`` skips the actor's passes."""
+        if start is None:
+            return jax.lax.scan(lambda s, _: update(s), rs, None, length=n_iterations)
+        its = start + jnp.arange(n_iterations, dtype=jnp.int32)
+        return jax.lax.scan(lambda s, i: update(s, i), rs, its)
 
     def train(key):
         return run(init(key), cfg_ppo.iterations)

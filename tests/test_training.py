@@ -194,6 +194,23 @@ def test_init_from_policy_file_with_actor_warmup(tmp_path, jitted, trainer):
     st2, m2 = update(st1)  # then the actor follows
     assert changed(st2.actor_params, st1.actor_params) > 0
     assert np.isfinite(float(m2["actor_loss"])) and np.isfinite(float(m2["entropy"]))
+    # train.py's form: vmapped over seeds with the iteration passed unbatched. The warm-up stays
+    # a real branch (a batched predicate would turn it into a select that runs both), and the
+    # two updates give the same parameters as above
+    vrun = jax.vmap(tr.run, in_axes=(0, None, None))
+    stacked = jax.tree.map(lambda x: x[None], st)
+    jaxpr = str(jax.make_jaxpr(vrun, static_argnums=1)(stacked, 2, 0))
+    assert " cond[" in jaxpr
+    assert " cond[" not in str(
+        jax.make_jaxpr(jax.vmap(tr.run, in_axes=(0, None)), static_argnums=1)(stacked, 2)
+    )
+    st_v, m_v = jax.jit(vrun, static_argnums=1)(stacked, 2, 0)
+    chex.assert_trees_all_close(
+        jax.tree.map(lambda x: x[0], st_v.actor_params), st2.actor_params, atol=1e-6
+    )
+    assert np.isnan(np.asarray(m_v["actor_loss"])[0, 0]) and np.isfinite(
+        np.asarray(m_v["actor_loss"])[0, 1]
+    )
 
 
 def test_ppo_iteration_finite_and_changes_params(jitted):
