@@ -193,7 +193,13 @@ def main(argv=None):
         mesh=mesh,
         bc_log_fn=bc_log if main_proc else None,
     )
-    init_all = jax.vmap(lambda k, i: trainer.init_bc_free(k).replace(tag=i))
+
+    # One fresh state per seed. lax.map, not vmap: on a multi-device mesh the vmapped network
+    # initialisation never returned (jax 0.10, emulated CPU devices, --seeds 2 --devices 2),
+    # while the mapped one runs and gives bit-identical states (checked on every shipped config).
+    def init_all(keys, tags):
+        return jax.lax.map(lambda kt: trainer.init_bc_free(kt[0]).replace(tag=kt[1]), (keys, tags))
+
     template = jax.eval_shape(init_all, keys, tags)  # shapes only: nothing is computed
     warm = None
     if cfg.init_from and not (args.resume and existing):  # checked before anything is written

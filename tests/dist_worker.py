@@ -6,7 +6,8 @@
 
 PART ``ppo`` (PPO on 1, 2, 4 devices; also writes the 1-device actor to OUT.json.npz), ``bc``
 (BC pre-training on 1 and 4 devices, vmapped learning-rate sweep) or ``eval`` (evaluation on 1,
-2, 4 devices) writes the largest differences to OUT.json. ``multihost``: one process of a
+2, 4 devices) writes the largest differences to OUT.json; ``seeds`` (train.py with --seeds 2 on
+1 and 2 devices; run it with device_count=2) likewise. ``multihost``: one process of a
 2-process run; writes its copy of the trained actor to OUT.npz.
 """
 
@@ -126,6 +127,42 @@ def part_bc(out):
     return res
 
 
+def part_seeds(out):
+    """train.py itself with --seeds 2 on 1 and 2 devices (and ppo.actor_warmup=1): the same
+    actors. Its seeds are vmapped on top of the device split. Run in a process with exactly 2
+    devices: there, on a 2-core machine, a vmapped initialisation of the seeds never returned."""
+    import importlib.util
+    import tempfile
+
+    from jaxcover import checkpoint as ckpt
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    spec = importlib.util.spec_from_file_location("train_script", os.path.join(root, "train.py"))
+    train = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(train)
+    res, actors = {}, {}
+    tmp = tempfile.mkdtemp()
+    for d in (1, 2):
+        run = os.path.join(tmp, f"d{d}")
+        argv = ["--out", run, "--no-eval", "--seeds", "2", "--devices", str(d)]
+        # the default network sizes: with the tiny ones the vmapped initialisation did not hang
+        for s in [s for s in PPO_ONLY if not s.startswith("network.")] + ["ppo.actor_warmup=1"]:
+            argv += ["--set", s]
+        train.main(argv)
+        actors[d] = [
+            ckpt.load_policy(os.path.join(run, f))[0]
+            for f in ("policy.msgpack", "policy_seed1.msgpack")
+        ]
+        with open(os.path.join(run, "metrics.jsonl")) as f:
+            rows = [json.loads(x) for x in f]
+        res[f"warmup_loss_nan_{d}"] = [bool(np.isnan(r["actor_loss"])) for r in rows]
+    res["seed_actor_diff_2"] = max(
+        max_diff(a, b) for a, b in zip(actors[1], actors[2], strict=True)
+    )
+    res["seeds_differ"] = max_diff(actors[1][0], actors[1][1])
+    return res
+
+
 def part_eval(out):
     """Evaluation (actor and controller) with the episodes split over 1, 2 and 4 devices."""
     res = {}
@@ -202,7 +239,7 @@ if __name__ == "__main__":
     if MODE == "multihost":
         multihost(out)
     else:
-        assert jax.device_count() >= 4, jax.devices()
-        res = {"ppo": part_ppo, "bc": part_bc, "eval": part_eval}[MODE](out)
+        assert jax.device_count() >= (2 if MODE == "seeds" else 4), jax.devices()
+        res = {"ppo": part_ppo, "bc": part_bc, "eval": part_eval, "seeds": part_seeds}[MODE](out)
         with open(out, "w") as f:
             json.dump(res, f, indent=1)

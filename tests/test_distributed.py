@@ -62,12 +62,12 @@ def workers(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("dist")
     flags = COMPILE_SPEED_FLAGS
     procs = {}
-    for part in ("ppo", "bc", "eval"):
+    for part in ("ppo", "bc", "eval", "seeds"):
         out = str(tmp / f"{part}.json")
         procs[part] = (
             subprocess.Popen(
                 [sys.executable, WORKER, part, out],
-                env=_env(4, flags),
+                env=_env(2 if part == "seeds" else 4, flags),
                 cwd=ROOT,
                 stdout=subprocess.PIPE,
                 stderr=subprocess.STDOUT,
@@ -188,6 +188,17 @@ def test_two_processes_match_one_device(workers):
     for k, v in ref_params.items():
         np.testing.assert_array_equal(outs[0][k], outs[1][k])
         np.testing.assert_allclose(outs[0][k], v, atol=1e-5, err_msg=k)
+
+
+def test_train_cli_seeds_on_two_devices(workers):
+    """`train.py --seeds 2 --devices 2` (which once hung in the vmapped initialisation) trains
+    the same two actors as on one device, and the warm-up iteration skips the actor."""
+    r = _result(workers, "seeds")
+    assert r["seed_actor_diff_2"] < 1e-5, r
+    assert r["seeds_differ"] > 1e-3, r  # two seeds, not one trained twice
+    # rows: (iteration 1, seeds 0 and 1), then iteration 2: NaN while the actor is frozen
+    for d in (1, 2):
+        assert r[f"warmup_loss_nan_{d}"] == [True, True, False, False], r
 
 
 def test_single_device_cli_flags_and_mesh_errors():
