@@ -404,7 +404,7 @@ def make_train(
         return jax.lax.scan(lambda s, i: update(s, i), rs, its)
 
     def train(key):
-        return run(init(key), cfg_ppo.iterations)
+        return run(init(key), cfg_ppo.iterations, 0)  # init's state is at iteration 0
 
     return Trainer(
         config=config,
