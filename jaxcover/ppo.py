@@ -398,8 +398,7 @@ def make_train(
         """``n_iterations`` updates in a ``lax.scan``. ``start``, if given, is the iteration
         ``rs`` is at, unbatched (all seeds of a vmapped run advance together): pass it when
         vmapping over seeds so that ``ppo.actor_warmup`` skips the actor's passes."""
-        if start is None:
-            return jax.lax.scan(lambda s, _: update(s), rs, None, length=n_iterations)
+        start = rs.iteration if start is None else start
         its = start + jnp.arange(n_iterations, dtype=jnp.int32)
         return jax.lax.scan(lambda s, i: update(s, i), rs, its)
 

@@ -131,15 +131,13 @@ def part_seeds(out):
     """train.py itself with --seeds 2 on 1 and 2 devices (and ppo.actor_warmup=1): the same
     actors. Its seeds are vmapped on top of the device split. Run in a process with exactly 2
     devices: there, on a 2-core machine, a vmapped initialisation of the seeds never returned."""
-    import importlib.util
     import tempfile
+
+    from test_training import _load_script
 
     from jaxcover import checkpoint as ckpt
 
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    spec = importlib.util.spec_from_file_location("train_script", os.path.join(root, "train.py"))
-    train = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(train)
+    train = _load_script("train.py")
     res, actors = {}, {}
     tmp = tempfile.mkdtemp()
     for d in (1, 2):
