@@ -196,7 +196,8 @@ def main(argv=None):
 
     # One fresh state per seed. lax.map, not vmap: on a multi-device mesh the vmapped network
     # initialisation never returned (jax 0.10, emulated CPU devices, --seeds 2 --devices 2),
-    # while the mapped one runs and gives bit-identical states (checked on every shipped config).
+    # while the mapped one runs and gives bit-identical states (checked: planner, fast, fast_ppo,
+    # paper and smoke configs).
     def init_all(keys, tags):
         return jax.lax.map(lambda kt: trainer.init_bc_free(kt[0]).replace(tag=kt[1]), (keys, tags))
 
