@@ -66,10 +66,26 @@ def load_checkpoint(path: str, template):
 
 
 def latest_checkpoint(run_dir: str, template):
-    """(iteration, state) of the newest readable checkpoint, or None. Broken ones are skipped."""
+    """(iteration, state) of the newest readable checkpoint, or None. Broken ones are skipped.
+
+    The iteration is the one stored in the state (``state.iteration``, the same for every
+    seed), not the file name's: a renamed file resumes where its state is, with a warning.
+    """
     for it, path in reversed(list_checkpoints(run_dir)):
         try:
-            return it, load_checkpoint(path, template)
+            state = load_checkpoint(path, template)
+            stored = getattr(state, "iteration", None)
+            if stored is not None:
+                its = np.unique(np.asarray(stored))
+                if its.size != 1:
+                    raise ValueError(f"checkpoint {path!r} has seeds at iterations {its.tolist()}")
+                if int(its[0]) != it:
+                    print(
+                        f"warning: {path!r} is named iteration {it} but its state is at "
+                        f"iteration {int(its[0])}; resuming from {int(its[0])}"
+                    )
+                    it = int(its[0])
+            return it, state
         except ValueError as e:
             print(f"warning: skipping {e}")
     return None

@@ -75,9 +75,9 @@ def load_policy_for_eval(path: str, gate: float | None = None):
     params, cfg, _ = ckpt.load_policy(path)
     if gate is not None:
         if not cfg.network.residual:
-            raise ValueError(f"--gate: {path!r} is not a residual actor (no correction to gate)")
+            raise ValueError(f"gate: {path!r} is not a residual actor (no correction to gate)")
         if gate < 0:
-            raise ValueError(f"--gate must be >= 0, got {gate}")
+            raise ValueError(f"gate must be >= 0 (m/s), got {gate}")
         cfg = dataclasses.replace(cfg, network=dataclasses.replace(cfg.network, residual_gate=gate))
     return make_actor_policy(cfg.network, params, ctrl_cfg=cfg.controller), cfg
 
@@ -279,6 +279,8 @@ def main(argv=None):
     if policy_path is None:
         policy_path = SHIPPED_POLICY if os.path.exists(SHIPPED_POLICY) else "controller"
     labels, paths, fig_pols = [], [], None
+    if a.gate is not None and a.gate < 0:
+        sys.exit(f"error: --gate must be >= 0 (m/s), got {a.gate}")
     if a.gate is not None and policy_path in ("controller", "planner"):
         sys.exit(f"error: --gate applies to a residual actor, not to --policy {policy_path}")
     try:

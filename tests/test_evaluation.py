@@ -271,7 +271,9 @@ def test_eval_gate_override():
     assert np.abs(act(trained, obs) - act(regated, obs)).max() > 1e-3
     with pytest.raises(SystemExit, match="--gate"):
         main(["--policy", "controller", "--gate", "1", "--no-figures"])
-    with pytest.raises(ValueError, match="--gate must be >= 0"):
+    with pytest.raises(SystemExit, match=r"--gate must be >= 0 \(m/s\), got -1"):
+        main(["--gate", "-1", "--no-figures"])
+    with pytest.raises(ValueError, match=r"gate must be >= 0 \(m/s\), got -1"):
         load_policy_for_eval(SHIPPED_POLICY, gate=-1.0)
 
 

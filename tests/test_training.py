@@ -308,13 +308,23 @@ def test_resume_equals_uninterrupted(jitted, tmp_path, trainer):
 
 def test_broken_checkpoint_is_skipped(jitted, tmp_path):
     rs0 = jitted["init"](jax.random.PRNGKey(7))
-    ckpt.save_checkpoint(str(tmp_path), rs0, 1)
+    ckpt.save_checkpoint(str(tmp_path), rs0, 0)
     bad = tmp_path / "checkpoints" / "ckpt_000002.msgpack"
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="unreadable checkpoint"):
         ckpt.load_checkpoint(str(bad), rs0)
     it, _ = ckpt.latest_checkpoint(str(tmp_path), rs0)
-    assert it == 1
+    assert it == 0
+
+
+def test_renamed_checkpoint_resumes_at_its_stored_iteration(jitted, tmp_path, capsys):
+    """The resume point is the state's own iteration, not the file name's (train.py passes it
+    to ``run`` as ``start``, which decides ppo.actor_warmup)."""
+    rs0 = jitted["init"](jax.random.PRNGKey(7))
+    ckpt.save_checkpoint(str(tmp_path), rs0, 5)  # a state at iteration 0 under the name 5
+    it, restored = ckpt.latest_checkpoint(str(tmp_path), rs0)
+    assert it == 0 == int(np.asarray(restored.iteration))
+    assert "named iteration 5 but its state is at iteration 0" in capsys.readouterr().out
 
 
 def test_policy_file_roundtrip(jitted, tmp_path, trainer):
