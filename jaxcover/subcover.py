@@ -141,21 +141,33 @@ def subcover_table(
 
     ``domains`` are :class:`jaxcover.domains.Domain` objects. A pair is feasible when its min Phi
     is below ``threshold`` (the paper's success level, 0.15), i.e. the success criterion can be
-    met at all. Each pair gets its own key folded from ``key``.
+    met at all. Each pair gets its own key folded from ``key``, the domain's vertices and n
+    (:func:`pair_key`), so an estimate does not depend on the list it was asked for in.
     """
     out = {}
-    for i, dom in enumerate(domains):
+    for dom in domains:
         poly = dom.polygon()
         for n in agent_counts:
-            k = jax.random.fold_in(jax.random.fold_in(key, i), int(n))
+            k = pair_key(key, dom, int(n))
             phi = min_potential(poly, int(n), k, starts=starts, steps=steps, lr=lr)
             out[(dom.name, int(n))] = SubcoverEntry(dom.name, int(n), phi, phi < threshold)
     return out
 
 
-def _cache_key(domain, n: int, starts: int, steps: int, lr: float, seed: int) -> str:
+def _vertex_hash(domain) -> str:
     v = np.round(np.asarray(domain.vertices, np.float64), 9)
-    h = hashlib.sha1(v.tobytes()).hexdigest()[:12]
+    return hashlib.sha1(v.tobytes()).hexdigest()[:12]
+
+
+def pair_key(key, domain, n: int):
+    """The descent's key for one (domain, n) pair: ``key`` folded with the domain's vertex hash
+    and n. (The shipped table, ``jaxcover/data/subcover.json``, predates it: its entries were
+    computed with the domain's position in the train + held-out list in place of the hash.)"""
+    return jax.random.fold_in(jax.random.fold_in(key, int(_vertex_hash(domain)[:7], 16)), n)
+
+
+def _cache_key(domain, n: int, starts: int, steps: int, lr: float, seed: int) -> str:
+    h = _vertex_hash(domain)
     return f"{domain.name}|{h}|n={n}|starts={starts}|steps={steps}|lr={lr}|seed={seed}"
 
 
@@ -213,7 +225,7 @@ def load_or_compute_table(
     if todo:
         print(f"estimating minimum Phi for {len(todo)} (domain, n) pairs ...", file=sys.stderr)
     for i, n in todo:
-        k = jax.random.fold_in(jax.random.fold_in(key, i), n)
+        k = pair_key(key, domains[i], n)
         cache[keys[(i, n)]] = min_potential(domains[i].polygon(), n, k, starts, steps, lr)
     new = len(todo)
     out = {}

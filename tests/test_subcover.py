@@ -48,6 +48,19 @@ def test_table_flags():
     assert len(subcover.table_to_json(table)) == 2
 
 
+def test_estimate_does_not_depend_on_list_position(tmp_path):
+    """A domain's min-Phi estimate is the same alone and behind another domain, so a cached
+    estimate is the one any later list would have computed."""
+    kw = dict(starts=4, steps=50)
+    sq, hexa = domains.square(), domains.hexagon()
+    alone = subcover.subcover_table([sq], [6], jax.random.PRNGKey(0), **kw)
+    second = subcover.subcover_table([hexa, sq], [6], jax.random.PRNGKey(0), **kw)
+    assert alone[("square", 6)].min_phi == second[("square", 6)].min_phi
+    c1 = subcover.load_or_compute_table([sq], [6], str(tmp_path / "a.json"), **kw)
+    c2 = subcover.load_or_compute_table([hexa, sq], [6], str(tmp_path / "b.json"), **kw)
+    assert c1[("square", 6)].min_phi == c2[("square", 6)].min_phi == alone[("square", 6)].min_phi
+
+
 def test_cache_roundtrip(tmp_path):
     path = str(tmp_path / "sub.json")
     kw = dict(starts=8, steps=200)
