@@ -133,6 +133,17 @@ def heldout_domains() -> list[Domain]:
     return [random_polygon(s, name=f"heldout_random{s}") for s in HELDOUT_RANDOM_SEEDS]
 
 
+HELDOUT_LARGE_SEEDS = range(2000, 2100)
+
+
+def heldout_large_domains() -> list[Domain]:
+    """100 unseen random polygons, seeds 2000-2099 (the same as ``random:2000-2100``): no shipped
+    config trains on them (``tests/test_training.py`` checks). Few of them admit an
+    l_d-subcover at a given n, so this is the set that gives the held-out numbers more than one
+    or two polygons per agent count."""
+    return random_pool(HELDOUT_LARGE_SEEDS.start, HELDOUT_LARGE_SEEDS.stop)
+
+
 def random_pool(start: int, stop: int) -> list[Domain]:
     """Random polygons with seeds ``start .. stop - 1``, named ``random<seed>`` (the spec
     ``random:START-STOP``): a large, reproducible set of training domains."""
@@ -153,6 +164,7 @@ _BUILTIN = {
     "regular": regular_domains,
     "train": train_domains,
     "heldout": heldout_domains,
+    "heldout_large": heldout_large_domains,
 }
 
 

@@ -72,7 +72,7 @@ def test_cache_roundtrip(tmp_path):
 def test_shipped_table_covers_builtin_domains(tmp_path, monkeypatch):
     """The package's table answers every built-in (domain, n <= 9) pair, so `python eval.py`
     estimates nothing; an unreadable user cache is ignored with a warning, never fatal."""
-    builtin = domains.train_domains() + domains.heldout_domains()
+    builtin = domains.train_domains() + domains.heldout_domains() + domains.heldout_large_domains()
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
     called = []

@@ -377,6 +377,19 @@ def test_shipped_configs_load():
         )
 
 
+def test_shipped_configs_never_train_on_heldout_domains():
+    """No polygon of the held-out sets is among any shipped config's BC or PPO domains."""
+    from jaxcover import domains as D
+    from jaxcover.tasks import expand_specs
+
+    held = {d.vertices.tobytes(): d.name for d in D.load_domains("heldout,heldout_large")}
+    assert len(held) == 108
+    for name in sorted(os.listdir(os.path.join(ROOT, "configs"))):
+        cfg = load_config(os.path.join(ROOT, "configs", name))
+        for d, _ in expand_specs(tuple(cfg.bc.envs) + tuple(cfg.ppo.envs)):
+            assert d.vertices.tobytes() not in held, (name, d.name, held[d.vertices.tobytes()])
+
+
 def _load_script(relpath: str):
     """A script of the repository (train.py, bench/...) loaded as a module: they are not in
     the package."""
