@@ -239,7 +239,10 @@ def main(argv=None):
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--agents", type=_agents, default=(5, 6, 7, 8, 9))
     ap.add_argument(
-        "--domains", default="train", help="train, heldout, regular, square, ..., or FILE.json"
+        "--domains",
+        default="train",
+        help="train, heldout, heldout_large (100 unseen polygons), regular, square, ..., "
+        "random:START-STOP, or FILE.json",
     )
     ap.add_argument(
         "--out", default="eval_out", help="directory for table.md, results.{json,csv}, figures"
