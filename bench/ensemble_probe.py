@@ -61,7 +61,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--members", required=True, help="comma-separated residual policy files/dirs")
     ap.add_argument("--sigmas", type=float, nargs="+", default=[0.0, 0.5])
-    ap.add_argument("--agents", default="5,6,7,8,9")
+    ap.add_argument("--agents", type=evalcli._agents, default=(5, 6, 7, 8, 9))
     ap.add_argument("--episodes", type=int, default=200, help="episodes per agent count")
     ap.add_argument("--domains", default="train")
     ap.add_argument("--seed", type=int, default=0)
@@ -81,9 +81,8 @@ def main(argv=None):
         for s in args.sigmas
     }
     methods["controller"] = make_controller_policy(cfg.controller)
-    agents = tuple(int(x) for x in args.agents.split(","))
     rows, _ = evalcli.evaluate_methods(
-        methods, cfg.env, args.domains, agents, args.episodes, args.seed
+        methods, cfg.env, args.domains, args.agents, args.episodes, args.seed
     )
     ctrl = {r["agents"]: r for r in rows if r["method"] == "controller"}
     print(
