@@ -161,8 +161,7 @@ def _vertex_hash(domain) -> str:
 
 def pair_key(key, domain, n: int):
     """The descent's key for one (domain, n) pair: ``key`` folded with the domain's vertex hash
-    and n. (The shipped table, ``jaxcover/data/subcover.json``, predates it: its entries were
-    computed with the domain's position in the train + held-out list in place of the hash.)"""
+    and n. The shipped table (``jaxcover/data/subcover.json``) was computed with it."""
     return jax.random.fold_in(jax.random.fold_in(key, int(_vertex_hash(domain)[:7], 16)), n)
 
 

@@ -61,6 +61,16 @@ def test_estimate_does_not_depend_on_list_position(tmp_path):
     assert c1[("square", 6)].min_phi == c2[("square", 6)].min_phi == alone[("square", 6)].min_phi
 
 
+def test_shipped_entry_is_what_the_search_computes():
+    """A shipped min-Phi entry is reproduced by the search itself (default settings, seed 0,
+    no table, no cache), so the package's table is a cache, not a separate source of truth."""
+    pent = domains.pentagon()
+    shipped = subcover.load_or_compute_table([pent], [6], None)
+    fresh = subcover.load_or_compute_table([pent], [6], None, shipped_path=None)
+    assert abs(shipped[("pentagon", 6)].min_phi - 0.014) < 1e-3
+    assert abs(fresh[("pentagon", 6)].min_phi - shipped[("pentagon", 6)].min_phi) < 1e-5
+
+
 def test_cache_roundtrip(tmp_path):
     path = str(tmp_path / "sub.json")
     kw = dict(starts=8, steps=200)
