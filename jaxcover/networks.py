@@ -42,6 +42,10 @@ class NetworkConfig:
     max_log_std: float = -0.69  # std <= 0.5 (released clamp)
     a_max: float = 2.0  # action mean = a_max * tanh(.) per axis
     use_ld: bool = False  # also feed l_d (an option beyond the paper)
+    # Beyond the paper: the other agents' relative positions, the boundary distance |d| and the
+    # range readings enter the actor in units of l_d instead of input_scale metres, so that the
+    # subcover's length scale (spacing l_d, l_d / 2 from the boundary) reads the same at every n.
+    ld_units: bool = False
     # Beyond the paper: the mean is the classical controller's action plus a learned correction
     # residual_scale * tanh(.), so the initial policy is the controller itself.
     residual: bool = False
@@ -128,9 +132,17 @@ class Actor(nn.Module):
         """
         c = self.cfg
         s = c.input_scale
-        h = MaskedLSTM(c.lstm_hidden)(others * s, others_mask)
+        if c.ld_units:  # lengths in units of l_d; p, v, the unit vector and the indicator as before
+            ld = jnp.broadcast_to(jnp.asarray(l_d), own.shape[:-1])[..., None]
+            others_in = others / ld[..., None]
+            own_in = jnp.concatenate(
+                [own[..., :6] * s, own[..., 6:7] / ld, own[..., 7:8] * s, own[..., 8:] / ld], -1
+            )
+        else:
+            others_in, own_in = others * s, own * s
+        h = MaskedLSTM(c.lstm_hidden)(others_in, others_mask)
         z = nn.Dense(c.lstm_embed)(h)
-        feats = [z, own * s]
+        feats = [z, own_in]
         if c.use_ld:
             feats.append(jnp.broadcast_to(l_d * s, own.shape[:-1])[..., None])
         x = jnp.concatenate(feats, axis=-1)

@@ -21,13 +21,16 @@ N = 6
 @pytest.fixture(scope="module")
 def nets():
     pa, pc = init_networks(CFG, jax.random.PRNGKey(0), 9)
-    # perturb every weight so that no output is trivially zero (the policy head starts tiny)
-    leaves, tree = jax.tree.flatten(pa)
-    keys = jax.random.split(jax.random.PRNGKey(1), len(leaves))
-    pa = jax.tree.unflatten(
+    return _perturb(pa, 1), pc
+
+
+def _perturb(params, seed):
+    """Every weight perturbed, so that no output is trivially zero (the policy head starts tiny)."""
+    leaves, tree = jax.tree.flatten(params)
+    keys = jax.random.split(jax.random.PRNGKey(seed), len(leaves))
+    return jax.tree.unflatten(
         tree, [x + 0.3 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys, strict=True)]
     )
-    return pa, pc
 
 
 def _obs(max_agents, seed=0):
@@ -209,3 +212,27 @@ def test_range_sensor_widens_the_input():
         out[a] = _apply((pa, pc), obs, params)
     for x9, x16 in zip(out[9], out[16], strict=True):
         np.testing.assert_allclose(x9[:N], x16[:N], rtol=1e-5, atol=1e-6)
+
+
+def test_ld_units_read_lengths_relative_to_ld():
+    """network.ld_units: scaling the relative positions, |d|, the range readings and l_d by the
+    same factor leaves the actor's output unchanged (the subcover's length scale); without the
+    option the same change moves the output."""
+    a, k_rays = 6, 4
+    ks = jax.random.split(jax.random.PRNGKey(3), 3)
+    own = jax.random.uniform(ks[0], (1, a, 8 + k_rays), minval=0.5, maxval=3.0)
+    others = jax.random.normal(ks[1], (1, a, a - 1, 2)) * 3.0
+    mask = jnp.ones((1, a, a - 1), bool)
+    ld = jnp.full((1, 1), 2.5)
+    scale = 1.7
+    own_s = own.at[..., 6].multiply(scale).at[..., 8:].multiply(scale)
+    outs = {}
+    for units in (True, False):
+        cfg = dataclasses.replace(CFG, use_ld=False, ld_units=units)
+        pa = _perturb(init_networks(cfg, jax.random.PRNGKey(4), a, 8 + k_rays)[0], 5)
+        m0, _ = Actor(cfg).apply(pa, own, others, mask, ld)
+        m1, _ = Actor(cfg).apply(pa, own_s, others * scale, mask, ld * scale)
+        chex.assert_tree_all_finite((m0, m1))
+        outs[units] = float(jnp.max(jnp.abs(m0 - m1)))
+    assert outs[True] < 1e-5, outs
+    assert outs[False] > 1e-2, outs
