@@ -18,6 +18,7 @@ import time
 import jax
 
 from jaxcover import domains as D
+from jaxcover import evalcli
 from jaxcover import evaluation as EV
 from jaxcover.controller import make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig
@@ -33,10 +34,10 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--policy", default=SHIPPED_POLICY if os.path.exists(SHIPPED_POLICY) else None)
     ap.add_argument("--episodes", type=int, default=1000)
-    ap.add_argument("--agents", default="5,6,7,8,9")
+    ap.add_argument("--agents", type=evalcli._agents, default=(5, 6, 7, 8, 9))
     ap.add_argument("--baseline", action="store_true", help="also time the plain path")
     a = ap.parse_args()
-    agents = [int(x) for x in a.agents.split(",")]
+    agents = list(a.agents)
     if a.policy:
         policy, cfg = load_policy_for_eval(a.policy)
         env_cfg, pols = (
