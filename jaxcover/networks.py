@@ -133,6 +133,9 @@ class Actor(nn.Module):
         c = self.cfg
         s = c.input_scale
         if c.ld_units:  # lengths in units of l_d; p, v, the unit vector and the indicator as before
+            if l_d is None:
+                raise ValueError("network.ld_units needs l_d: pass the task's l_d to the actor")
+            # own layout (jaxcover.env.own_features): p 0:2, v 2:4, unit d 4:6, |d| 6, I 7, rays 8:
             ld = jnp.broadcast_to(jnp.asarray(l_d), own.shape[:-1])[..., None]
             others_in = others / ld[..., None]
             own_in = jnp.concatenate(
