@@ -53,6 +53,17 @@ def feasible_domains(domains, counts, cache, seed, threshold=PHI_THRESHOLD):
     return table, by_n
 
 
+def protocol_episodes(counts, episodes, seed):
+    """The calibration protocol's episodes at a_max = v_max = 2 on the feasible training pairs:
+    (env, domains, params, keys, index, per-episode n (E,), the counts that have a pair)."""
+    env = CoverageEnv(EnvConfig(max_agents=max(counts)))
+    domains = train_domains()
+    _, by_n = feasible_domains(domains, counts, subcover.user_cache_path(), seed)
+    params, keys, index = build_batch(env, domains, by_n, counts, episodes, [(2.0, 2.0)], seed)
+    nn = np.array([n for _, n, _ in index])
+    return env, domains, params, keys, index, nn, [n for n in counts if by_n[n]]
+
+
 def build_batch(env, domains, by_n, counts, episodes, bounds, seed):
     """Params and keys for every (a_max, v_max) x n x episode.
 

@@ -25,12 +25,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from _common import success_time_cells
-from calibrate_controller import build_batch, feasible_domains
+from calibrate_controller import protocol_episodes
 
-from jaxcover import geometry, subcover
+from jaxcover import geometry
 from jaxcover.controller import ControllerConfig, controller_action, potential_force
-from jaxcover.domains import train_domains
-from jaxcover.env import CoverageEnv, EnvConfig, clip_norm
+from jaxcover.env import CoverageEnv, clip_norm
 from jaxcover.metrics import success_and_time
 from jaxcover.networks import own_potential
 
@@ -85,14 +84,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
 
-    env = CoverageEnv(EnvConfig(max_agents=max(args.counts)))
-    domains = train_domains()
-    _, by_n = feasible_domains(domains, args.counts, subcover.user_cache_path(), args.seed)
-    params, keys, index = build_batch(
-        env, domains, by_n, args.counts, args.episodes, [(2.0, 2.0)], args.seed
-    )
-    nn = np.array([n for _, n, _ in index])
-    counts = [n for n in args.counts if by_n[n]]
+    env, _, params, keys, _, nn, counts = protocol_episodes(args.counts, args.episodes, args.seed)
     print("| law | setting | " + " | ".join(f"n={n}" for n in counts) + " | mean | s |")
     print("|---|---|" + "---|" * (len(counts) + 2))
     for law, settings in (("cascade", args.cascade), ("shake", args.shake)):
