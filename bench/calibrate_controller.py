@@ -30,6 +30,7 @@ import itertools
 import json
 import sys
 import time
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -53,15 +54,27 @@ def feasible_domains(domains, counts, cache, seed, threshold=PHI_THRESHOLD):
     return table, by_n
 
 
-def protocol_episodes(counts, episodes, seed):
-    """The calibration protocol's episodes at a_max = v_max = 2 on the feasible training pairs:
-    (env, domains, params, keys, index, per-episode n (E,), the counts that have a pair)."""
+class Protocol(NamedTuple):
+    """The calibration protocol's episodes (:func:`protocol_episodes`)."""
+
+    env: CoverageEnv
+    domains: list  # the training domains
+    by_n: dict  # n -> indices of the domains feasible at n
+    params: object  # stacked EnvParams, one per episode
+    keys: jax.Array  # (E, 2)
+    index: list  # per episode (bound index, n, domain index), as build_batch
+    nn: np.ndarray  # (E,) agent count per episode
+    counts: list  # the requested counts that have a feasible pair
+
+
+def protocol_episodes(counts, episodes, seed) -> Protocol:
+    """The calibration protocol's episodes at a_max = v_max = 2 on the feasible training pairs."""
     env = CoverageEnv(EnvConfig(max_agents=max(counts)))
     domains = train_domains()
     _, by_n = feasible_domains(domains, counts, subcover.user_cache_path(), seed)
     params, keys, index = build_batch(env, domains, by_n, counts, episodes, [(2.0, 2.0)], seed)
     nn = np.array([n for _, n, _ in index])
-    return env, domains, params, keys, index, nn, [n for n in counts if by_n[n]]
+    return Protocol(env, domains, by_n, params, keys, index, nn, [n for n in counts if by_n[n]])
 
 
 def build_batch(env, domains, by_n, counts, episodes, bounds, seed):

@@ -84,7 +84,8 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
 
-    env, _, params, keys, _, nn, counts = protocol_episodes(args.counts, args.episodes, args.seed)
+    pr = protocol_episodes(args.counts, args.episodes, args.seed)
+    env, params, keys, nn, counts = pr.env, pr.params, pr.keys, pr.nn, pr.counts
     print("| law | setting | " + " | ".join(f"n={n}" for n in counts) + " | mean | s |")
     print("|---|---|" + "---|" * (len(counts) + 2))
     for law, settings in (("cascade", args.cascade), ("shake", args.shake)):

@@ -89,7 +89,8 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
 
-    env, _, params, keys, _, nn, counts = protocol_episodes(args.counts, args.episodes, args.seed)
+    pr = protocol_episodes(args.counts, args.episodes, args.seed)
+    env, params, keys, nn, counts = pr.env, pr.params, pr.keys, pr.nn, pr.counts
     rows = [("controller", "eqn:fi", (1.0, 1.0, 1.0, 1.0), False)]
     for s in args.law:
         x = s.split(",")

@@ -30,13 +30,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from _common import success_time_cells
-from calibrate_controller import build_batch, feasible_domains
+from calibrate_controller import protocol_episodes
 from scipy.optimize import linear_sum_assignment
 
 from jaxcover import subcover
 from jaxcover.controller import ControllerConfig, controller_action
-from jaxcover.domains import train_domains
-from jaxcover.env import CoverageEnv, EnvConfig
+from jaxcover.env import CoverageEnv
 from jaxcover.evaluation import travel_lower_bound
 from jaxcover.metrics import success_and_time
 from jaxcover.planner import tracking_action
@@ -108,21 +107,15 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     t0 = time.perf_counter()
-    env = CoverageEnv(EnvConfig(max_agents=max(args.counts)))
-    domains = train_domains()
-    _, by_n = feasible_domains(domains, args.counts, subcover.user_cache_path(), args.seed)
-    params, keys, index = build_batch(
-        env, domains, by_n, args.counts, args.episodes, [(2.0, 2.0)], args.seed
-    )
-    targets = targets_for(domains, by_n, args.counts, args.seed)
+    pr = protocol_episodes(args.counts, args.episodes, args.seed)
+    env, params, keys, index, nn, counts = pr.env, pr.params, pr.keys, pr.index, pr.nn, pr.counts
+    targets = targets_for(pr.domains, pr.by_n, args.counts, args.seed)
     run, starts = make_runner(env)
     pos0 = np.asarray(starts(keys, params))
     tgt = jnp.asarray(assign(pos0, index, targets, env.config.max_agents))
     print(
         f"setup (targets, assignment, compile of the start positions) {time.perf_counter() - t0:.0f} s"
     )
-    nn = np.array([n for _, n, _ in index])
-    counts = [n for n in args.counts if by_n[n]]
     print("| method | setting | " + " | ".join(f"n={n}" for n in counts) + " | mean | s |")
     print("|---|---|" + "---|" * (len(counts) + 2))
     rows = [("controller", "eqn:fi", 0.0, 0.0, False)]
