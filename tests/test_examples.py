@@ -1,0 +1,41 @@
+"""The README's library example (examples/sweep.py) runs as documented and sweeps what it says."""
+
+import importlib.util
+import json
+import os
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _load_sweep():
+    spec = importlib.util.spec_from_file_location(
+        "sweep_example", os.path.join(ROOT, "examples", "sweep.py")
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_sweep_example_vmaps_seeds_and_learning_rates(tmp_path):
+    sweep = _load_sweep()
+    out = tmp_path / "sw"
+    # Learning rates 0, 1e-2, 1e-2: the repeated one must give the same run, and lr 0 another.
+    sweep.main(
+        ["--seeds", "2", "--lrs", "0,1e-2,1e-2", "--iterations", "2", "--out", str(out)]
+        + ["--set", "env.max_steps=40", "--set", "ppo.envs=[square:4, square:5]"]
+    )
+    res = json.loads((out / "sweep.json").read_text())
+    assert os.path.getsize(out / "sweep.png") > 0
+    assert [r["actor_lr"] for r in res["rows"]] == [0.0, 1e-2, 1e-2]
+    phi = np.asarray(res["curves"]["final_phi"])  # (seeds, lrs, iterations)
+    assert phi.shape == (2, 3, 2)
+    assert np.isfinite(phi).all()
+    # Iteration 1's rollout comes before any update: the same for every learning rate of a seed.
+    np.testing.assert_array_equal(phi[:, 0, 0], phi[:, 1, 0])
+    # The seeds are different runs; equal learning rates are the same run, bit for bit.
+    assert phi[0, 0, 0] != phi[1, 0, 0]
+    np.testing.assert_array_equal(phi[:, 1], phi[:, 2])
+    # After one update the learning rate has changed the actor, so the second rollout differs.
+    assert np.all(phi[:, 0, 1] != phi[:, 1, 1])
