@@ -2,7 +2,7 @@
 
 Actor (shared by all agents, parameter sharing): an LSTM reads the other agents' relative
 positions o~^i, sorted by descending norm (nearest last); padded entries leave the carry
-untouched. Its final hidden state h^i is embedded, concatenated with the internal state s^i and
+untouched (``actor_encoder: set`` replaces it with a permutation-invariant DeepSets encoder). Its final hidden state h^i is embedded, concatenated with the internal state s^i and
 passed through an MLP to the mean of a Gaussian policy; the log-std is a learned vector.
 
 Critic: a linear embedding of every agent's internal state s^i, scaled dot-product self-attention
@@ -42,6 +42,12 @@ class NetworkConfig:
     max_log_std: float = -0.69  # std <= 0.5 (released clamp)
     a_max: float = 2.0  # action mean = a_max * tanh(.) per axis
     use_ld: bool = False  # also feed l_d (an option beyond the paper)
+    # How the actor reads the other agents. "lstm" (the paper): an LSTM over o~^i sorted by
+    # descending norm. "set" (beyond the paper): a permutation-invariant encoder (DeepSets): a
+    # shared two-layer MLP of width lstm_hidden on each relative position and its norm, then the
+    # masked mean and the masked max over the others. Neither pool depends on how many others
+    # there are, only on where they are, which is what should carry to an unseen agent count.
+    actor_encoder: str = "lstm"
     # Beyond the paper: the other agents' relative positions, the boundary distance |d| and the
     # range readings enter the actor in units of l_d instead of input_scale metres, so that the
     # subcover's length scale (spacing l_d, l_d / 2 from the boundary) reads the same at every n.
@@ -70,6 +76,8 @@ class NetworkConfig:
     residual_gate_on_action: bool = True
 
     def __post_init__(self):
+        if self.actor_encoder not in ("lstm", "set"):
+            raise ValueError(f"actor_encoder must be 'lstm' or 'set', got {self.actor_encoder!r}")
         if self.residual_gate < 0:
             raise ValueError(f"residual_gate must be >= 0, got {self.residual_gate}")
         if self.residual_gate_phi < 0:
@@ -109,6 +117,25 @@ class MaskedLSTM(nn.Module):
         return h
 
 
+class SetEncoder(nn.Module):
+    """Permutation-invariant encoder of (..., L, D) with a (..., L) mask (DeepSets): a shared MLP
+    on each entry, then the masked mean and masked max over the entries, concatenated. With no
+    valid entry both pools are zero."""
+
+    hidden: int
+
+    @nn.compact
+    def __call__(self, xs, mask):
+        x = jnp.concatenate([xs, safe_norm(xs)[..., None]], axis=-1)
+        e = nn.relu(nn.Dense(self.hidden)(x))
+        e = nn.relu(nn.Dense(self.hidden)(e))
+        m = mask[..., None]
+        count = jnp.maximum(jnp.sum(m, axis=-2), 1.0)
+        mean = jnp.sum(jnp.where(m, e, 0.0), axis=-2) / count
+        mx = jnp.max(jnp.where(m, e, 0.0), axis=-2)  # e >= 0 (relu), so 0 is a neutral floor
+        return jnp.concatenate([mean, mx], axis=-1)
+
+
 def own_potential(own, others, others_mask, l_d):
     """Phi^i (eqn:energy-i) from agent i's observation alone: its signed boundary distance and
     the relative positions of the others. Shapes (..., 8), (..., L, 2), (..., L) -> (...)."""
@@ -143,7 +170,10 @@ class Actor(nn.Module):
             )
         else:
             others_in, own_in = others * s, own * s
-        h = MaskedLSTM(c.lstm_hidden)(others_in, others_mask)
+        if c.actor_encoder == "set":
+            h = SetEncoder(c.lstm_hidden)(others_in, others_mask)
+        else:
+            h = MaskedLSTM(c.lstm_hidden)(others_in, others_mask)
         z = nn.Dense(c.lstm_embed)(h)
         feats = [z, own_in]
         if c.use_ld:

@@ -236,3 +236,39 @@ def test_ld_units_read_lengths_relative_to_ld():
         outs[units] = float(jnp.max(jnp.abs(m0 - m1)))
     assert outs[True] < 1e-5, outs
     assert outs[False] > 1e-2, outs
+
+
+def test_set_encoder_is_permutation_and_padding_invariant():
+    """network.actor_encoder=set: the actor's output does not depend on the order of the others
+    or on masked padding entries; the paper's LSTM does depend on the order (so this can fail)."""
+    a = 6
+    ks = jax.random.split(jax.random.PRNGKey(7), 3)
+    own = jax.random.uniform(ks[0], (a, 8), minval=0.5, maxval=3.0)
+    others = jax.random.normal(ks[1], (a, a - 1, 2)) * 3.0
+    mask = jnp.ones((a, a - 1), bool)
+    perm = jax.random.permutation(ks[2], a - 1)
+    # three padded entries with junk values, interleaved with the real ones
+    padded = jnp.concatenate([others, jnp.full((a, 3, 2), 40.0)], axis=1)[
+        :, [0, 5, 1, 6, 2, 3, 7, 4]
+    ]
+    pmask = jnp.concatenate([mask, jnp.zeros((a, 3), bool)], axis=1)[:, [0, 5, 1, 6, 2, 3, 7, 4]]
+    diffs = {}
+    for enc in ("set", "lstm"):
+        cfg = dataclasses.replace(CFG, actor_encoder=enc)
+        pa = _perturb(init_networks(cfg, jax.random.PRNGKey(8), a)[0], 9)
+        m0, _ = Actor(cfg).apply(pa, own, others, mask, 2.5)
+        m1, _ = Actor(cfg).apply(pa, own, others[:, perm], mask, 2.5)
+        m2, _ = Actor(cfg).apply(pa, own, padded, pmask, 2.5)
+        chex.assert_tree_all_finite((m0, m1, m2))
+        diffs[enc] = (float(jnp.max(jnp.abs(m0 - m1))), float(jnp.max(jnp.abs(m0 - m2))))
+        # the others do matter
+        moved, _ = Actor(cfg).apply(pa, own, others.at[:, 0].add(1.0), mask, 2.5)
+        assert float(jnp.max(jnp.abs(moved - m0))) > 1e-3, enc
+    assert max(diffs["set"]) < 1e-5, diffs
+    assert diffs["lstm"][0] > 1e-3, diffs  # order matters to the LSTM
+    assert diffs["lstm"][1] < 1e-5, diffs  # masked entries leave its carry untouched
+
+
+def test_unknown_actor_encoder_is_rejected():
+    with pytest.raises(ValueError, match="actor_encoder must be 'lstm' or 'set'"):
+        NetworkConfig(actor_encoder="gru")
