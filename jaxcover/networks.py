@@ -2,7 +2,7 @@
 
 Actor (shared by all agents, parameter sharing): an LSTM reads the other agents' relative
 positions o~^i, sorted by descending norm (nearest last); padded entries leave the carry
-untouched (``actor_encoder: set`` replaces it with a permutation-invariant DeepSets encoder). Its final hidden state h^i is embedded, concatenated with the internal state s^i and
+untouched (``actor_encoder: set`` or ``attention`` replaces it with a permutation-invariant encoder). Its final hidden state h^i is embedded, concatenated with the internal state s^i and
 passed through an MLP to the mean of a Gaussian policy; the log-std is a learned vector.
 
 Critic: a linear embedding of every agent's internal state s^i, scaled dot-product self-attention
@@ -26,6 +26,8 @@ from flax import linen as nn
 from jaxcover.env import OWN_FEATURES
 from jaxcover.geometry import safe_norm
 
+ENCODERS = ("lstm", "set", "attention")
+
 
 @dataclass(frozen=True)
 class NetworkConfig:
@@ -47,6 +49,8 @@ class NetworkConfig:
     # shared two-layer MLP of width lstm_hidden on each relative position and its norm, then the
     # masked mean and the masked max over the others. Neither pool depends on how many others
     # there are, only on where they are, which is what should carry to an unseen agent count.
+    # "attention": the same per-entry MLP, pooled by multi-head attention with a query from the
+    # agent's own state s^i (4 heads), plus the masked max: it can single out a few neighbours.
     actor_encoder: str = "lstm"
     # Beyond the paper: the other agents' relative positions, the boundary distance |d| and the
     # range readings enter the actor in units of l_d instead of input_scale metres, so that the
@@ -76,8 +80,8 @@ class NetworkConfig:
     residual_gate_on_action: bool = True
 
     def __post_init__(self):
-        if self.actor_encoder not in ("lstm", "set"):
-            raise ValueError(f"actor_encoder must be 'lstm' or 'set', got {self.actor_encoder!r}")
+        if self.actor_encoder not in ENCODERS:
+            raise ValueError(f"actor_encoder must be one of {ENCODERS}, got {self.actor_encoder!r}")
         if self.residual_gate < 0:
             raise ValueError(f"residual_gate must be >= 0, got {self.residual_gate}")
         if self.residual_gate_phi < 0:
@@ -119,21 +123,32 @@ class MaskedLSTM(nn.Module):
 
 class SetEncoder(nn.Module):
     """Permutation-invariant encoder of (..., L, D) with a (..., L) mask (DeepSets): a shared MLP
-    on each entry, then the masked mean and masked max over the entries, concatenated. With no
-    valid entry both pools are zero."""
+    on each entry, then the masked max over the entries concatenated with either their masked
+    mean or, given a ``query`` (..., Q), a multi-head attention pool whose query is a linear map
+    of it. With no valid entry every pool is zero."""
 
     hidden: int
+    heads: int = 4
 
     @nn.compact
-    def __call__(self, xs, mask):
+    def __call__(self, xs, mask, query=None):
         x = jnp.concatenate([xs, safe_norm(xs)[..., None]], axis=-1)
         e = nn.relu(nn.Dense(self.hidden)(x))
         e = nn.relu(nn.Dense(self.hidden)(e))
         m = mask[..., None]
-        count = jnp.maximum(jnp.sum(m, axis=-2), 1.0)
-        mean = jnp.sum(jnp.where(m, e, 0.0), axis=-2) / count
         mx = jnp.max(jnp.where(m, e, 0.0), axis=-2)  # e >= 0 (relu), so 0 is a neutral floor
-        return jnp.concatenate([mean, mx], axis=-1)
+        if query is None:
+            count = jnp.maximum(jnp.sum(m, axis=-2), 1.0)
+            return jnp.concatenate([jnp.sum(jnp.where(m, e, 0.0), axis=-2) / count, mx], -1)
+        h, dh = self.heads, max(self.hidden // self.heads, 1)
+        q = nn.Dense(h * dh)(query).reshape(query.shape[:-1] + (h, dh))
+        k = nn.Dense(h * dh)(e).reshape(e.shape[:-1] + (h, dh))
+        v = nn.Dense(h * dh)(e).reshape(e.shape[:-1] + (h, dh))
+        logits = jnp.einsum("...hd,...lhd->...lh", q, k) / np.sqrt(dh)
+        logits = jnp.where(m, logits, -1e9)
+        w = jnp.where(m, jax.nn.softmax(logits, axis=-2), 0.0)  # (..., L, H)
+        att = jnp.einsum("...lh,...lhd->...hd", w, v).reshape(query.shape[:-1] + (h * dh,))
+        return jnp.concatenate([att, mx], -1)
 
 
 def own_potential(own, others, others_mask, l_d):
@@ -172,6 +187,8 @@ class Actor(nn.Module):
             others_in, own_in = others * s, own * s
         if c.actor_encoder == "set":
             h = SetEncoder(c.lstm_hidden)(others_in, others_mask)
+        elif c.actor_encoder == "attention":
+            h = SetEncoder(c.lstm_hidden)(others_in, others_mask, query=own_in)
         else:
             h = MaskedLSTM(c.lstm_hidden)(others_in, others_mask)
         z = nn.Dense(c.lstm_embed)(h)

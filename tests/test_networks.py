@@ -239,8 +239,9 @@ def test_ld_units_read_lengths_relative_to_ld():
 
 
 def test_set_encoder_is_permutation_and_padding_invariant():
-    """network.actor_encoder=set: the actor's output does not depend on the order of the others
-    or on masked padding entries; the paper's LSTM does depend on the order (so this can fail)."""
+    """network.actor_encoder set and attention: the actor's output depends neither on the order
+    of the others nor on masked padding entries; the paper's LSTM depends on the order (so this
+    can fail)."""
     a = 6
     ks = jax.random.split(jax.random.PRNGKey(7), 3)
     own = jax.random.uniform(ks[0], (a, 8), minval=0.5, maxval=3.0)
@@ -253,7 +254,7 @@ def test_set_encoder_is_permutation_and_padding_invariant():
     ]
     pmask = jnp.concatenate([mask, jnp.zeros((a, 3), bool)], axis=1)[:, [0, 5, 1, 6, 2, 3, 7, 4]]
     diffs = {}
-    for enc in ("set", "lstm"):
+    for enc in ("set", "attention", "lstm"):
         cfg = dataclasses.replace(CFG, actor_encoder=enc)
         pa = _perturb(init_networks(cfg, jax.random.PRNGKey(8), a)[0], 9)
         m0, _ = Actor(cfg).apply(pa, own, others, mask, 2.5)
@@ -265,10 +266,11 @@ def test_set_encoder_is_permutation_and_padding_invariant():
         moved, _ = Actor(cfg).apply(pa, own, others.at[:, 0].add(1.0), mask, 2.5)
         assert float(jnp.max(jnp.abs(moved - m0))) > 1e-3, enc
     assert max(diffs["set"]) < 1e-5, diffs
+    assert max(diffs["attention"]) < 1e-5, diffs
     assert diffs["lstm"][0] > 1e-3, diffs  # order matters to the LSTM
     assert diffs["lstm"][1] < 1e-5, diffs  # masked entries leave its carry untouched
 
 
 def test_unknown_actor_encoder_is_rejected():
-    with pytest.raises(ValueError, match="actor_encoder must be 'lstm' or 'set'"):
+    with pytest.raises(ValueError, match="actor_encoder must be one of"):
         NetworkConfig(actor_encoder="gru")
