@@ -1,4 +1,4 @@
-"""Network cost vs size: forward + backward agent-samples/s of the LSTM actor and the critic.
+"""Network cost vs size: forward + backward agent-samples/s of the actor and the critic.
 
 One agent-sample = one agent's observation (own state + the n-1 sorted relative positions) in a
 minibatch of states with 9 agents each. Timed: ``jax.grad`` of a scalar loss of the actor's mean
@@ -6,10 +6,13 @@ minibatch of states with 9 agents each. Timed: ``jax.grad`` of a scalar loss of 
 and process-CPU rates are printed, since other jobs may share the machine.
 
     python bench/network_throughput.py [--hidden 16 32 64 128 256] [--batch 512] [--json PATH]
+    python bench/network_throughput.py --hidden 32 --mlp 128 128 --encoders lstm set attention
 
 The sizes are the actor's LSTM hidden size; the LSTM embedding follows it (min(hidden, 64),
 released: 64) and the MLP is ``--mlp`` (default 64 64, the fast config; the paper config uses
-128 128; the released actor 256 256 with an LSTM of 256).
+128 128; the released actor 256 256 with an LSTM of 256). ``--encoders`` times the actor with each
+``network.actor_encoder`` (the paper's LSTM, or the permutation-invariant set / attention
+encoders of the same width).
 """
 
 from __future__ import annotations
@@ -26,13 +29,15 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from _common import time_call2  # noqa: E402
 
-from jaxcover.networks import Actor, Critic, NetworkConfig, init_networks  # noqa: E402
+from jaxcover.networks import ENCODERS, Actor, Critic, NetworkConfig, init_networks  # noqa: E402
 
 A = 9
 
 
-def measure(hidden: int, mlp: tuple[int, ...], batch: int):
-    cfg = NetworkConfig(lstm_hidden=hidden, lstm_embed=min(hidden, 64), actor_hidden=mlp)
+def measure(hidden: int, mlp: tuple[int, ...], batch: int, encoder: str = "lstm"):
+    cfg = NetworkConfig(
+        lstm_hidden=hidden, lstm_embed=min(hidden, 64), actor_hidden=mlp, actor_encoder=encoder
+    )
     pa, pc = init_networks(cfg, jax.random.PRNGKey(0), A)
     k = jax.random.split(jax.random.PRNGKey(1), 3)
     own = jax.random.normal(k[0], (batch, A, 8))
@@ -55,6 +60,7 @@ def measure(hidden: int, mlp: tuple[int, ...], batch: int):
     wc, cc = time_call2(g_critic, pc)
     n_params = sum(x.size for x in jax.tree.leaves(pa))
     return {
+        "encoder": encoder,
         "lstm_hidden": hidden,
         "mlp": list(mlp),
         "actor_params": int(n_params),
@@ -70,18 +76,20 @@ def main():
     ap.add_argument("--hidden", type=int, nargs="+", default=[16, 32, 64, 128, 256])
     ap.add_argument("--mlp", type=int, nargs="+", default=[64, 64])
     ap.add_argument("--batch", type=int, default=512, help="states per minibatch (9 agents each)")
+    ap.add_argument("--encoders", nargs="+", default=["lstm"], choices=list(ENCODERS))
     ap.add_argument("--json")
     a = ap.parse_args()
     print(f"device: {jax.devices()[0].device_kind}; load average {os.getloadavg()[0]:.2f}")
-    rows = [measure(h, tuple(a.mlp), a.batch) for h in a.hidden]
+    rows = [measure(h, tuple(a.mlp), a.batch, e) for e in a.encoders for h in a.hidden]
     print(
-        "| LSTM hidden | MLP | actor params | actor fwd+bwd samples/s (wall) | (CPU) "
+        "| encoder | hidden | MLP | actor params | actor fwd+bwd samples/s (wall) | (CPU) "
         "| critic fwd+bwd samples/s (wall) | (CPU) |"
     )
-    print("|---:|---|---:|---:|---:|---:|---:|")
+    print("|---|---:|---|---:|---:|---:|---:|---:|")
     for r in rows:
         print(
-            f"| {r['lstm_hidden']} | {'x'.join(map(str, r['mlp']))} | {r['actor_params']:,} "
+            f"| {r['encoder']} | {r['lstm_hidden']} | {'x'.join(map(str, r['mlp']))} "
+            f"| {r['actor_params']:,} "
             f"| {r['actor_samples_per_s']:,.0f} | {r['actor_samples_per_cpu_s']:,.0f} "
             f"| {r['critic_samples_per_s']:,.0f} | {r['critic_samples_per_cpu_s']:,.0f} |"
         )
