@@ -2,8 +2,10 @@
 
 Actor (shared by all agents, parameter sharing): an LSTM reads the other agents' relative
 positions o~^i, sorted by descending norm (nearest last); padded entries leave the carry
-untouched (``actor_encoder: set`` or ``attention`` replaces it with a permutation-invariant encoder). Its final hidden state h^i is embedded, concatenated with the internal state s^i and
-passed through an MLP to the mean of a Gaussian policy; the log-std is a learned vector.
+untouched (beyond the paper, ``actor_encoder: set`` or ``attention`` replaces it with a
+permutation-invariant encoder). Its final hidden state h^i is embedded, concatenated with the
+internal state s^i and passed through an MLP to the mean of a Gaussian policy; the log-std is a
+learned vector.
 
 Critic: a linear embedding of every agent's internal state s^i, scaled dot-product self-attention
 (eqn:attention) with padded agents masked out as keys, residual + layer norm, a feed-forward
