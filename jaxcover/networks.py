@@ -134,14 +134,15 @@ class SetEncoder(nn.Module):
 
     @nn.compact
     def __call__(self, xs, mask, query=None):
+        from jaxcover.losses import masked_mean  # losses imports this module
+
         x = jnp.concatenate([xs, safe_norm(xs)[..., None]], axis=-1)
         e = nn.relu(nn.Dense(self.hidden)(x))
         e = nn.relu(nn.Dense(self.hidden)(e))
         m = mask[..., None]
         mx = jnp.max(jnp.where(m, e, 0.0), axis=-2)  # e >= 0 (relu), so 0 is a neutral floor
         if query is None:
-            count = jnp.maximum(jnp.sum(m, axis=-2), 1.0)
-            return jnp.concatenate([jnp.sum(jnp.where(m, e, 0.0), axis=-2) / count, mx], -1)
+            return jnp.concatenate([masked_mean(e, m, axis=-2), mx], -1)
         h, dh = self.heads, max(self.hidden // self.heads, 1)
         q = nn.Dense(h * dh)(query).reshape(query.shape[:-1] + (h, dh))
         k = nn.Dense(h * dh)(e).reshape(e.shape[:-1] + (h, dh))
