@@ -3,7 +3,8 @@
 Actor (shared by all agents, parameter sharing): an LSTM reads the other agents' relative
 positions o~^i, sorted by descending norm (nearest last); padded entries leave the carry
 untouched (beyond the paper, ``actor_encoder: set`` or ``attention`` replaces it with a
-permutation-invariant encoder). Its final hidden state h^i is embedded, concatenated with the
+permutation-invariant encoder, ``lstm+set`` / ``lstm+attention`` uses both, and ``lstm_nearest``
+limits the LSTM to the nearest others). Its final hidden state h^i is embedded, concatenated with the
 internal state s^i and passed through an MLP to the mean of a Gaussian policy; the log-std is a
 learned vector.
 
@@ -28,7 +29,7 @@ from flax import linen as nn
 from jaxcover.env import OWN_FEATURES
 from jaxcover.geometry import safe_norm
 
-ENCODERS = ("lstm", "set", "attention")
+ENCODERS = ("lstm", "set", "attention", "lstm+set", "lstm+attention")
 
 
 @dataclass(frozen=True)
@@ -53,7 +54,11 @@ class NetworkConfig:
     # there are, only on where they are, which is what should carry to an unseen agent count.
     # "attention": the same per-entry MLP, pooled by multi-head attention with a query from the
     # agent's own state s^i (4 heads), plus the masked max: it can single out a few neighbours.
+    # "lstm+set" / "lstm+attention": both, their outputs concatenated.
     actor_encoder: str = "lstm"
+    # Beyond the paper: with k > 0 the LSTM reads only the k nearest others (the last k of the
+    # sorted sequence), so from n = k + 1 agents up its input has the same length at every n.
+    lstm_nearest: int = 0
     # Beyond the paper: the other agents' relative positions, the boundary distance |d| and the
     # range readings enter the actor in units of l_d instead of input_scale metres, so that the
     # subcover's length scale (spacing l_d, l_d / 2 from the boundary) reads the same at every n.
@@ -84,6 +89,8 @@ class NetworkConfig:
     def __post_init__(self):
         if self.actor_encoder not in ENCODERS:
             raise ValueError(f"actor_encoder must be one of {ENCODERS}, got {self.actor_encoder!r}")
+        if self.lstm_nearest < 0:
+            raise ValueError(f"lstm_nearest must be >= 0 (0: all others), got {self.lstm_nearest}")
         if self.residual_gate < 0:
             raise ValueError(f"residual_gate must be >= 0, got {self.residual_gate}")
         if self.residual_gate_phi < 0:
@@ -188,13 +195,15 @@ class Actor(nn.Module):
             )
         else:
             others_in, own_in = others * s, own * s
-        if c.actor_encoder == "set":
-            h = SetEncoder(c.lstm_hidden)(others_in, others_mask)
-        elif c.actor_encoder == "attention":
-            h = SetEncoder(c.lstm_hidden)(others_in, others_mask, query=own_in)
-        else:
-            h = MaskedLSTM(c.lstm_hidden)(others_in, others_mask)
-        z = nn.Dense(c.lstm_embed)(h)
+        hs = []
+        if c.actor_encoder.startswith("lstm"):
+            k = c.lstm_nearest or others.shape[-2]  # padding first, nearest last: keep the tail
+            hs.append(MaskedLSTM(c.lstm_hidden)(others_in[..., -k:, :], others_mask[..., -k:]))
+        if c.actor_encoder.endswith("set"):
+            hs.append(SetEncoder(c.lstm_hidden)(others_in, others_mask))
+        elif c.actor_encoder.endswith("attention"):
+            hs.append(SetEncoder(c.lstm_hidden)(others_in, others_mask, query=own_in))
+        z = nn.Dense(c.lstm_embed)(jnp.concatenate(hs, -1))
         feats = [z, own_in]
         if c.use_ld:
             feats.append(jnp.broadcast_to(l_d * s, own.shape[:-1])[..., None])

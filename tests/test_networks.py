@@ -274,3 +274,28 @@ def test_set_encoder_is_permutation_and_padding_invariant():
 def test_unknown_actor_encoder_is_rejected():
     with pytest.raises(ValueError, match="actor_encoder must be one of"):
         NetworkConfig(actor_encoder="gru")
+
+
+def test_lstm_nearest_reads_only_the_nearest_others():
+    """network.lstm_nearest k: the LSTM sees only the k nearest others (the tail of the sorted
+    sequence); with "lstm+set" the set encoder still sees them all."""
+    a = 6
+    ks = jax.random.split(jax.random.PRNGKey(3), 2)
+    own = jax.random.uniform(ks[0], (a, 8), minval=0.5, maxval=3.0)
+    others = jax.random.normal(ks[1], (a, a - 1, 2)) * 3.0
+    mask = jnp.ones((a, a - 1), bool)
+    far, near = others.at[:, 0].add(1.0), others.at[:, -1].add(1.0)  # farthest first
+    out = {}
+    for enc, k in (("lstm", 2), ("lstm", 0), ("lstm+set", 2), ("lstm+attention", 2)):
+        cfg = dataclasses.replace(CFG, actor_encoder=enc, lstm_nearest=k)
+        pa = _perturb(init_networks(cfg, jax.random.PRNGKey(8), a)[0], 9)
+        m0, _ = Actor(cfg).apply(pa, own, others, mask, 2.5)
+        d_far = float(jnp.max(jnp.abs(Actor(cfg).apply(pa, own, far, mask, 2.5)[0] - m0)))
+        d_near = float(jnp.max(jnp.abs(Actor(cfg).apply(pa, own, near, mask, 2.5)[0] - m0)))
+        out[enc, k] = (d_far, d_near)
+    assert out["lstm", 2][0] == 0.0 and out["lstm", 2][1] > 1e-3, out
+    assert min(out["lstm", 0]) > 1e-3, out  # k = 0: all others
+    assert min(out["lstm+set", 2]) > 1e-3, out
+    assert min(out["lstm+attention", 2]) > 1e-3, out
+    with pytest.raises(ValueError, match="lstm_nearest must be >= 0"):
+        NetworkConfig(lstm_nearest=-1)
