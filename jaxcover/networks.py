@@ -4,9 +4,9 @@ Actor (shared by all agents, parameter sharing): an LSTM reads the other agents'
 positions o~^i, sorted by descending norm (nearest last); padded entries leave the carry
 untouched (beyond the paper, ``actor_encoder: set`` or ``attention`` replaces it with a
 permutation-invariant encoder, ``lstm+set`` / ``lstm+attention`` uses both, and ``lstm_nearest``
-limits the LSTM to the nearest others). Its final hidden state h^i is embedded, concatenated with the
-internal state s^i and passed through an MLP to the mean of a Gaussian policy; the log-std is a
-learned vector.
+limits the LSTM to the nearest others). Its final hidden state h^i is embedded, concatenated
+with the internal state s^i and passed through an MLP to the mean of a Gaussian policy; the
+log-std is a learned vector.
 
 Critic: a linear embedding of every agent's internal state s^i, scaled dot-product self-attention
 (eqn:attention) with padded agents masked out as keys, residual + layer norm, a feed-forward
@@ -91,6 +91,10 @@ class NetworkConfig:
             raise ValueError(f"actor_encoder must be one of {ENCODERS}, got {self.actor_encoder!r}")
         if self.lstm_nearest < 0:
             raise ValueError(f"lstm_nearest must be >= 0 (0: all others), got {self.lstm_nearest}")
+        if self.lstm_nearest and "lstm" not in self.actor_encoder.split("+"):
+            raise ValueError(
+                f"lstm_nearest limits the LSTM, but actor_encoder {self.actor_encoder!r} has none"
+            )
         if self.residual_gate < 0:
             raise ValueError(f"residual_gate must be >= 0, got {self.residual_gate}")
         if self.residual_gate_phi < 0:
@@ -195,13 +199,13 @@ class Actor(nn.Module):
             )
         else:
             others_in, own_in = others * s, own * s
-        hs = []
-        if c.actor_encoder.startswith("lstm"):
+        parts, hs = c.actor_encoder.split("+"), []
+        if "lstm" in parts:
             k = c.lstm_nearest or others.shape[-2]  # padding first, nearest last: keep the tail
             hs.append(MaskedLSTM(c.lstm_hidden)(others_in[..., -k:, :], others_mask[..., -k:]))
-        if c.actor_encoder.endswith("set"):
+        if "set" in parts:
             hs.append(SetEncoder(c.lstm_hidden)(others_in, others_mask))
-        elif c.actor_encoder.endswith("attention"):
+        if "attention" in parts:
             hs.append(SetEncoder(c.lstm_hidden)(others_in, others_mask, query=own_in))
         z = nn.Dense(c.lstm_embed)(jnp.concatenate(hs, -1))
         feats = [z, own_in]

@@ -299,3 +299,5 @@ def test_lstm_nearest_reads_only_the_nearest_others():
     assert min(out["lstm+attention", 2]) > 1e-3, out
     with pytest.raises(ValueError, match="lstm_nearest must be >= 0"):
         NetworkConfig(lstm_nearest=-1)
+    with pytest.raises(ValueError, match="lstm_nearest limits the LSTM, but actor_encoder 'set'"):
+        NetworkConfig(actor_encoder="set", lstm_nearest=4)
