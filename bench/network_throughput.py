@@ -12,7 +12,8 @@ The sizes are the actor's LSTM hidden size; the LSTM embedding follows it (min(h
 released: 64) and the MLP is ``--mlp`` (default 64 64, the fast config; the paper config uses
 128 128; the released actor 256 256 with an LSTM of 256). ``--encoders`` times the actor with each
 ``network.actor_encoder`` (the paper's LSTM, or the permutation-invariant set / attention
-encoders of the same width).
+encoders of the same width); ``--lstm-nearest K ...`` times the LSTM over the K nearest others only
+(``network.lstm_nearest``; 0, the default, reads all eight).
 """
 
 from __future__ import annotations
@@ -34,9 +35,13 @@ from jaxcover.networks import ENCODERS, Actor, Critic, NetworkConfig, init_netwo
 A = 9
 
 
-def measure(hidden: int, mlp: tuple[int, ...], batch: int, encoder: str = "lstm"):
+def measure(hidden: int, mlp: tuple[int, ...], batch: int, encoder: str = "lstm", nearest=0):
     cfg = NetworkConfig(
-        lstm_hidden=hidden, lstm_embed=min(hidden, 64), actor_hidden=mlp, actor_encoder=encoder
+        lstm_hidden=hidden,
+        lstm_embed=min(hidden, 64),
+        actor_hidden=mlp,
+        actor_encoder=encoder,
+        lstm_nearest=nearest if "lstm" in encoder.split("+") else 0,
     )
     pa, pc = init_networks(cfg, jax.random.PRNGKey(0), A)
     k = jax.random.split(jax.random.PRNGKey(1), 3)
@@ -61,6 +66,7 @@ def measure(hidden: int, mlp: tuple[int, ...], batch: int, encoder: str = "lstm"
     n_params = sum(x.size for x in jax.tree.leaves(pa))
     return {
         "encoder": encoder,
+        "lstm_nearest": cfg.lstm_nearest,
         "lstm_hidden": hidden,
         "mlp": list(mlp),
         "actor_params": int(n_params),
@@ -71,24 +77,43 @@ def measure(hidden: int, mlp: tuple[int, ...], batch: int, encoder: str = "lstm"
     }
 
 
+def reads(r) -> str:
+    """What the LSTM reads: the K nearest others, all of them, or nothing (no LSTM)."""
+    if "lstm" not in r["encoder"].split("+"):
+        return "-"
+    return f"{r['lstm_nearest']} nearest" if r["lstm_nearest"] else "all"
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--hidden", type=int, nargs="+", default=[16, 32, 64, 128, 256])
     ap.add_argument("--mlp", type=int, nargs="+", default=[64, 64])
     ap.add_argument("--batch", type=int, default=512, help="states per minibatch (9 agents each)")
     ap.add_argument("--encoders", nargs="+", default=["lstm"], choices=list(ENCODERS))
+    ap.add_argument(
+        "--lstm-nearest",
+        type=int,
+        nargs="+",
+        default=[0],
+        help="LSTM reads only the K nearest others, 0: all (encoders without an LSTM: once)",
+    )
     ap.add_argument("--json")
     a = ap.parse_args()
     print(f"device: {jax.devices()[0].device_kind}; load average {os.getloadavg()[0]:.2f}")
-    rows = [measure(h, tuple(a.mlp), a.batch, e) for e in a.encoders for h in a.hidden]
+    rows = [
+        measure(h, tuple(a.mlp), a.batch, e, k)
+        for e in a.encoders
+        for k in (a.lstm_nearest if "lstm" in e.split("+") else [0])
+        for h in a.hidden
+    ]
     print(
-        "| encoder | hidden | MLP | actor params | actor fwd+bwd samples/s (wall) | (CPU) "
+        "| encoder | LSTM reads | hidden | MLP | actor params | actor fwd+bwd samples/s (wall) | (CPU) "
         "| critic fwd+bwd samples/s (wall) | (CPU) |"
     )
-    print("|---|---:|---|---:|---:|---:|---:|---:|")
+    print("|---|---|---:|---|---:|---:|---:|---:|---:|")
     for r in rows:
         print(
-            f"| {r['encoder']} | {r['lstm_hidden']} | {'x'.join(map(str, r['mlp']))} "
+            f"| {r['encoder']} | {reads(r)} | {r['lstm_hidden']} | {'x'.join(map(str, r['mlp']))} "
             f"| {r['actor_params']:,} "
             f"| {r['actor_samples_per_s']:,.0f} | {r['actor_samples_per_cpu_s']:,.0f} "
             f"| {r['critic_samples_per_s']:,.0f} | {r['critic_samples_per_cpu_s']:,.0f} |"
