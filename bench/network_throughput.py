@@ -3,7 +3,9 @@
 One agent-sample = one agent's observation (own state + the n-1 sorted relative positions) in a
 minibatch of states with 9 agents each. Timed: ``jax.grad`` of a scalar loss of the actor's mean
 (resp. the critic's values) w.r.t. the parameters, jitted, after a warm-up call. Both wall-clock
-and process-CPU rates are printed, since other jobs may share the machine.
+and process-CPU rates are printed, since other jobs may share the machine, with the actor's
+FLOPs per sample from XLA's cost analysis of the same compiled program (the rate at which a
+size or encoder should slow down, independent of the load).
 
     python bench/network_throughput.py [--hidden 16 32 64 128 256] [--batch 512] [--json PATH]
     python bench/network_throughput.py --hidden 32 --mlp 128 128 --encoders lstm set attention
@@ -35,6 +37,14 @@ from jaxcover.networks import ENCODERS, Actor, Critic, NetworkConfig, init_netwo
 A = 9
 
 
+def xla_flops(fn, *args) -> float:
+    """FLOPs of one call of the jitted ``fn``, from XLA's cost analysis of the compiled program
+    (nan where the backend gives none)."""
+    ca = fn.lower(*args).compile().cost_analysis()
+    ca = ca[0] if isinstance(ca, (list, tuple)) else ca  # a list of dicts in older jax
+    return float((ca or {}).get("flops", float("nan")))
+
+
 def measure(hidden: int, mlp: tuple[int, ...], batch: int, encoder: str = "lstm", nearest=0):
     cfg = NetworkConfig(
         lstm_hidden=hidden,
@@ -61,6 +71,7 @@ def measure(hidden: int, mlp: tuple[int, ...], batch: int, encoder: str = "lstm"
         return jax.grad(lambda p: jnp.mean(critic.apply(p, own, amask, ld[:, 0]) ** 2))(p)
 
     n = batch * A
+    flops = xla_flops(g_actor, pa) / n
     wa, ca = time_call2(g_actor, pa)
     wc, cc = time_call2(g_critic, pc)
     n_params = sum(x.size for x in jax.tree.leaves(pa))
@@ -70,6 +81,7 @@ def measure(hidden: int, mlp: tuple[int, ...], batch: int, encoder: str = "lstm"
         "lstm_hidden": hidden,
         "mlp": list(mlp),
         "actor_params": int(n_params),
+        "actor_flops_per_sample": flops,
         "actor_samples_per_s": n / wa,
         "actor_samples_per_cpu_s": n / ca,
         "critic_samples_per_s": n / wc,
@@ -107,14 +119,14 @@ def main():
         for h in a.hidden
     ]
     print(
-        "| encoder | LSTM reads | hidden | MLP | actor params | actor fwd+bwd samples/s (wall) | (CPU) "
+        "| encoder | LSTM reads | hidden | MLP | actor params | actor kFLOP/sample | actor fwd+bwd samples/s (wall) | (CPU) "
         "| critic fwd+bwd samples/s (wall) | (CPU) |"
     )
-    print("|---|---|---:|---|---:|---:|---:|---:|---:|")
+    print("|---|---|---:|---|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         print(
             f"| {r['encoder']} | {reads(r)} | {r['lstm_hidden']} | {'x'.join(map(str, r['mlp']))} "
-            f"| {r['actor_params']:,} "
+            f"| {r['actor_params']:,} | {r['actor_flops_per_sample'] / 1e3:,.0f} "
             f"| {r['actor_samples_per_s']:,.0f} | {r['actor_samples_per_cpu_s']:,.0f} "
             f"| {r['critic_samples_per_s']:,.0f} | {r['critic_samples_per_cpu_s']:,.0f} |"
         )
