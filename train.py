@@ -34,8 +34,9 @@ import numpy as np
 class Logger:
     """Host side of the in-jit logging: JSONL metrics and a progress bar."""
 
-    def __init__(self, path, total, seeds, env_steps_per_iter, start=0):
+    def __init__(self, path, total, seeds, env_steps_per_iter, start=0, every=1):
         self.f = open(path, "a")
+        self.every = every  # config log_every: JSONL rows every k iterations, and the last
         self.seeds = seeds
         self.steps = env_steps_per_iter * seeds
         self.total, self.start = total, start
@@ -63,6 +64,8 @@ class Logger:
                 succ=f"{m['success_rate']:.2f}",
                 sps=f"{m['env_steps_per_s']:.0f}",
             )
+        if m["iteration"] % self.every and m["iteration"] != self.total:
+            return
         m["time"] = time.time()
         self.f.write(json.dumps(m) + "\n")
         self.f.flush()
@@ -83,7 +86,12 @@ def parse_args(argv=None):
     ap.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key"
     )
-    ap.add_argument("--seeds", type=int, default=1, help="train K seeds at once with jax.vmap")
+    ap.add_argument(
+        "--seeds",
+        type=int,
+        default=1,
+        help="train K seeds at once with jax.vmap (seed index 0 is the single-seed run)",
+    )
     ap.add_argument("--out", default=None, help="run directory (default: runs/<config>-<seed>)")
     ap.add_argument(
         "--resume", action="store_true", help="continue from the newest checkpoint in --out"
@@ -161,11 +169,9 @@ def main(argv=None):
     K = args.seeds
     n_env = tasks.count_envs(cfg.ppo.envs, cfg.ppo.episodes_per_env)
     steps_per_iter = n_env * cfg.env.max_steps
-    keys = (
-        jax.random.split(jax.random.PRNGKey(cfg.seed), K)
-        if K > 1
-        else jax.random.PRNGKey(cfg.seed)[None]
-    )
+    # seed index 0 of --seeds K is the single-seed run of the same config; the others get
+    # independent keys split from it
+    keys = jax.random.split(jax.random.PRNGKey(cfg.seed), K).at[0].set(jax.random.PRNGKey(cfg.seed))
     tags = jnp.arange(K, dtype=jnp.int32)
     logger = None  # attached once the start iteration is known (after --resume)
     if cfg.bc.enabled and cfg.bc.expert == "planner" and not cfg.init_from:
@@ -187,12 +193,15 @@ def main(argv=None):
             flush=True,
         )
 
-    trainer = ppo.make_train(
-        cfg,
-        log_fn=(lambda m: logger(m)) if main_proc else None,
-        mesh=mesh,
-        bc_log_fn=bc_log if main_proc else None,
-    )
+    try:  # what the config alone cannot check: domain names, counts, batch sizes
+        trainer = ppo.make_train(
+            cfg,
+            log_fn=(lambda m: logger(m)) if main_proc else None,
+            mesh=mesh,
+            bc_log_fn=bc_log if main_proc else None,
+        )
+    except ValueError as e:
+        sys.exit(f"config error: {e}")
 
     # One fresh state per seed. lax.map, not vmap: on a multi-device mesh the vmapped network
     # initialisation never returned (jax 0.10, emulated CPU devices, --seeds 2 --devices 2),
@@ -208,11 +217,12 @@ def main(argv=None):
             warm = ckpt.load_init_params(cfg.init_from, template)
         except ValueError as e:
             sys.exit(f"error: {e}")
-    if main_proc:
-        os.makedirs(out, exist_ok=True)
     cfg_path = os.path.join(out, "config.yaml")
     if args.resume and os.path.exists(cfg_path):
-        saved = load_config(cfg_path)
+        try:
+            saved = load_config(cfg_path)
+        except ConfigError as e:
+            sys.exit(f"--resume: the saved config cannot be read: {e}")
         a, b = to_dict(saved), to_dict(cfg)
         a["ppo"]["iterations"] = b["ppo"]["iterations"]
         if a != b:
@@ -229,32 +239,48 @@ def main(argv=None):
                 )
             if main_proc:
                 print(f"--resume: ppo.iterations {saved.ppo.iterations} -> {cfg.ppo.iterations}")
-    if main_proc:
-        save_config(cfg, cfg_path)
-        print(f"devices: {parallel.describe(mesh)}")
 
-    start = 0
-    keys, tags = parallel.replicate((keys, tags), mesh)  # inputs of the sharded programs
-    state = None
+    # --resume: the newest checkpoint that fits this run, read before anything is written. If
+    # checkpoints exist but none fits, stop: starting over would overwrite them.
+    start, found = 0, None
     if args.resume:
-        found = ckpt.latest_checkpoint(out, template) if main_proc else None
+        code = -1  # -1: no checkpoint, -2: checkpoints but none readable, else the iteration
+        if main_proc and existing:
+            found = ckpt.latest_checkpoint(out, template)
+            code = found[0] if found is not None else -2
         if multihost:  # process 0's checkpoint for everyone (no shared filesystem needed)
             from jax.experimental.multihost_utils import broadcast_one_to_all
 
-            start = int(broadcast_one_to_all(np.int32(found[0] if found else -1)))
-            if start >= 0:
+            code = int(broadcast_one_to_all(np.int32(code)))
+            if code >= 0:
                 zeros = jax.tree.map(lambda x: np.zeros(x.shape, x.dtype), template)
-                found = (start, broadcast_one_to_all(found[1] if found else zeros))
-            else:
-                start, found = 0, None
-        if found is not None:
-            start, state = found
-            state = parallel.replicate(state, mesh)
-            if main_proc:
-                print(f"resumed from iteration {start} ({out}/checkpoints)")
+                found = (code, broadcast_one_to_all(found[1] if found else zeros))
+        if code == -2:
+            sys.exit(
+                f"--resume: none of the {len(existing)} checkpoints in {out}/checkpoints can be "
+                "read into this run (reasons above); nothing was changed. Resume with the "
+                "run's own --seeds and config, or choose another --out"
+            )
+    if main_proc:
+        os.makedirs(out, exist_ok=True)
+        save_config(cfg, cfg_path)
+        print(f"devices: {parallel.describe(mesh)}")
+
+    keys, tags = parallel.replicate((keys, tags), mesh)  # inputs of the sharded programs
+    state = None
+    if found is not None:
+        start, state = found
+        state = parallel.replicate(state, mesh)
+        if main_proc:
+            print(f"resumed from iteration {start} ({out}/checkpoints)")
     if main_proc:
         logger = Logger(
-            os.path.join(out, "metrics.jsonl"), cfg.ppo.iterations, K, steps_per_iter, start
+            os.path.join(out, "metrics.jsonl"),
+            cfg.ppo.iterations,
+            K,
+            steps_per_iter,
+            start,
+            cfg.log_every,
         )
     t_start = time.perf_counter()
     if state is None:

@@ -57,16 +57,29 @@ def load_checkpoint_raw(path: str):
 
 
 def load_checkpoint(path: str, template):
-    """Restore a state with the structure of ``template``; clear error if unreadable."""
+    """Restore a state with the structure and leaf shapes of ``template`` (arrays or
+    ``jax.ShapeDtypeStruct``s); a clear error if unreadable or if a shape differs (e.g. a
+    checkpoint of another ``--seeds`` count or network size)."""
     raw = load_checkpoint_raw(path)
     try:
-        return serialization.from_state_dict(template, raw)
-    except (ValueError, KeyError, TypeError) as e:  # structure or shapes do not match
+        state = serialization.from_state_dict(template, raw)
+    except (ValueError, KeyError, TypeError) as e:  # structure does not match
         raise ValueError(f"unreadable checkpoint {path!r}: {e}") from None
+    want = jax.tree_util.tree_leaves_with_path(template)
+    for (where, w), g in zip(want, jax.tree.leaves(state), strict=True):
+        if np.shape(g) != tuple(w.shape):
+            raise ValueError(
+                f"checkpoint {path!r} does not fit this run: {jax.tree_util.keystr(where)} has "
+                f"shape {np.shape(g)}, this run needs {tuple(w.shape)} (another --seeds count "
+                "or network size?)"
+            )
+    return state
 
 
 def latest_checkpoint(run_dir: str, template):
-    """(iteration, state) of the newest readable checkpoint, or None. Broken ones are skipped.
+    """(iteration, state) of the newest readable checkpoint, or None. Broken ones (and ones
+    that do not fit ``template``) are skipped with a warning; ``train.py --resume`` refuses to
+    start over when checkpoints exist but none is readable.
 
     The iteration is the one stored in the state (``state.iteration``, the same for every
     seed), not the file name's: a renamed file resumes where its state is, with a warning.

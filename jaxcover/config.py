@@ -24,6 +24,18 @@ class ConfigError(ValueError):
     pass
 
 
+def _check_specs(key: str, specs) -> None:
+    """Each entry looks like 'domain:agents' with a positive integer count (the domain names
+    and the counts against env.max_agents are checked when the tasks are built)."""
+    for spec in specs:
+        name, sep, n = str(spec).rpartition(":")
+        if not sep or not name or not n.strip().isdigit() or int(n) < 1:
+            raise ConfigError(
+                f"{key}: entry {spec!r} must look like 'domain:agents' with agents >= 1, "
+                "e.g. 'square:9'"
+            )
+
+
 @dataclass(frozen=True)
 class BCConfig:
     """Behaviour-cloning pre-training (Algorithm 1, line 1; eqn:bc_loss)."""
@@ -53,6 +65,13 @@ class BCConfig:
             raise ConfigError(
                 "bc.dagger_rounds and bc.dagger_steps must be >= 0, bc.dagger_trajectories > 0"
             )
+        if self.actor_lr < 0 or self.critic_lr < 0:
+            raise ConfigError("bc.actor_lr and bc.critic_lr must be >= 0")
+        if self.enabled and not self.envs:
+            raise ConfigError(
+                "bc.envs must list at least one 'domain:agents' (or bc.enabled: false)"
+            )
+        _check_specs("bc.envs", self.envs)
 
 
 # 12 environments across 6, 8 and 9 agents (paper Sec. V). Only (domain, n) pairs that admit an
@@ -129,6 +148,19 @@ class PPOConfig:
             raise ConfigError(f"ppo.advantage must be 'mc' or 'gae', got {self.advantage!r}")
         if not self.envs:
             raise ConfigError("ppo.envs must list at least one 'domain:agents'")
+        _check_specs("ppo.envs", self.envs)
+        if self.clip_eps <= 0:
+            raise ConfigError(f"ppo.clip_eps must be > 0, got {self.clip_eps}")
+        if self.actor_lr < 0 or self.critic_lr < 0:
+            raise ConfigError("ppo.actor_lr and ppo.critic_lr must be >= 0")
+        if not 0 <= self.gae_lambda <= 1:
+            raise ConfigError(f"ppo.gae_lambda must be in [0, 1], got {self.gae_lambda}")
+        if self.ent_coef < 0:
+            raise ConfigError(f"ppo.ent_coef must be >= 0, got {self.ent_coef}")
+        if self.actor_grad_clip <= 0 or self.critic_grad_clip <= 0:
+            raise ConfigError("ppo.actor_grad_clip and ppo.critic_grad_clip must be positive")
+        if self.reward_scale <= 0:
+            raise ConfigError(f"ppo.reward_scale must be > 0, got {self.reward_scale}")
 
 
 @dataclass(frozen=True)
@@ -149,7 +181,7 @@ class TrainConfig:
     ppo: PPOConfig = field(default_factory=PPOConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     checkpoint_every: int = 25  # iterations between checkpoints (and host syncs)
-    log_every: int = 1
+    log_every: int = 1  # iterations between rows of metrics.jsonl (the last one is always written)
     # Warm start: actor and critic from this checkpoint (or a run directory's newest one)
     # instead of BC pre-training; fresh optimiser states. E.g. sweep PPO settings from one BC.
     init_from: str | None = None
@@ -163,6 +195,8 @@ class TrainConfig:
             raise ConfigError("controller.obs_direction must equal env.obs_direction")
         if self.checkpoint_every <= 0:
             raise ConfigError("checkpoint_every must be positive")
+        if self.log_every <= 0:
+            raise ConfigError("log_every must be positive")
 
 
 # --------------------------------------------------------------------------------------------
@@ -254,8 +288,14 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
         value = yaml.safe_load(raw)
         node = data
         parts = key.strip().split(".")
-        for p in parts[:-1]:
-            node[p] = dict(node.get(p) or {})
+        for i, p in enumerate(parts[:-1]):
+            sub = node.get(p)
+            if sub is not None and not isinstance(sub, dict):
+                section = ".".join(parts[: i + 1])
+                raise ConfigError(
+                    f"override {item!r}: {section!r} is a value ({sub!r}), not a config section"
+                )
+            node[p] = dict(sub or {})
             node = node[p]
         node[parts[-1]] = value
     return data
@@ -274,6 +314,9 @@ def load_config(path: str | None = None, overrides: list[str] | None = None) -> 
         if not isinstance(data, dict):
             raise ConfigError(f"config file {path!r} must hold a mapping at the top level")
     data = apply_overrides(data, overrides or [])
+    for section in ("env", "network", "controller"):
+        if not isinstance(data.get(section) or {}, dict):
+            raise ConfigError(f"config key {section!r} must be a mapping, got {data[section]!r}")
     # a_max is shared by env and network unless set explicitly for the network
     env_amax = (data.get("env") or {}).get("a_max")
     if env_amax is not None and "a_max" not in (data.get("network") or {}):

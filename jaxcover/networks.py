@@ -99,9 +99,26 @@ class NetworkConfig:
             raise ValueError(f"residual_gate must be >= 0, got {self.residual_gate}")
         if self.residual_gate_phi < 0:
             raise ValueError(f"residual_gate_phi must be >= 0, got {self.residual_gate_phi}")
-        for name in ("lstm_hidden", "lstm_embed", "critic_model", "critic_key", "critic_ff"):
+        for name in (
+            "lstm_hidden",
+            "lstm_embed",
+            "critic_model",
+            "critic_key",
+            "critic_ff",
+            "critic_head",
+        ):
             if getattr(self, name) <= 0:
-                raise ValueError(f"network size {name} must be positive")
+                raise ValueError(f"network size {name} must be positive, got {getattr(self, name)}")
+        if not self.actor_hidden or min(self.actor_hidden) <= 0:
+            raise ValueError(
+                f"actor_hidden must list positive widths, got {list(self.actor_hidden)}"
+            )
+        if self.min_log_std > self.max_log_std:
+            raise ValueError(
+                f"min_log_std ({self.min_log_std}) must be <= max_log_std ({self.max_log_std})"
+            )
+        if self.a_max <= 0 or self.input_scale <= 0:
+            raise ValueError("a_max and input_scale must be positive")
 
 
 class MaskedLSTM(nn.Module):

@@ -149,13 +149,22 @@ def make_train(
     actor, critic = Actor(cfg_net), Critic(cfg_net)
     steps_per_iter = cfg_ppo.epochs * cfg_ppo.minibatches
     anneal = cfg_ppo.iterations * steps_per_iter if cfg_ppo.anneal_lr else None
-    actor_tx = _optimizer(cfg_ppo.actor_lr, cfg_ppo.actor_grad_clip, anneal, inject_lr)
+    # the actor's optimiser steps only after ppo.actor_warmup: its schedule ends with the run too
+    actor_iters = max(cfg_ppo.iterations - cfg_ppo.actor_warmup, 1)
+    anneal_actor = actor_iters * steps_per_iter if cfg_ppo.anneal_lr else None
+    actor_tx = _optimizer(cfg_ppo.actor_lr, cfg_ppo.actor_grad_clip, anneal_actor, inject_lr)
     critic_tx = _optimizer(cfg_ppo.critic_lr, cfg_ppo.critic_grad_clip, anneal, inject_lr)
     n_env = jax.tree.leaves(task)[0].shape[0]
     parallel.check_divisible(n_env, mesh, "ppo: len(envs) * episodes_per_env")
     shard = lambda tree, axis=0: parallel.shard_batch(tree, mesh, axis)  # no-ops without a mesh
     replicated = lambda tree: parallel.replicate_constraint(tree, mesh)
     T = cfg_env.max_steps
+    n_states = max(int(n_env * T * cfg_ppo.subsample), 1)  # states per epoch (see update)
+    if cfg_ppo.minibatches > n_states:
+        raise ValueError(
+            f"ppo.minibatches={cfg_ppo.minibatches} exceeds the {n_states} states an epoch uses "
+            f"({n_env} environments x env.max_steps={T} x ppo.subsample={cfg_ppo.subsample})"
+        )
 
     def init_bc_free(key):
         k_net, k_run = jax.random.split(key)
@@ -215,7 +224,8 @@ def make_train(
         return warm["params"]
 
     def init(key):
-        k_init, k_bc = jax.random.split(key)
+        # the keys train.py uses: the same seed gives the same state from the library and the CLI
+        k_init, k_bc = key, jax.random.fold_in(key, 1)
         state = init_bc_free(k_init)
         if config.init_from:  # warm start instead of BC (fresh optimiser states)
             state = warm_start(state, *warm_params())

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -179,7 +180,7 @@ def test_init_from_policy_file_with_actor_warmup(tmp_path, jitted, trainer):
     key = jax.random.PRNGKey(9)
     st = jax.jit(tr.init)(key)
     chex.assert_trees_all_equal(st.actor_params, rs.actor_params)
-    fresh = jax.jit(tr.init_bc_free)(jax.random.split(key)[0])  # init's own fresh critic
+    fresh = jax.jit(tr.init_bc_free)(key)  # init's own fresh critic (train.py's keys)
     chex.assert_trees_all_equal(st.critic_params, fresh.critic_params)
     changed = lambda a, b: max(
         jax.tree.leaves(jax.tree.map(lambda x, y: float(jnp.max(jnp.abs(x - y))), a, b))
@@ -360,6 +361,22 @@ def test_config_errors(tmp_path):
         load_config(str(f))
     with pytest.raises(ValueError, match="wrong agent count"):
         ppo.make_train(load_config(None, ["env.max_agents=4", "ppo.envs=[square:9]"]))
+    # malformed overrides and values name the key instead of failing somewhere inside
+    for override, match in (
+        ("ppo.envs.x=1", "'ppo.envs' is a value"),
+        ("env=[1]", "'env' must be a mapping"),
+        ("bc.envs=[]", "bc.envs must list at least one"),
+        ("bc.envs=[square9]", "entry 'square9' must look like 'domain:agents'"),
+        ("ppo.envs=[square:0]", "agents >= 1"),
+        ("network.actor_hidden=[0]", "actor_hidden must list positive widths"),
+        ("network.min_log_std=2", "min_log_std"),
+        ("ppo.clip_eps=-1", "ppo.clip_eps must be > 0"),
+        ("ppo.gae_lambda=3", "ppo.gae_lambda"),
+        ("ppo.actor_lr=-1", "ppo.actor_lr"),
+        ("log_every=0", "log_every"),
+    ):
+        with pytest.raises(ConfigError, match=re.escape(match)):
+            load_config(os.path.join(ROOT, "configs", "smoke.yaml"), [override])
 
 
 def test_shipped_configs_load():
@@ -461,6 +478,43 @@ def test_train_cli_end_to_end(tmp_path, capsys):
     fails([*bad, f"init_from={out}", "--set", "network.lstm_hidden=7"], "network config needs")
     assert not (bad_out / "checkpoints").exists()
     fails([*bad, "init_from=/nonexistent"], "no such checkpoint")
+    # config errors that only building the tasks finds are one-line errors, not tracebacks
+    fails([*bad, "ppo.minibatches=100000"], "config error: ppo.minibatches=100000 exceeds")
+    fails([*bad, "ppo.envs=[nosuch:3]"], "error: unknown domain set 'nosuch'")
+    assert not bad_out.exists()
+
+
+def test_train_cli_resume_never_starts_over(tmp_path, capsys, trainer):
+    """--resume with checkpoints that do not fit this run (another --seeds count, or broken
+    files) is an error that changes nothing; the CLI's starting state is the library's
+    ``trainer.init`` for the same seed; log_every thins metrics.jsonl."""
+    out = tmp_path / "run"
+    argv = ["--config", os.path.join(ROOT, "configs", "smoke.yaml"), "--out", str(out), "--no-eval"]
+    for s in TINY:
+        argv += ["--set", s]
+    main = _train_main()
+    main([*argv, "--set", "ppo.iterations=3", "--set", "log_every=2"])
+    its = [json.loads(x)["iteration"] for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert its == [2, 3]  # every second iteration, and the last
+    # train.py's iteration-0 state (after BC) is trainer.init(PRNGKey(seed)): same keys
+    cli0 = ckpt.load_checkpoint_raw(str(out / "checkpoints" / "ckpt_000000.msgpack"))
+    lib0 = jax.jit(trainer.init)(jax.random.PRNGKey(0))
+    got = jax.tree.map(lambda x: np.asarray(x)[0], cli0["actor_params"])
+    chex.assert_trees_all_close(got, jax.device_get(lib0.actor_params), atol=1e-5)
+
+    files = sorted((out / "checkpoints").iterdir())
+    before = {f: f.read_bytes() for f in [*files, out / "metrics.jsonl", out / "policy.msgpack"]}
+    resume = [*argv, "--set", "ppo.iterations=3", "--set", "log_every=2", "--resume"]
+    capsys.readouterr()
+    with pytest.raises(SystemExit, match="none of the 4 checkpoints"):
+        main([*resume, "--seeds", "2"])  # a 1-seed run's checkpoints do not fit 2 seeds
+    assert "this run needs (2," in capsys.readouterr().out  # the reason, per checkpoint
+    for f in files:
+        f.write_bytes(b"broken")
+    before.update({f: b"broken" for f in files})
+    with pytest.raises(SystemExit, match="nothing was changed"):
+        main(resume)
+    assert {f: f.read_bytes() for f in before} == before
 
 
 def test_time_reward_counts_steps_above_threshold():
