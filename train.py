@@ -149,6 +149,8 @@ def main(argv=None):
         sys.exit(f"config error: {e}")
     if args.seeds < 1:
         sys.exit("--seeds must be >= 1")
+    if args.eval_episodes is not None and args.eval_episodes < 1:
+        sys.exit(f"--eval-episodes must be >= 1, got {args.eval_episodes}")
     try:
         mesh = parallel.make_mesh(args.devices)
         parallel.check_divisible(
@@ -160,6 +162,20 @@ def main(argv=None):
         sys.exit(f"error: {e}")
     stem = os.path.splitext(os.path.basename(args.config))[0]
     out = args.out or os.path.join("runs", f"{stem}-seed{cfg.seed}")
+    if os.path.exists(out) and not os.path.isdir(out):
+        sys.exit(f"error: --out {out!r} is a file, not a run directory")
+    if not args.no_eval:  # the final evaluation's settings, checked before training
+        try:
+            from jaxcover import domains as D
+
+            D.load_domains(cfg.eval.domains)
+        except ValueError as e:
+            sys.exit(f"config error: eval.domains: {e}")
+        if max(cfg.eval.agents) > cfg.env.max_agents:
+            sys.exit(
+                f"config error: eval.agents: wrong agent count {max(cfg.eval.agents)}, "
+                f"env.max_agents is {cfg.env.max_agents}"
+            )
     existing = ckpt.list_checkpoints(out)
     if existing and not args.resume:
         sys.exit(
@@ -366,7 +382,7 @@ def main(argv=None):
         from jaxcover.evalcli import evaluate_policy_file
         from jaxcover.evaluation import format_table
 
-        episodes = args.eval_episodes or cfg.eval.episodes
+        episodes = cfg.eval.episodes if args.eval_episodes is None else args.eval_episodes
         rows, excluded = evaluate_policy_file(
             os.path.join(out, "policy.msgpack"),
             episodes=episodes,

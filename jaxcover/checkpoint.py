@@ -25,11 +25,16 @@ def atomic_write(path: str, data: bytes) -> None:
     d = os.path.dirname(path) or "."
     os.makedirs(d, exist_ok=True)
     tmp = f"{path}.tmp-{os.getpid()}"
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:  # e.g. path is a directory, or the disk is full: leave no tmp file
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
 
 
 def save_checkpoint(run_dir: str, state, iteration: int) -> str:
@@ -199,6 +204,37 @@ def load_policy(path: str):
         raise ValueError(f"unreadable policy file {path!r}: {type(e).__name__}: {e}") from None
     if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
         raise ValueError(f"{path!r} is not a jaxcover policy file (format {POLICY_FORMAT})")
-    cfg = from_dict(TrainConfig, json.loads(payload["config"]))
-    params = jax.tree.map(np.asarray, payload["actor_params"])
-    return params, cfg, json.loads(payload.get("extra", "{}"))
+    try:
+        cfg = from_dict(TrainConfig, json.loads(payload["config"]))
+        extra = json.loads(payload.get("extra", "{}"))
+        params = jax.tree.map(np.asarray, payload["actor_params"])
+    except (KeyError, TypeError, ValueError) as e:  # ConfigError and JSON errors included
+        what = f"no {e}" if isinstance(e, KeyError) else f"{type(e).__name__}: {e}"
+        raise ValueError(f"broken policy file {path!r}: {what}") from None
+    _check_actor_params(path, params, cfg)
+    return params, cfg, extra
+
+
+def _check_actor_params(path: str, params, cfg) -> None:
+    """The stored actor must be the one its config builds (same parameter names and shapes)."""
+    from jaxcover.env import own_width
+    from jaxcover.networks import init_networks
+
+    want = jax.eval_shape(
+        lambda k: init_networks(cfg.network, k, cfg.env.max_agents, own_width(cfg.env))[0],
+        jax.random.PRNGKey(0),
+    )
+    flat_w = {jax.tree_util.keystr(k): v for k, v in jax.tree_util.tree_leaves_with_path(want)}
+    flat_g = {jax.tree_util.keystr(k): v for k, v in jax.tree_util.tree_leaves_with_path(params)}
+    if set(flat_w) != set(flat_g):
+        diff = sorted(set(flat_w) ^ set(flat_g))[:3]
+        raise ValueError(
+            f"broken policy file {path!r}: its actor parameters do not match its network config "
+            f"(e.g. {', '.join(diff)})"
+        )
+    for k, w in flat_w.items():
+        if np.shape(flat_g[k]) != tuple(w.shape):
+            raise ValueError(
+                f"broken policy file {path!r}: actor parameter {k} has shape "
+                f"{np.shape(flat_g[k])}, its network config builds {tuple(w.shape)}"
+            )

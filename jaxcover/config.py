@@ -169,6 +169,12 @@ class EvalConfig:
     agents: tuple[int, ...] = (5, 6, 7, 8, 9)
     domains: str = "train"
 
+    def __post_init__(self):
+        if self.episodes < 1:
+            raise ConfigError(f"eval.episodes must be >= 1, got {self.episodes}")
+        if not self.agents or min(self.agents) < 2 or len(set(self.agents)) < len(self.agents):
+            raise ConfigError(f"eval.agents must list distinct counts >= 2, got {self.agents}")
+
 
 @dataclass(frozen=True)
 class TrainConfig:

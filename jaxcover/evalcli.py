@@ -119,6 +119,10 @@ def expand_policy_paths(spec: str) -> list[str]:
             paths.append(item)
     if not paths:
         raise ValueError(f"--policy {spec!r} names no policy")
+    real = [os.path.realpath(p) for p in paths]
+    dup = sorted({p for p, r in zip(paths, real, strict=True) if real.count(r) > 1})
+    if dup:  # it would count as two policies in the mean and spread across them
+        raise ValueError(f"--policy names {', '.join(dup)} more than once")
     return paths
 
 
@@ -199,15 +203,29 @@ def format_seed_table(summary, controller_rows=()) -> str:
 
 
 def _agents(s: str):
+    parts = [x.strip() for x in s.split(",")]
     try:
-        out = tuple(int(x) for x in s.split(",") if x.strip())
+        if "" in parts:
+            raise ValueError
+        out = tuple(int(x) for x in parts)
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"--agents must be comma-separated integers, got {s!r}"
         ) from None
-    if not out or min(out) < 2:
+    if min(out) < 2:
         raise argparse.ArgumentTypeError(f"--agents needs counts >= 2, got {s!r}")
+    dup = sorted({n for n in out if out.count(n) > 1})
+    if dup:
+        raise argparse.ArgumentTypeError(f"--agents lists {dup} more than once: {s!r}")
     return out
+
+
+def _check_outputs(out_dir: str, out_json: str | None) -> None:
+    """Fail before the evaluation, not after it, if the results cannot be written."""
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
+        raise ValueError(f"--out {out_dir!r} is a file, not a directory")
+    if out_json is not None and os.path.isdir(out_json):
+        raise ValueError(f"--json {out_json!r} is a directory, not a file")
 
 
 def _planner_policy(env_cfg, ctrl_cfg, domains, agents):
@@ -271,6 +289,10 @@ def main(argv=None):
     a = ap.parse_args(argv)
     if a.episodes < 1:
         ap.error("--episodes must be >= 1")
+    try:
+        _check_outputs(a.out, a.json)
+    except ValueError as e:
+        sys.exit(f"error: {e}")
     parallel.maybe_initialize_distributed()  # before any device is touched
     main_proc = parallel.is_main_process()
     try:
@@ -335,6 +357,13 @@ def main(argv=None):
         mesh=mesh,
     )
     wall = time.perf_counter() - t0
+    if not rows:
+        sys.exit(
+            f"error: no (domain, n) pair of --domains {a.domains} admits an l_d-subcover at "
+            f"--agents {','.join(map(str, a.agents))}; excluded: "
+            + ", ".join(f"{e['domain']}:{e['agents']}" for e in excluded)
+            + " (--no-feasibility evaluates them anyway)"
+        )
     if not main_proc:  # other hosts helped compute; process 0 reports
         return
     extra = {"policy": policy_path, "domains": a.domains, "eval_seconds": wall}
@@ -347,10 +376,13 @@ def main(argv=None):
         extra.update(policies=dict(zip(labels, paths, strict=True)), across_policies=summary)
     EV.write_results(rows, excluded, out_json=a.json, out_dir=a.out, extra=extra)
     print(EV.format_table(rows))
+    across = os.path.join(a.out, "across_policies.md")
+    if summary is None and os.path.exists(across):
+        os.remove(across)  # an earlier multi-policy run's, not these results'
     if summary is not None:
         ctrl_rows = [r for r in rows if r["method"] == "controller"]
         table = format_seed_table(summary, ctrl_rows)
-        with open(os.path.join(a.out, "across_policies.md"), "w") as f:
+        with open(across, "w") as f:
             f.write(table + "\n")
         print(f"\nacross {len(labels)} policies ({', '.join(labels)}):")
         print(table)

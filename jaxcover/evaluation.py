@@ -3,8 +3,11 @@
 For each agent count n, ``episodes`` simulations of 30 s are spread round-robin over the domains
 that admit an l_d-subcover at n (per :mod:`jaxcover.subcover`), all in one vmapped scan. Success
 is Phi < 0.15 before 30 s and staying below; the convergence time is averaged over successes.
-Beside each time, a physical lower bound: the double-integrator minimum time, from rest to rest
-under a_max and v_max, for the agent that must travel farthest to reach the domain shrunk by l_d/2.
+Beside each time, the issue's physical reference: the double-integrator minimum time, from rest to
+rest under a_max and v_max, for the agent that must travel farthest to reach the domain shrunk by
+l_d/2. Success needs neither (Phi < 0.15 is a condition on positions, and an agent may stop
+short of the shrunk domain), so a fast episode can beat it; beside it a strict lower bound that
+success does imply (:func:`strict_travel_lower_bound`).
 """
 
 from __future__ import annotations
@@ -28,9 +31,10 @@ from jaxcover.rollout import rollout
 class EpisodeResults:
     success: np.ndarray  # (N,)
     time: np.ndarray  # (N,) NaN where failed
-    lower_bound: np.ndarray  # (N,)
+    lower_bound: np.ndarray  # (N,) rest to rest into the l_d/2-shrunk domain (the issue's)
     final_phi: np.ndarray  # (N,)
     domain_index: np.ndarray  # (N,)
+    strict_lower_bound: np.ndarray | None = None  # (N,) what success implies (strict)
 
 
 def min_time_rest_to_rest(dist, a_max, v_max):
@@ -45,21 +49,50 @@ def min_time_rest_to_rest(dist, a_max, v_max):
     return jnp.where(jnp.sqrt(dist * a_max) <= v_max, t_bang, t_cruise)
 
 
-def travel_lower_bound(pos0, mask, params: EnvParams):
-    """Lower bound on the convergence time from the initial positions (A, 2).
+def min_time_from_rest(dist, a_max, v_max):
+    """Minimum time to move a double integrator by ``dist`` from rest, arriving at any speed:
+    accelerate, then cruise at v_max. (The env's trapezoidal step never covers more than this
+    continuous motion in the same time, so it bounds the simulated agents too.)"""
+    dist = jnp.maximum(dist, 0.0)
+    t_acc = jnp.sqrt(2.0 * dist / a_max)
+    return jnp.where(a_max * t_acc <= v_max, t_acc, dist / v_max + 0.5 * v_max / a_max)
 
-    Every agent must end at a point whose ball of radius l_d/2 lies in the domain, i.e. with
-    signed distance <= -l_d/2; its straight-line distance to that set is at least
-    signed_distance + l_d/2 (the shrunk set lies inside the offset region). The slowest agent
-    bounds the time from below.
+
+def strict_travel_lower_bound(pos0, mask, params: EnvParams, threshold=metrics.PHI_THRESHOLD):
+    """A lower bound on the convergence time that success implies.
+
+    Phi >= 2 U_h(p^i) = ([[d]] + l_d/2)^2 for every agent (eqn:energy-i, eqn:Vh), so Phi <
+    ``threshold`` needs [[d]](p^i) < sqrt(threshold) - l_d/2 for each. The signed distance is
+    1-Lipschitz, so agent i travels at least [[d]](p^i(0)) + l_d/2 - sqrt(threshold), from rest
+    and arriving at any speed (:func:`min_time_from_rest`); the farthest agent bounds the time.
     """
+    sd = geometry.signed_distance(params.polygon, pos0)
+    need = sd + 0.5 * params.l_d - jnp.sqrt(threshold)
+    need = jnp.where(mask, jnp.maximum(need, 0.0), 0.0)
+    return min_time_from_rest(jnp.max(need), params.a_max, params.v_max)
+
+
+def _bounds(pos0, mask, params: EnvParams):
+    """(the issue's rest-to-rest reference, the strict bound), shape (2,)."""
+    return jnp.stack(
+        [travel_lower_bound(pos0, mask, params), strict_travel_lower_bound(pos0, mask, params)]
+    )
+
+
+def travel_lower_bound(pos0, mask, params: EnvParams):
+    """The issue's physical reference time from the initial positions (A, 2): every agent
+    ends at a point whose ball of radius l_d/2 lies in the domain (signed distance <= -l_d/2),
+    at least signed_distance + l_d/2 away (the signed distance is 1-Lipschitz), and at rest; the
+    farthest agent's rest-to-rest minimum time. Not strict: success needs neither the ball nor
+    the rest (:func:`strict_travel_lower_bound` is)."""
     sd = geometry.signed_distance(params.polygon, pos0)
     need = jnp.where(mask, jnp.maximum(sd + 0.5 * params.l_d, 0.0), 0.0)
     return min_time_rest_to_rest(jnp.max(need), params.a_max, params.v_max)
 
 
 def make_episode_fn(env: CoverageEnv, policy, mesh=None):
-    """jit-compiled ``f(key, params_batch) -> (phi curves (N, T+1), lower bounds (N,))``.
+    """jit-compiled ``f(key, params_batch) -> (phi curves (N, T+1), bounds (N, 2))``: per
+    episode the issue's rest-to-rest reference and the strict lower bound (:func:`_bounds`).
 
     With a ``mesh`` (:func:`jaxcover.parallel.make_mesh`) the episodes are split over its devices
     and the results gathered (replicated), so that every host can read them. The classical
@@ -72,13 +105,12 @@ def make_episode_fn(env: CoverageEnv, policy, mesh=None):
     def one(key, params):
         traj = rollout(env, policy, key, params, record_positions=False)
         pos0 = env.reset(jax.random.split(key)[0], params)[0].pos
-        lb = travel_lower_bound(pos0, env.agent_mask(params), params)
-        return traj.phi, lb
+        return traj.phi, _bounds(pos0, env.agent_mask(params), params)
 
     def start(key, params):
         k_reset, k_run = jax.random.split(key)
         state, obs = env.reset(k_reset, params)
-        lb = travel_lower_bound(state.pos, state.agent_mask, params)
+        lb = _bounds(state.pos, state.agent_mask, params)
         return state, obs, k_run, env.potential(state, params), lb
 
     @jax.jit
@@ -122,9 +154,10 @@ def run_episodes(env, episode_fn, key, domain_list, n_agents, episodes) -> Episo
     return EpisodeResults(
         success=np.asarray(succ),
         time=np.asarray(t),
-        lower_bound=np.asarray(lb),
+        lower_bound=np.asarray(lb[:, 0]),
         final_phi=np.asarray(phi[:, -1]),
         domain_index=idx,
+        strict_lower_bound=np.asarray(lb[:, 1]),
     )
 
 
@@ -139,6 +172,12 @@ def summarize_episodes(method: str, n_agents: int, res: EpisodeResults) -> dict:
         if ok.any()
         else float("nan")
     )
+    if res.strict_lower_bound is not None:
+        sb = res.strict_lower_bound[ok]
+        row["strict_lower_bound_mean"] = float(np.mean(sb)) if ok.any() else float("nan")
+        row["strict_lower_bound_ratio"] = (
+            float(np.mean(res.time[ok] / np.maximum(sb, 1e-6))) if ok.any() else float("nan")
+        )
     row["final_phi_median"] = float(np.median(res.final_phi))
     return row
 
@@ -273,10 +312,12 @@ def meets_bar(policy_row: dict, controller_row: dict, min_success=0.9, time_rati
 
 def format_table(rows) -> str:
     """Markdown table, methods side by side per agent count."""
+    nan = float("nan")
     lines = [
-        "| agents | method | episodes | success | 95% CI | conv. time (s) | 95% CI | lower bound (s) "
-        "| time/bound | paired time ratio (episodes) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| agents | method | episodes | success | 95% CI | conv. time (s) | 95% CI "
+        "| rest-to-rest bound (s) | time/bound | strict bound (s) | time/strict "
+        "| paired time ratio (episodes) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         k = r.get("paired_episodes", 0)
@@ -285,7 +326,9 @@ def format_table(rows) -> str:
             f"| {r['agents']} | {r['method']} | {r['episodes']} | {100 * r['success_rate']:.1f}% "
             f"| {100 * r['success_ci_low']:.1f}-{100 * r['success_ci_high']:.1f}% "
             f"| {r['convergence_time_mean']:.2f} | {r['convergence_time_ci_low']:.2f}-{r['convergence_time_ci_high']:.2f} "
-            f"| {r['lower_bound_mean']:.2f} | {r['lower_bound_ratio']:.2f} | {paired} |"
+            f"| {r['lower_bound_mean']:.2f} | {r['lower_bound_ratio']:.2f} "
+            f"| {r.get('strict_lower_bound_mean', nan):.2f} "
+            f"| {r.get('strict_lower_bound_ratio', nan):.2f} | {paired} |"
         )
     return "\n".join(lines)
 

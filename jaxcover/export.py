@@ -17,6 +17,8 @@ from jaxcover.config import load_config, to_dict
 
 
 def export(run_dir: str, iteration: int, out: str, seed_index: int = 0) -> None:
+    if os.path.isdir(out):
+        raise ValueError(f"--out {out!r} is a directory; give the policy file's path")
     cfg = load_config(os.path.join(run_dir, "config.yaml"))
     trainer = ppo.make_train(cfg)
     found = dict(ckpt.list_checkpoints(run_dir))
@@ -28,6 +30,8 @@ def export(run_dir: str, iteration: int, out: str, seed_index: int = 0) -> None:
     seeds = leaves[0].shape[0] if leaves and getattr(leaves[0], "ndim", 0) else 1
     keys = jax.random.split(jax.random.PRNGKey(cfg.seed), seeds)
     template = jax.vmap(trainer.init_bc_free)(keys)
+    if not 0 <= seed_index < seeds:
+        raise ValueError(f"--seed-index {seed_index}: the checkpoint holds seeds 0..{seeds - 1}")
     state = ckpt.load_checkpoint(found[iteration], template)
     actor = jax.tree.map(lambda x: x[seed_index], state.actor_params)
     extra = {

@@ -39,16 +39,34 @@ def wilson_interval(k: int, n: int, z: float = 1.96):
     return float(max(0.0, centre - half)), float(min(1.0, centre + half))
 
 
-def mean_interval(x, z: float = 1.96):
-    """Mean and normal-approximation 95% interval of the finite entries of x."""
+# 97.5% quantiles of Student's t with 1..30 degrees of freedom (two-sided 95% intervals)
+_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
+         2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
+         2.060, 2.056, 2.052, 2.048, 2.045, 2.042)  # fmt: skip
+
+
+def t_quantile_975(df: int) -> float:
+    """t_{0.975, df}: the table up to 30, then the Cornish-Fisher expansion around 1.96
+    (within 1e-4 from df = 30 up; 1.96 in the limit)."""
+    if df < 1:
+        raise ValueError(f"t quantile needs df >= 1, got {df}")
+    if df <= len(_T975):
+        return _T975[df - 1]
+    z = 1.959964
+    return z + (z**3 + z) / (4 * df) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * df**2)
+
+
+def mean_interval(x):
+    """Mean and 95% Student-t interval of the finite entries of x (NaN bounds with fewer than
+    two: one time says nothing about the spread)."""
     x = np.asarray(x, dtype=np.float64)
     x = x[np.isfinite(x)]
     if len(x) == 0:
         return float("nan"), float("nan"), float("nan")
     m = float(x.mean())
     if len(x) < 2:
-        return m, m, m
-    h = z * float(x.std(ddof=1)) / np.sqrt(len(x))
+        return m, float("nan"), float("nan")
+    h = t_quantile_975(len(x) - 1) * float(x.std(ddof=1)) / np.sqrt(len(x))
     return m, m - h, m + h
 
 

@@ -1,6 +1,7 @@
 """Evaluation end to end on a tiny setting, the lower bound, feasibility filtering, CLI errors."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ from jaxcover import evaluation as EV
 from jaxcover import metrics, tasks
 from jaxcover.evalcli import main
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 nan = float("nan")
 
 
@@ -19,6 +21,51 @@ def test_min_time_rest_to_rest_analytic():
     # cruise: accelerate to v (v/a), cruise, decelerate: t = d / v + v / a
     assert float(EV.min_time_rest_to_rest(100.0, 1.0, 2.0)) == pytest.approx(52.0)
     assert float(EV.min_time_rest_to_rest(0.0, 1.0, 2.0)) == 0.0
+    # from rest, arriving at any speed: d = a t^2 / 2, or accelerate (v / a) and cruise
+    assert float(EV.min_time_from_rest(4.0, 2.0, 100.0)) == pytest.approx(2.0)
+    assert float(EV.min_time_from_rest(100.0, 1.0, 2.0)) == pytest.approx(51.0)
+    assert float(EV.min_time_from_rest(-1.0, 1.0, 2.0)) == 0.0
+
+
+def test_strict_lower_bound_is_what_success_implies():
+    """The strict bound's distance is [[d]] + l_d/2 - sqrt(0.15): an agent that close to the
+    domain already has 2 U_h = 0.15 (eqn:Vh), the most a success allows."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxcover.env import CoverageEnv, EnvConfig, u_h
+
+    env = CoverageEnv(EnvConfig(max_agents=2))
+    params = tasks.params_for(env.config, [(D.square(), 2)])
+    params = jax.tree.map(lambda x: x[0], params)
+    mask = jnp.array([True, True])
+    ld = float(params.l_d)
+    d = 3.0  # the farther agent is d outside the square's right edge (x = 5)
+    pos = jnp.array([[0.0, 0.0], [5.0 + d, 0.0]])
+    want = d + ld / 2 - np.sqrt(0.15)
+    got = float(EV.strict_travel_lower_bound(pos, mask, params))
+    assert got == pytest.approx(float(EV.min_time_from_rest(want, params.a_max, params.v_max)))
+    # at that distance from the domain an agent's own term is the threshold itself
+    sd_after = d - want  # its signed distance after travelling `want` towards the square
+    assert 2 * float(u_h(sd_after, ld)) == pytest.approx(0.15, rel=1e-5)
+    assert got < float(EV.travel_lower_bound(pos, mask, params))
+
+
+def test_intervals():
+    """Wilson for the success rate; Student's t for the mean time, none from one time."""
+    lo, hi = metrics.wilson_interval(50, 100)
+    assert lo == pytest.approx(0.4038, abs=1e-4) and hi == pytest.approx(0.5962, abs=1e-4)
+    assert metrics.wilson_interval(0, 0) != metrics.wilson_interval(0, 0)  # NaNs
+    m, lo, hi = metrics.mean_interval([25.9, nan])
+    assert m == pytest.approx(25.9) and np.isnan(lo) and np.isnan(hi)
+    m, lo, hi = metrics.mean_interval([1.0, 3.0])  # sd sqrt(2), t_{0.975, 1} = 12.706
+    assert (lo, hi) == pytest.approx((2.0 - 12.706, 2.0 + 12.706))
+    x = np.random.default_rng(0).normal(10.0, 2.0, 500)
+    m, lo, hi = metrics.mean_interval(x)
+    half = 1.9647 * x.std(ddof=1) / np.sqrt(500)  # t_{0.975, 499}
+    assert (lo, hi) == pytest.approx((m - half, m + half), rel=1e-4)
+    assert metrics.t_quantile_975(31) == pytest.approx(2.0395, abs=2e-4)
+    assert metrics.t_quantile_975(120) == pytest.approx(1.9799, abs=2e-4)
 
 
 def test_feasible_domains_filter():
@@ -106,7 +153,7 @@ def test_eval_is_deterministic(tmp_path):
     assert ra == rb
 
 
-def test_eval_cli_user_domains_and_errors(tmp_path):
+def test_eval_cli_user_domains_and_errors(tmp_path, capsys):
     good = tmp_path / "polys.json"
     good.write_text(json.dumps([[[0, 0], [8, 0], [8, 8], [0, 8]]]))
     main(
@@ -135,6 +182,47 @@ def test_eval_cli_user_domains_and_errors(tmp_path):
         main(["--policy", "controller", "--agents", "12", "--no-figures"])
     with pytest.raises(SystemExit, match="policy file"):
         main(["--policy", str(good), "--no-figures"])
+    # outputs that cannot be written are refused before the evaluation, and left as they are
+    quick = ["--policy", "controller", "--episodes", "2", "--agents", "9", "--no-figures"]
+    with pytest.raises(SystemExit, match="is a file, not a directory"):
+        main([*quick, "--out", str(good)])
+    with pytest.raises(SystemExit, match="is a directory, not a file"):
+        main([*quick, "--out", str(tmp_path / "o"), "--json", str(tmp_path)])
+    assert json.loads(good.read_text()) == [[[0, 0], [8, 0], [8, 8], [0, 8]]]
+    for agents, match in (("6,,8", "comma-separated integers"), ("6,6", "more than once")):
+        with pytest.raises(SystemExit):  # argparse: usage and the message on stderr
+            main(["--policy", "controller", "--agents", agents, "--no-figures"])
+        assert match in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="admits an l_d-subcover"):  # square/5: none
+        main([*quick[:-3], "--agents", "5", "--domains", "square", "--no-figures"])
+    shipped = os.path.join(ROOT, "policies", "shipped.msgpack")
+    with pytest.raises(SystemExit, match="more than once"):
+        main(["--policy", f"{shipped},{shipped}", "--no-figures"])
+
+
+def test_broken_policy_files_are_named(tmp_path):
+    """A policy file whose config is missing, or whose weights its config cannot have built."""
+    from flax import serialization
+
+    from jaxcover import checkpoint as ckpt
+
+    raw = serialization.msgpack_restore(
+        open(os.path.join(ROOT, "policies", "shipped.msgpack"), "rb").read()
+    )
+    no_cfg = tmp_path / "no_config.msgpack"
+    no_cfg.write_bytes(
+        serialization.msgpack_serialize({k: v for k, v in raw.items() if k != "config"})
+    )
+    with pytest.raises(ValueError, match="broken policy file .*no_config.msgpack.*no 'config'"):
+        ckpt.load_policy(str(no_cfg))
+    cfg = json.loads(raw["config"])
+    cfg["network"]["lstm_hidden"] = 8  # the stored LSTM has 32 units
+    other = tmp_path / "other_net.msgpack"
+    other.write_bytes(serialization.msgpack_serialize({**raw, "config": json.dumps(cfg)}))
+    with pytest.raises(ValueError, match="has shape .* its network config builds"):
+        ckpt.load_policy(str(other))
+    with pytest.raises(SystemExit, match="other_net.msgpack"):
+        main(["--policy", str(other), "--no-figures"])
 
 
 def test_lower_bound_below_achieved_times():

@@ -104,13 +104,19 @@ def test_table_tells_domains_apart_and_falls_back_to_the_controller():
 
 def test_planner_covers_the_square_where_the_controller_stalls():
     """square/8: the controller reaches a subcover in about a quarter of the episodes
-    (README); the planner in every one of these, and faster."""
+    (README); the planner in every one of these (and heptagon/8's), and faster. Its fast
+    episodes beat the issue's rest-to-rest reference time, never the strict lower bound."""
     env = CoverageEnv(EnvConfig(max_agents=9))
-    table = planner.make_target_table([(D.square(), 8), (D.pentagon(), 6)], 9)
+    table = planner.make_target_table([(D.square(), 8), (D.heptagon(), 8), (D.pentagon(), 6)], 9)
     pol = planner.make_planner_policy(table, planner.PlannerConfig(), ControllerConfig())
-    res = run_episodes(env, make_episode_fn(env, pol), jax.random.PRNGKey(0), [D.square()], 8, 8)
+    doms = [D.square(), D.heptagon()]
+    res = run_episodes(env, make_episode_fn(env, pol), jax.random.PRNGKey(0), doms, 8, 16)
     assert res.success.all(), res.final_phi
-    assert np.all(res.time < 20.0) and np.all(res.time >= res.lower_bound)
+    assert np.all(res.time < 20.0)
+    assert np.all(res.strict_lower_bound > 0) and np.all(res.time >= res.strict_lower_bound)
+    assert np.all(res.strict_lower_bound <= res.lower_bound)
+    # success needs neither rest nor the l_d/2-shrunk domain: rest-to-rest is not a bound
+    assert np.any(res.time < res.lower_bound), res.time / res.lower_bound
 
 
 def test_bc_from_the_planner():

@@ -482,6 +482,16 @@ def test_train_cli_end_to_end(tmp_path, capsys):
     fails([*bad, "ppo.minibatches=100000"], "config error: ppo.minibatches=100000 exceeds")
     fails([*bad, "ppo.envs=[nosuch:3]"], "error: unknown domain set 'nosuch'")
     assert not bad_out.exists()
+    # the final evaluation's settings and the run directory are checked before training
+    with_eval = [x for x in bad if x != "--no-eval"]
+    fails([*with_eval, "eval.domains=nosuch"], "config error: eval.domains: unknown domain set")
+    fails([*with_eval, "eval.agents=[6, 12]"], "eval.agents: wrong agent count 12")
+    fails([*bad, "eval.episodes=0"], "eval.episodes must be >= 1")
+    assert not bad_out.exists()
+    a_file = tmp_path / "a_file"
+    a_file.write_text("keep")
+    fails([*argv, "--out", str(a_file)], "is a file, not a run directory")
+    assert a_file.read_text() == "keep"
 
 
 def test_train_cli_resume_never_starts_over(tmp_path, capsys, trainer):
@@ -501,6 +511,21 @@ def test_train_cli_resume_never_starts_over(tmp_path, capsys, trainer):
     lib0 = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     got = jax.tree.map(lambda x: np.asarray(x)[0], cli0["actor_params"])
     chex.assert_trees_all_close(got, jax.device_get(lib0.actor_params), atol=1e-5)
+
+    # python -m jaxcover.export: a checkpoint's actor as a policy file
+    from jaxcover.export import main as export_main
+
+    exported = tmp_path / "exported.msgpack"
+    export_main([str(out), "--iteration", "3", "--out", str(exported)])
+    params, _, extra = ckpt.load_policy(str(exported))
+    ckpt3 = ckpt.load_checkpoint_raw(str(out / "checkpoints" / "ckpt_000003.msgpack"))
+    chex.assert_trees_all_equal(params, jax.tree.map(lambda x: x[0], ckpt3["actor_params"]))
+    assert extra["iteration"] == 3
+    with pytest.raises(SystemExit, match="seeds 0..0"):
+        export_main([str(out), "--iteration", "3", "--out", str(exported), "--seed-index", "1"])
+    with pytest.raises(SystemExit, match="is a directory"):
+        export_main([str(out), "--iteration", "3", "--out", str(tmp_path)])
+    assert not [f for f in os.listdir(tmp_path) if ".tmp-" in f]
 
     files = sorted((out / "checkpoints").iterdir())
     before = {f: f.read_bytes() for f in [*files, out / "metrics.jsonl", out / "policy.msgpack"]}
