@@ -228,11 +228,26 @@ def _check_outputs(out_dir: str, out_json: str | None) -> None:
         raise ValueError(f"--json {out_json!r} is a directory, not a file")
 
 
-def _planner_policy(env_cfg, ctrl_cfg, domains, agents):
-    """The planner expert with targets for every (domain, n) pair evaluated."""
+def planner_pairs(env_cfg, domains, agents, figures=False):
+    """The (domain, n) pairs the planner expert needs targets for: every pair evaluated, and
+    with ``figures`` the figures' episodes too (without targets it acts as the controller)."""
+    pairs = [(d, n) for d in D.load_domains(domains) for n in agents]
+    if figures:
+        from jaxcover.plots import figure_cases
+
+        have = {(d.name, n) for d, n in pairs}
+        for d, n in figure_cases(env_cfg, domains).values():
+            if (d.name, n) not in have:
+                have.add((d.name, n))
+                pairs.append((d, n))
+    return pairs
+
+
+def _planner_policy(env_cfg, ctrl_cfg, domains, agents, figures=False):
+    """The planner expert with targets for :func:`planner_pairs`."""
     from jaxcover import planner
 
-    pairs = [(d, n) for d in D.load_domains(domains) for n in agents]
+    pairs = planner_pairs(env_cfg, domains, agents, figures)
     print(f"planner: minimum-Phi targets for {len(pairs)} (domain, agents) pairs ...", flush=True)
     cfg = planner.PlannerConfig()
     table = planner.make_target_table(pairs, env_cfg.max_agents, cfg.seed)
@@ -315,7 +330,9 @@ def main(argv=None):
         elif policy_path == "planner":
             env_cfg, ctrl_cfg, net_cfg = EnvConfig(), ControllerConfig(), None
             pols = {
-                "planner": _planner_policy(env_cfg, ctrl_cfg, a.domains, a.agents),
+                "planner": _planner_policy(
+                    env_cfg, ctrl_cfg, a.domains, a.agents, figures=not a.no_figures
+                ),
                 "controller": make_controller_policy(ctrl_cfg),
             }
         else:

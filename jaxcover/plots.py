@@ -565,6 +565,28 @@ def _pick_random(cands, n, k):
     return cands[k % len(cands)]
 
 
+def figure_cases(env_cfg, domain_spec: str = "train") -> dict:
+    """The episodes the figures show: tag -> (domain, n), those with n <= max_agents."""
+    from jaxcover import domains as D
+
+    cands = _nonconvex_candidates(domain_spec)
+    sq = D.square()
+    cases = {
+        "square9": (sq, 9),
+        "poly8": (_pick_random(cands, 8, 1), 8),
+        "poly9": (_pick_random(cands, 9, 0), 9),
+        "zs5": (sq, 5),
+        "zs7": (sq, 7),
+        "final_pentagon6": (D.pentagon(), 6),
+        "final_heptagon8": (D.heptagon(), 8),
+        "final_square9": (sq, 9),
+        "final_random6": (_pick_random(cands, 6, 2), 6),
+        "final_random8": (_pick_random(cands, 8, 1), 8),
+        "final_random9": (_pick_random(cands, 9, 0), 9),
+    }
+    return {k: c for k, c in cases.items() if 1 <= c[1] <= env_cfg.max_agents}
+
+
 def make_all_figures(
     out_dir,
     env_cfg,
@@ -598,25 +620,9 @@ def make_all_figures(
     # Figs. 1 and 8 show one method: the policy when given, else the first other one.
     main = next((m for m in names if m != "controller"), names[0])
     env = CoverageEnv(env_cfg)
-    dt, max_a = env_cfg.dt, env_cfg.max_agents
-    cands = _nonconvex_candidates(domain_spec)
+    dt = env_cfg.dt
+    cases = figure_cases(env_cfg, domain_spec)
     sq = D.square()
-
-    # All cases: (tag, domain, n). Same key for every method at a given case.
-    cases = {
-        "square9": (sq, 9),
-        "poly8": (_pick_random(cands, 8, 1), 8),
-        "poly9": (_pick_random(cands, 9, 0), 9),
-        "zs5": (sq, 5),
-        "zs7": (sq, 7),
-        "final_pentagon6": (D.pentagon(), 6),
-        "final_heptagon8": (D.heptagon(), 8),
-        "final_square9": (sq, 9),
-        "final_random6": (_pick_random(cands, 6, 2), 6),
-        "final_random8": (_pick_random(cands, 8, 1), 8),
-        "final_random9": (_pick_random(cands, 9, 0), 9),
-    }
-    cases = {k: c for k, c in cases.items() if 1 <= c[1] <= max_a}
     written = {}
     if not cases:
         return written

@@ -327,6 +327,14 @@ def test_eval_cli_planner_expert(tmp_path):
         ratio = rows["planner"]["paired_time_mean"] / rows["planner"]["paired_ref_time_mean"]
         assert rows["planner"]["paired_time_ratio"] == pytest.approx(ratio)
     assert rows["controller"]["paired_episodes"] == 0
+    # with figures, the planner also gets targets for the figures' episodes (square/9, ...)
+    from jaxcover.env import EnvConfig
+    from jaxcover.evalcli import planner_pairs
+    from jaxcover.plots import figure_cases
+
+    got = {(d.name, n) for d, n in planner_pairs(EnvConfig(), "square", (8,), figures=True)}
+    assert got == {("square", 8)} | {(d.name, n) for d, n in figure_cases(EnvConfig()).values()}
+    assert [(d.name, n) for d, n in planner_pairs(EnvConfig(), "square", (8,))] == [("square", 8)]
 
 
 def test_eval_gate_override():
