@@ -53,7 +53,7 @@ def targets_for(domains, by_n, counts, seed):
 
 
 def make_runner(env: CoverageEnv):
-    """jit(run(keys, params, targets, k, alpha, law) -> (Phi (E, T+1), lower bound (E,)))."""
+    """jit(run(keys, params, targets, k, alpha, law) -> (Phi (E, T+1), rest-to-rest reference (E,)))."""
 
     def episode(key, p, target, gain, alpha, planner):
         k_reset, _ = jax.random.split(key)
@@ -135,7 +135,7 @@ def main(argv=None):
     lb = np.asarray(lb)
     cells = [f"{lb[nn == n].mean():.2f}" for n in counts]
     print(
-        "| lower bound (s) | farthest agent to the shrunk domain | "
+        "| rest-to-rest reference (s) | farthest agent to the shrunk domain | "
         + " | ".join(cells)
         + f" | {lb.mean():.2f} | |"
     )
