@@ -123,6 +123,17 @@ def resolve_checkpoint(path: str) -> str:
     return path
 
 
+def _same_names(want, got, problem: str):
+    """Both trees flattened to {path: leaf}; ValueError(problem, with examples) if their
+    parameter names differ."""
+    flat_w = {jax.tree_util.keystr(k): v for k, v in jax.tree_util.tree_leaves_with_path(want)}
+    flat_g = {jax.tree_util.keystr(k): v for k, v in jax.tree_util.tree_leaves_with_path(got)}
+    if set(flat_w) != set(flat_g):
+        diff = sorted(set(flat_w) ^ set(flat_g))[:3]
+        raise ValueError(f"{problem} (e.g. {', '.join(diff)})")
+    return flat_w, flat_g
+
+
 def load_init_params(path: str, template):
     """Actor and critic parameters of a checkpoint, to warm-start a new run (``init_from``).
 
@@ -149,14 +160,11 @@ def load_init_params(path: str, template):
             continue
         want = serialization.to_state_dict(getattr(template, name))
         got = raw[name]
-        flat_w = {jax.tree_util.keystr(p): x for p, x in jax.tree_util.tree_leaves_with_path(want)}
-        flat_g = {jax.tree_util.keystr(p): x for p, x in jax.tree_util.tree_leaves_with_path(got)}
-        if set(flat_w) != set(flat_g):
-            diff = sorted(set(flat_w) ^ set(flat_g))[:3]
-            raise ValueError(
-                f"init_from {path!r}: {name} structure differs from this run's network config "
-                f"(e.g. {', '.join(diff)})"
-            )
+        flat_w, flat_g = _same_names(
+            want,
+            got,
+            f"init_from {path!r}: {name} structure differs from this run's network config",
+        )
         seeds = set()
         for key, w in flat_w.items():
             g = np.asarray(flat_g[key])
@@ -224,14 +232,11 @@ def _check_actor_params(path: str, params, cfg) -> None:
         lambda k: init_networks(cfg.network, k, cfg.env.max_agents, own_width(cfg.env))[0],
         jax.random.PRNGKey(0),
     )
-    flat_w = {jax.tree_util.keystr(k): v for k, v in jax.tree_util.tree_leaves_with_path(want)}
-    flat_g = {jax.tree_util.keystr(k): v for k, v in jax.tree_util.tree_leaves_with_path(params)}
-    if set(flat_w) != set(flat_g):
-        diff = sorted(set(flat_w) ^ set(flat_g))[:3]
-        raise ValueError(
-            f"broken policy file {path!r}: its actor parameters do not match its network config "
-            f"(e.g. {', '.join(diff)})"
-        )
+    flat_w, flat_g = _same_names(
+        want,
+        params,
+        f"broken policy file {path!r}: its actor parameters do not match its network config",
+    )
     for k, w in flat_w.items():
         if np.shape(flat_g[k]) != tuple(w.shape):
             raise ValueError(
