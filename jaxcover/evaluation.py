@@ -34,7 +34,7 @@ class EpisodeResults:
     lower_bound: np.ndarray  # (N,) rest to rest into the l_d/2-shrunk domain (the issue's)
     final_phi: np.ndarray  # (N,)
     domain_index: np.ndarray  # (N,)
-    strict_lower_bound: np.ndarray | None = None  # (N,) what success implies (strict)
+    strict_lower_bound: np.ndarray  # (N,) what success implies (strict)
 
 
 def min_time_rest_to_rest(dist, a_max, v_max):
@@ -67,16 +67,30 @@ def strict_travel_lower_bound(pos0, mask, params: EnvParams, threshold=metrics.P
     and arriving at any speed (:func:`min_time_from_rest`); the farthest agent bounds the time.
     """
     sd = geometry.signed_distance(params.polygon, pos0)
-    need = sd + 0.5 * params.l_d - jnp.sqrt(threshold)
-    need = jnp.where(mask, jnp.maximum(need, 0.0), 0.0)
-    return min_time_from_rest(jnp.max(need), params.a_max, params.v_max)
+    return _strict_bound(sd, mask, params, threshold)
+
+
+def _farthest(sd, mask, l_d, slack=0.0):
+    """The farthest real agent's distance to the set [[d]] <= slack - l_d/2 (signed distances
+    sd)."""
+    return jnp.max(jnp.where(mask, jnp.maximum(sd + 0.5 * l_d - slack, 0.0), 0.0))
+
+
+def _strict_bound(sd, mask, params: EnvParams, threshold=metrics.PHI_THRESHOLD):
+    need = _farthest(sd, mask, params.l_d, jnp.sqrt(threshold))
+    return min_time_from_rest(need, params.a_max, params.v_max)
+
+
+def _rest_to_rest_bound(sd, mask, params: EnvParams):
+    need = _farthest(sd, mask, params.l_d)
+    return min_time_rest_to_rest(need, params.a_max, params.v_max)
 
 
 def _bounds(pos0, mask, params: EnvParams):
-    """(the issue's rest-to-rest reference, the strict bound), shape (2,)."""
-    return jnp.stack(
-        [travel_lower_bound(pos0, mask, params), strict_travel_lower_bound(pos0, mask, params)]
-    )
+    """(the issue's rest-to-rest reference, the strict bound), shape (2,), from one boundary
+    query."""
+    sd = geometry.signed_distance(params.polygon, pos0)
+    return jnp.stack([_rest_to_rest_bound(sd, mask, params), _strict_bound(sd, mask, params)])
 
 
 def travel_lower_bound(pos0, mask, params: EnvParams):
@@ -85,9 +99,7 @@ def travel_lower_bound(pos0, mask, params: EnvParams):
     at least signed_distance + l_d/2 away (the signed distance is 1-Lipschitz), and at rest; the
     farthest agent's rest-to-rest minimum time. Not strict: success needs neither the ball nor
     the rest (:func:`strict_travel_lower_bound` is)."""
-    sd = geometry.signed_distance(params.polygon, pos0)
-    need = jnp.where(mask, jnp.maximum(sd + 0.5 * params.l_d, 0.0), 0.0)
-    return min_time_rest_to_rest(jnp.max(need), params.a_max, params.v_max)
+    return _rest_to_rest_bound(geometry.signed_distance(params.polygon, pos0), mask, params)
 
 
 def make_episode_fn(env: CoverageEnv, policy, mesh=None):
@@ -165,18 +177,14 @@ def summarize_episodes(method: str, n_agents: int, res: EpisodeResults) -> dict:
     row = {"method": method, "agents": n_agents}
     row.update(metrics.summarize(res.success, res.time))
     ok = res.success
-    lb_mean = float(np.mean(res.lower_bound[ok])) if ok.any() else float("nan")
-    row["lower_bound_mean"] = lb_mean
-    row["lower_bound_ratio"] = (
-        float(np.mean(res.time[ok] / np.maximum(res.lower_bound[ok], 1e-6)))
-        if ok.any()
-        else float("nan")
-    )
-    if res.strict_lower_bound is not None:
-        sb = res.strict_lower_bound[ok]
-        row["strict_lower_bound_mean"] = float(np.mean(sb)) if ok.any() else float("nan")
-        row["strict_lower_bound_ratio"] = (
-            float(np.mean(res.time[ok] / np.maximum(sb, 1e-6))) if ok.any() else float("nan")
+    for name, bound in (
+        ("lower_bound", res.lower_bound),
+        ("strict_lower_bound", res.strict_lower_bound),
+    ):  # over the successes: the bound's mean and the mean of time / bound
+        b = bound[ok]
+        row[f"{name}_mean"] = float(np.mean(b)) if ok.any() else float("nan")
+        row[f"{name}_ratio"] = (
+            float(np.mean(res.time[ok] / np.maximum(b, 1e-6))) if ok.any() else float("nan")
         )
     row["final_phi_median"] = float(np.median(res.final_phi))
     return row
@@ -312,7 +320,6 @@ def meets_bar(policy_row: dict, controller_row: dict, min_success=0.9, time_rati
 
 def format_table(rows) -> str:
     """Markdown table, methods side by side per agent count."""
-    nan = float("nan")
     lines = [
         "| agents | method | episodes | success | 95% CI | conv. time (s) | 95% CI "
         "| rest-to-rest bound (s) | time/bound | strict bound (s) | time/strict "
@@ -327,8 +334,8 @@ def format_table(rows) -> str:
             f"| {100 * r['success_ci_low']:.1f}-{100 * r['success_ci_high']:.1f}% "
             f"| {r['convergence_time_mean']:.2f} | {r['convergence_time_ci_low']:.2f}-{r['convergence_time_ci_high']:.2f} "
             f"| {r['lower_bound_mean']:.2f} | {r['lower_bound_ratio']:.2f} "
-            f"| {r.get('strict_lower_bound_mean', nan):.2f} "
-            f"| {r.get('strict_lower_bound_ratio', nan):.2f} | {paired} |"
+            f"| {r['strict_lower_bound_mean']:.2f} | {r['strict_lower_bound_ratio']:.2f} "
+            f"| {paired} |"
         )
     return "\n".join(lines)
 

@@ -385,6 +385,7 @@ def test_paired_times_on_hand_made_episodes():
             lower_bound=np.ones(n),
             final_phi=np.zeros(n),
             domain_index=np.zeros(n, int),
+            strict_lower_bound=np.ones(n),
         )
 
     # the policy also solves a hard start (slowly), the controller an easy one it fails
