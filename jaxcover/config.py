@@ -18,6 +18,7 @@ from jaxcover.controller import ControllerConfig
 from jaxcover.env import EnvConfig
 from jaxcover.networks import NetworkConfig
 from jaxcover.planner import PlannerConfig
+from jaxcover.tasks import split_spec
 
 
 class ConfigError(ValueError):
@@ -25,11 +26,15 @@ class ConfigError(ValueError):
 
 
 def _check_specs(key: str, specs) -> None:
-    """Each entry looks like 'domain:agents' with a positive integer count (the domain names
-    and the counts against env.max_agents are checked when the tasks are built)."""
+    """Each entry looks like 'domain:agents' (:func:`jaxcover.tasks.split_spec`) with a positive
+    count (the domain names and the counts against env.max_agents are checked when the tasks
+    are built)."""
     for spec in specs:
-        name, sep, n = str(spec).rpartition(":")
-        if not sep or not name or not n.strip().isdigit() or int(n) < 1:
+        try:
+            n = split_spec(spec)[1]
+        except ValueError:
+            n = 0
+        if n < 1:
             raise ConfigError(
                 f"{key}: entry {spec!r} must look like 'domain:agents' with agents >= 1, "
                 "e.g. 'square:9'"

@@ -9,19 +9,25 @@ from jaxcover import domains as D
 from jaxcover.env import EnvConfig, EnvParams, make_params, stack_params
 
 
-def expand_spec(spec: str) -> list[tuple[D.Domain, int]]:
-    """'square:9' -> [(square, 9)]; a set: 'train:9', 'random:1000-1100:8' -> one pair per domain."""
-    if ":" not in spec:
+def split_spec(spec: str) -> tuple[str, int]:
+    """'square:9' -> ('square', 9): the syntax of an environment spec (the domain name after
+    the last colon is not looked up here)."""
+    name, sep, n = str(spec).rpartition(":")
+    if not sep or not name:
         raise ValueError(
             f"environment spec {spec!r} must look like 'domain:agents', e.g. 'square:9'"
         )
-    name, n = spec.rsplit(":", 1)
     try:
-        n_agents = int(n)
+        return name, int(n)
     except ValueError:
         raise ValueError(
             f"environment spec {spec!r}: agent count {n!r} is not an integer"
         ) from None
+
+
+def expand_spec(spec: str) -> list[tuple[D.Domain, int]]:
+    """'square:9' -> [(square, 9)]; a set: 'train:9', 'random:1000-1100:8' -> one pair per domain."""
+    name, n_agents = split_spec(spec)
     return [(d, n_agents) for d in D.load_domains(name)]
 
 
