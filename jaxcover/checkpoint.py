@@ -70,14 +70,12 @@ def load_checkpoint(path: str, template):
         state = serialization.from_state_dict(template, raw)
     except (ValueError, KeyError, TypeError) as e:  # structure does not match
         raise ValueError(f"unreadable checkpoint {path!r}: {e}") from None
-    want = jax.tree_util.tree_leaves_with_path(template)
-    for (where, w), g in zip(want, jax.tree.leaves(state), strict=True):
-        if np.shape(g) != tuple(w.shape):
-            raise ValueError(
-                f"checkpoint {path!r} does not fit this run: {jax.tree_util.keystr(where)} has "
-                f"shape {np.shape(g)}, this run needs {tuple(w.shape)} (another --seeds count "
-                "or network size?)"
-            )
+    bad = _shape_mismatch(*_same_names(template, state, f"unreadable checkpoint {path!r}"))
+    if bad:
+        raise ValueError(
+            f"checkpoint {path!r} does not fit this run: {bad[0]} has shape {bad[1]}, this run "
+            f"needs {bad[2]} (another --seeds count or network size?)"
+        )
     return state
 
 
@@ -132,6 +130,14 @@ def _same_names(want, got, problem: str):
         diff = sorted(set(flat_w) ^ set(flat_g))[:3]
         raise ValueError(f"{problem} (e.g. {', '.join(diff)})")
     return flat_w, flat_g
+
+
+def _shape_mismatch(flat_w, flat_g):
+    """(path, got shape, wanted shape) of the first leaf whose shape differs, else None."""
+    for k, w in flat_w.items():
+        if np.shape(flat_g[k]) != tuple(w.shape):
+            return k, np.shape(flat_g[k]), tuple(w.shape)
+    return None
 
 
 def load_init_params(path: str, template):
@@ -232,14 +238,15 @@ def _check_actor_params(path: str, params, cfg) -> None:
         lambda k: init_networks(cfg.network, k, cfg.env.max_agents, own_width(cfg.env))[0],
         jax.random.PRNGKey(0),
     )
-    flat_w, flat_g = _same_names(
-        want,
-        params,
-        f"broken policy file {path!r}: its actor parameters do not match its network config",
+    bad = _shape_mismatch(
+        *_same_names(
+            want,
+            params,
+            f"broken policy file {path!r}: its actor parameters do not match its network config",
+        )
     )
-    for k, w in flat_w.items():
-        if np.shape(flat_g[k]) != tuple(w.shape):
-            raise ValueError(
-                f"broken policy file {path!r}: actor parameter {k} has shape "
-                f"{np.shape(flat_g[k])}, its network config builds {tuple(w.shape)}"
-            )
+    if bad:
+        raise ValueError(
+            f"broken policy file {path!r}: actor parameter {bad[0]} has shape {bad[1]}, its "
+            f"network config builds {bad[2]}"
+        )
