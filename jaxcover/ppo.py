@@ -159,7 +159,7 @@ def make_train(
     shard = lambda tree, axis=0: parallel.shard_batch(tree, mesh, axis)  # no-ops without a mesh
     replicated = lambda tree: parallel.replicate_constraint(tree, mesh)
     T = cfg_env.max_steps
-    n_states = max(int(n_env * T * cfg_ppo.subsample), 1)  # states per epoch (see update)
+    n_states = max(int(n_env * T * cfg_ppo.subsample), 1)  # states used per epoch (update)
     if cfg_ppo.minibatches > n_states:
         raise ValueError(
             f"ppo.minibatches={cfg_ppo.minibatches} exceeds the {n_states} states an epoch uses "
@@ -314,8 +314,8 @@ def make_train(
             target=flat(target),
         )
         n = batch.l_d.shape[0]
-        used = max(cfg_ppo.minibatches, int(n * cfg_ppo.subsample))  # states used per epoch
-        mb = used // cfg_ppo.minibatches
+        assert n == n_env * T, (n, n_env, T)
+        mb = n_states // cfg_ppo.minibatches  # n_states (checked above) are used per epoch
 
         def minibatch_step(carry, mb_batch: Batch):
             pa, pc, oa, oc = carry
