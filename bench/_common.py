@@ -114,7 +114,8 @@ class NumpyCoverage:
         self.c, self.a_h, self.a_i = dtype(c), dtype(a_h), dtype(a_i)
 
     def features(self, pos):
-        """Nearest boundary point (..., A, 2) and strict-inside flag (..., A)."""
+        """Nearest boundary point (..., A, 2), strict-inside flag (..., A) and the nearest
+        edge's outward unit normal (..., A, 2) (counter-clockwise vertices)."""
         rel = pos[..., :, None, :] - self.a  # (..., A, V, 2)
         t = np.clip(np.sum(rel * self.ab, axis=-1) / self.ab2, 0.0, 1.0)
         q = self.a + t[..., None] * self.ab
@@ -127,17 +128,22 @@ class NumpyCoverage:
         dy = np.where(straddle, by - ay, 1.0)
         x_int = self.a[:, 0] + (py - ay) * (self.b[:, 0] - self.a[:, 0]) / dy
         odd = np.sum(straddle & (px < x_int), axis=-1) % 2 == 1
-        return qk, odd
+        e = self.ab[k]  # (..., A, 2)
+        normal = np.stack([e[..., 1], -e[..., 0]], axis=-1) / np.sqrt(self.ab2[k])[..., None]
+        return qk, odd, normal
 
     def observe(self, pos, vel):
-        q, odd = self.features(pos)
+        q, odd, normal = self.features(pos)
         d = pos - q
         dist = np.sqrt(np.sum(d * d, axis=-1))
         # As jaxcover.geometry: within float32 rounding of an edge counts as on the boundary.
         mag = np.maximum(np.max(np.abs(pos), axis=-1), np.max(np.abs(q), axis=-1))
-        inside = odd & ~(dist <= 1e-6 * mag)
+        on_boundary = dist <= 1e-6 * mag
+        inside = odd & ~on_boundary
         ind = np.where(inside, -1.0, 1.0).astype(self.dtype)
-        unit = d / np.where(dist > 0, dist, 1.0)[..., None]
+        # on the boundary: the outward normal, as jaxcover.geometry
+        safe = np.where(on_boundary, 1.0, dist)[..., None]
+        unit = np.where(on_boundary[..., None], normal, d / safe)
         own = np.concatenate([pos, vel, unit, dist[..., None], ind[..., None]], axis=-1)
         own = np.where(self.mask[:, None], own, 0.0).astype(self.dtype)
         # Sorted relative positions, descending norm, invalid first (stable), self dropped.

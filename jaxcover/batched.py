@@ -216,8 +216,10 @@ def _clip_norm(x, y, max_norm):
     return x * scale, y * scale
 
 
-def boundary_query(bparams: BatchParams, px, py):
-    """Nearest boundary point (qx, qy) and crossing parity of points (A, B).
+def boundary_query(bparams: BatchParams, px, py, with_normal: bool = False):
+    """Nearest boundary point (qx, qy) and crossing parity of points (A, B); with
+    ``with_normal`` also the nearest edge's outward unit normal (nx, ny) (vertices are
+    counter-clockwise, :func:`jaxcover.geometry.make_polygon`).
 
     An unrolled running minimum over the edges finds the nearest edge (strict ``<``: the first
     minimum, like argmin; a product by 1/|ab|^2 for speed). The nearest point is then computed
@@ -251,7 +253,11 @@ def boundary_query(bparams: BatchParams, px, py):
                                   zip(edge(e), (ax, ay, abx, aby, len2), strict=True))  # fmt: skip
     t = jnp.clip(((px - ax) * abx + (py - ay) * aby) / len2, 0.0, 1.0)
     one = _runtime_one(px)
-    return (ax + t * abx) / one, (ay + t * aby) / one, _pin(odd, bound) == 1
+    out = (ax + t * abx) / one, (ay + t * aby) / one, _pin(odd, bound) == 1
+    if not with_normal:
+        return out
+    inv = 1.0 / jnp.sqrt(len2)
+    return (*out, aby * inv, -abx * inv)
 
 
 # XLA's fusion pass copies a chain of cheap elementwise ops into every consumer, so a value
@@ -324,15 +330,17 @@ def sort_others(px, py, mask):
 
 def _observe(config: EnvConfig, bparams: BatchParams, px, py, vx, vy, mask):
     """Observation (Sec. IV-A) plus inside flags and signed distance [[d]], all (A, B)."""
-    qx, qy, odd = boundary_query(bparams, px, py)
+    qx, qy, odd, nx, ny = boundary_query(bparams, px, py, with_normal=True)
     dx, dy = px - qx, py - qy
     dist = safe_sqrt(dx * dx + dy * dy)
     # As geometry.boundary_features: within float32 rounding of an edge counts as outside.
     mag = jnp.maximum(jnp.maximum(jnp.abs(px), jnp.abs(py)), jnp.maximum(jnp.abs(qx), jnp.abs(qy)))
-    inside = odd & ~(dist <= 1e-6 * mag)
+    on_boundary = dist <= 1e-6 * mag
+    inside = odd & ~on_boundary
     ind = jnp.where(inside, -1.0, 1.0)
-    safe = jnp.where(dist > 0, dist, 1.0)
-    ux, uy = dx / safe, dy / safe
+    safe = jnp.where(on_boundary, 1.0, dist)
+    # on the boundary: the outward normal, as geometry.boundary_features
+    ux, uy = jnp.where(on_boundary, nx, dx / safe), jnp.where(on_boundary, ny, dy / safe)
     if config.obs_direction == "inward":
         ux, uy = -ind * ux, -ind * uy
     own = tuple(jnp.where(mask, f, 0.0) for f in (px, py, vx, vy, ux, uy, dist, ind))

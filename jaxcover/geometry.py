@@ -132,8 +132,12 @@ def validate_vertices(vertices) -> np.ndarray:
 
 
 def make_polygon(vertices, max_vertices: int | None = None) -> Polygon:
-    """Validate ``vertices`` (m, 2) and return a :class:`Polygon` padded to ``max_vertices``."""
+    """Validate ``vertices`` (m, 2) and return a :class:`Polygon` padded to ``max_vertices``,
+    its vertices in counter-clockwise order (clockwise input is reversed), so that (e_y, -e_x)
+    is the outward normal of every edge e."""
     v = validate_vertices(vertices)
+    if polygon_area_np(v) < 0:
+        v = v[::-1].copy()
     m = len(v)
     if max_vertices is None:
         max_vertices = m
@@ -193,13 +197,14 @@ def _crosses(p, a, b):
 
 
 def _point_query(polygon: Polygon, p):
-    """For one point: (nearest boundary point, squared distance, odd crossing parity)."""
+    """For one point: (nearest boundary point, squared distance, odd crossing parity, the
+    nearest edge's vector b - a)."""
     a, b = _edges(polygon)
     q = jax.vmap(_closest_on_segment, in_axes=(None, 0, 0))(p, a, b)
     d2 = jnp.sum((q - p) ** 2, axis=-1)
     k = jnp.argmin(d2)
     odd = jnp.sum(jax.vmap(_crosses, in_axes=(None, 0, 0))(p, a, b)) % 2 == 1
-    return q[k], d2[k], odd
+    return q[k], d2[k], odd, b[k] - a[k]
 
 
 def _map_points(fn, polygon: Polygon, points):
@@ -241,14 +246,14 @@ class BoundaryFeatures:
     inside: jax.Array  # strictly inside, bool (...)
     indicator: jax.Array  # I(p): +1 outside or on the boundary, -1 inside
     signed: jax.Array  # [[d]] = I(p) * |d|, positive outside
-    unit: jax.Array  # d / |d| (0 where |d| = 0), (..., 2)
+    unit: jax.Array  # d / |d|; on the boundary (within tolerance) the nearest edge's outward normal
 
 
 def boundary_features(polygon: Polygon, points) -> BoundaryFeatures:
     """All boundary quantities in one pass over the edges."""
 
     def one(poly, p):
-        q, d2, odd = _point_query(poly, p)
+        q, d2, odd, e = _point_query(poly, p)
         d = p - q
         dist = safe_norm(d)
         # Points within float32 rounding of an edge count as on the boundary (outside). The
@@ -257,7 +262,11 @@ def boundary_features(polygon: Polygon, points) -> BoundaryFeatures:
         on_boundary = dist <= 1e-6 * jnp.maximum(jnp.max(jnp.abs(p)), jnp.max(jnp.abs(q)))
         inside = odd & ~on_boundary
         ind = jnp.where(inside, -1.0, 1.0)
-        unit = d / jnp.where(dist > 0, dist, 1.0)
+        # d/|d| is undefined on the boundary, and within the tolerance it can point inward while
+        # I = +1; its limit from outside is the outward normal (counter-clockwise vertices:
+        # (e_y, -e_x)), so there U_h's force (eqn:Vh) pushes inward, as just outside
+        normal = jnp.stack([e[1], -e[0]]) / jnp.maximum(safe_norm(e), _TINY)
+        unit = jnp.where(on_boundary, normal, d / jnp.where(on_boundary, 1.0, dist))
         return BoundaryFeatures(
             d=d, dist=dist, inside=inside, indicator=ind, signed=ind * dist, unit=unit
         )

@@ -80,7 +80,7 @@ class Boundary:
     inside: np.ndarray  # strictly inside, (N,) bool
     indicator: np.ndarray  # +1 outside / on boundary, -1 inside
     signed: np.ndarray  # indicator * dist
-    unit: np.ndarray  # d / |d| (0 when |d| = 0)
+    unit: np.ndarray  # d / |d| (the outward normal when |d| = 0)
     ambiguity: np.ndarray  # distance gap to the nearest *different* candidate point (N,)
 
 
@@ -113,7 +113,15 @@ def boundary(points, verts) -> Boundary:
     inside = odd & (dist > 0)
     d = pts - proj
     indicator = np.where(inside, -1.0, 1.0)
-    unit = np.zeros_like(d)
+    # on the boundary (|d| = 0): the nearest edge's outward unit normal, the limit of d/|d|
+    # from outside (rotate the edge by -90 degrees for counter-clockwise vertices)
+    e = ab[0, k]
+    ccw = (
+        1.0
+        if 0.5 * np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]) > 0
+        else -1.0
+    )
+    unit = ccw * np.stack([e[:, 1], -e[:, 0]], axis=-1) / np.linalg.norm(e, axis=-1)[:, None]
     nz = dist > 0
     unit[nz] = d[nz] / dist[nz, None]
     return Boundary(proj, d, dist, inside, indicator, indicator * dist, unit, ambiguity)

@@ -346,3 +346,30 @@ def test_rollout_rejects_mismatched_direction():
         batched.controller_rollout(
             EnvConfig(obs_direction="inward"), ControllerConfig(), None, None
         )
+
+
+@pytest.mark.parametrize("ulps", [0, 2])
+def test_agents_on_the_boundary_are_pushed_inward(ulps):
+    """On an edge (|d| = 0, or ``ulps`` float32 steps inside, which counts as on it) the unit
+    vector is the outward normal, so U_h's force (eqn:Vh: a_h (l_d/2) along the inward normal at
+    rest) acts there in the library env and in the batch-minor kernel alike."""
+    cfg = EnvConfig(max_agents=4)
+    env = CoverageEnv(cfg)
+    params = stack_params([make_params(cfg, domains.square().polygon(V), 4)])
+    edge = np.array([[[5.0, 0.5], [-5.0, -1.25], [2.5, 5.0], [0.0, -5.0]]], np.float32)
+    inward = -np.array([[[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]])
+    pos = jnp.asarray(edge + ulps * (np.spacing(np.abs(edge)) * inward).astype(np.float32))
+    state, obs = jax.vmap(env.reset_to)(pos, params)
+    assert (np.asarray(obs.own[..., 6]) == 0.0).all() == (ulps == 0)  # |d|
+    np.testing.assert_array_equal(np.asarray(obs.own[..., 7]), 1.0)  # I = +1
+    np.testing.assert_allclose(np.asarray(obs.own[..., 4:6]), -inward, atol=1e-7)
+    ccfg = ControllerConfig()
+    a = np.asarray(jax.vmap(lambda o, p: controller_action(o, p, ccfg))(obs, params))
+    l_d = float(params.l_d[0])
+    want = min(ccfg.a_h * l_d / 2, float(params.a_max[0]))  # no neighbours within l_d
+    np.testing.assert_allclose(a, want * inward, atol=1e-6)
+    bp, bs = batched.from_env_params(params), batched.from_env_state(state)
+    bobs = batched.observe(cfg, bs, bp)
+    np.testing.assert_allclose(np.asarray(batched.to_env_obs(bobs).own), np.asarray(obs.own))
+    b_a = batched.to_env_action(batched.controller_action(bobs, bp, ccfg))
+    np.testing.assert_allclose(np.asarray(b_a), a, atol=1e-6)

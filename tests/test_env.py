@@ -500,9 +500,15 @@ def test_rollout_deterministic():
 
 def test_rollout_from_a_given_start():
     """``rollout(start=...)`` replaces the start line and keeps the policy's keys: from
-    env.reset's own start a noisy controller gives the default rollout's episode (to float32
-    rounding: the two are different XLA programs); from rest at the 3x3 grid of the square
-    (Phi = 0, no controller force) the noiseless controller stays there for the whole episode."""
+    env.reset's own start a noisy controller gives the default rollout's episode; from rest at
+    the 3x3 grid of the square (Phi = 0, no controller force) the noiseless controller stays
+    there for the whole episode.
+
+    The two rollouts are different XLA programs, so they agree only to float32 rounding, and the
+    noisy closed loop amplifies a last-bit difference: under the tests' compile flags the
+    positions first differ by one ulp at step 13 and by at most 9.5e-5 m over the episode
+    (session 21), against more than 1e-2 m for other policy keys. So: the same start exactly,
+    the first 10 steps to 1e-5, the whole episode to 1e-3."""
     cfg, params, _ = _setup(domains.square(), 9, 9)
     env = _fns(cfg)[0]
     ctrl = controller.make_controller_policy(
@@ -517,7 +523,10 @@ def test_rollout_from_a_given_start():
     key = jax.random.PRNGKey(7)
     own_start, _ = env.reset(jax.random.split(key)[0], params)
     default, same = run(key, params, 1.0), run_from(key, params, 1.0, own_start)
-    chex.assert_trees_all_close(default, same, rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(default.pos[0]), np.asarray(same.pos[0]))
+    head = lambda t: jax.tree.map(lambda x: x[:11] if x.ndim and x.shape[0] >= STEPS else x, t)
+    chex.assert_trees_all_close(head(default), head(same), rtol=1e-5, atol=1e-5)
+    chex.assert_trees_all_close(default, same, rtol=1e-3, atol=1e-3)
     other = run_from(jax.random.PRNGKey(8), params, 1.0, own_start)  # other policy keys
     assert float(jnp.max(jnp.abs(other.pos[-1] - default.pos[-1]))) > 1e-2
     grid = jnp.asarray(_grid(), jnp.float32)

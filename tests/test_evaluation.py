@@ -270,17 +270,28 @@ def test_fast_paths_match_plain_path():
     assert EV._is_controller(fast)
     plain = EV.make_episode_fn(env, lambda k, o, p: ctrl(k, o, p))
     assert not EV._is_controller(plain)
-    # the same 8 episodes both ways (as run_episodes builds them; one compile per path)
+    # The same 8 episodes both ways (as run_episodes builds them; one compile per path). The
+    # two are different XLA programs: the kernel's one-step and whole-episode agreement with the
+    # vmapped env is tests/test_batched.py's; here the wiring (reset keys, start, Phi's first
+    # sample, bounds). The closed loop amplifies last-bit differences (1e-4 relative in Phi by
+    # step 100 at ~1e-7 of the episode's largest Phi, session 22), so: the start exactly, the
+    # first 40 steps to 1e-5 relative, the episode to 1e-5 of its largest Phi, times to a step.
     params = tasks.params_for(env.config, [(doms[i % 2], 6) for i in range(8)])
     (phi_a, lb_a), (phi_b, lb_b) = fast(key, params), plain(key, params)
     sa, ta = (np.asarray(x) for x in metrics.success_and_time(phi_a, env.config.dt))
     sb, tb = (np.asarray(x) for x in metrics.success_and_time(phi_b, env.config.dt))
     assert sa.any()  # the comparison covers successful episodes
     np.testing.assert_array_equal(sa, sb)
-    np.testing.assert_allclose(ta, tb, atol=0.11)  # one step of chaotic rounding
+    np.testing.assert_allclose(ta, tb, atol=0.11)
     np.testing.assert_allclose(np.asarray(lb_a), np.asarray(lb_b), rtol=1e-6)
     phi_a, phi_b = np.asarray(phi_a), np.asarray(phi_b)
-    np.testing.assert_allclose(phi_a[:, :100], phi_b[:, :100], rtol=1e-4, atol=1e-5)
+    np.testing.assert_array_equal(phi_a[:, 0], phi_b[:, 0])
+    np.testing.assert_allclose(phi_a[:, :40], phi_b[:, :40], rtol=1e-5)
+    scale = phi_b.max(axis=1, keepdims=True)
+    np.testing.assert_array_less(np.abs(phi_a - phi_b), np.broadcast_to(1e-5 * scale, phi_a.shape))
+    # a wiring mistake is far outside that: another key's starts
+    phi_c = np.asarray(plain(jax.random.PRNGKey(5), params)[0])
+    assert np.abs(phi_c - phi_b).max() > 1e-2 * scale.max()
 
     ncfg = NetworkConfig(lstm_hidden=8, lstm_embed=8, actor_hidden=(16,), residual=True)
     actor_params, _ = init_networks(ncfg, jax.random.PRNGKey(1), 9)

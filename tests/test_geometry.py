@@ -74,6 +74,12 @@ def _sample_points(v, rng, n_far=8):
     return pts, np.array(kinds)
 
 
+def _edge_lines(v):
+    """The polygon's edges as shapely LineStrings (edge k from vertex k to k + 1)."""
+    w = np.roll(v, -1, axis=0)
+    return np.array([shapely.LineString([a, b]) for a, b in zip(v, w, strict=True)])
+
+
 def _check_against_shapely(v32, pts, kinds, feats):
     """One polygon: v32 the float32 vertices (as float64), pts (P, 2) float32, feats numpy."""
     s = _scale(v32)
@@ -94,9 +100,16 @@ def _check_against_shapely(v32, pts, kinds, feats):
         assert np.all(np.isfinite(x))
     np.testing.assert_array_equal(feats.indicator, np.where(feats.inside, -1.0, 1.0))
     np.testing.assert_allclose(feats.signed, feats.indicator * feats.dist, rtol=0, atol=0)
-    pos = feats.dist > 0
-    np.testing.assert_allclose(np.linalg.norm(feats.unit[pos], axis=1), 1.0, atol=1e-5)
-    np.testing.assert_array_equal(feats.unit[~pos], 0.0)
+    np.testing.assert_allclose(np.linalg.norm(feats.unit, axis=1), 1.0, atol=1e-5)
+    # on the boundary (within the library's float32 tolerance of an edge, |d| = 0 included):
+    # the outward normal of an edge through the point
+    e = np.roll(v32, -1, axis=0) - v32  # counter-clockwise (make_polygon)
+    normals = np.stack([e[:, 1], -e[:, 0]], 1) / np.linalg.norm(e, axis=1)[:, None]
+    mag = np.maximum(np.abs(p64).max(axis=1), np.abs(proj).max(axis=1))
+    for i in np.flatnonzero(feats.dist <= 1e-6 * mag):
+        through = shapely.distance(shapely.points(p64[i]), _edge_lines(v32)) <= TOL * s
+        gap = np.abs(normals[through] - feats.unit[i]).max(axis=1).min()
+        assert gap < 1e-5, (i, p64[i], feats.unit[i])
     # Exact vertices: distance exactly zero, and on the boundary counts as outside.
     vert = kinds == "vertex"
     np.testing.assert_array_equal(feats.dist[vert], 0.0)
@@ -258,7 +271,33 @@ def test_points_on_vertices_and_edges_finite():
         assert np.all(f.dist[: len(pts)] <= TOL * s)
         np.testing.assert_array_equal(f.dist[: len(v)], 0.0)
         np.testing.assert_array_equal(f.indicator[: len(v)], 1.0)
-        np.testing.assert_array_equal(f.unit[: len(v)], 0.0)
+        # on a vertex d/|d| is undefined: the outward normal of one of its two edges
+        e = w - v
+        normal = np.stack([e[:, 1], -e[:, 0]], 1) / np.linalg.norm(e, axis=1)[:, None]
+        for i in range(len(v)):
+            near = [np.abs(f.unit[i] - normal[j]).max() for j in (i, i - 1)]
+            assert min(near) < 1e-5, (i, f.unit[i])
+
+
+def test_unit_on_the_boundary_is_the_outward_normal():
+    """|d| = 0 exactly: the unit vector is the edge's outward normal (the limit of d/|d| from
+    outside), for counter-clockwise and clockwise input alike; the NumPy reference agrees."""
+    sq = domains.square().vertices
+    pts = np.array([[5.0, 0.5], [-5.0, -1.25], [2.5, 5.0], [0.0, -5.0]], np.float32)
+    want = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    for verts in (sq, sq[::-1]):
+        pg = geometry.make_polygon(verts)
+        assert geometry.polygon_area_np(geometry.polygon_vertices_np(pg)) > 0  # stored ccw
+        f = _np(geometry.boundary_features(pg, jnp.asarray(pts)))
+        np.testing.assert_array_equal(f.dist, 0.0)
+        np.testing.assert_allclose(f.unit, want, atol=1e-7)
+        np.testing.assert_allclose(ref.boundary(pts, verts).unit, want, atol=1e-12)
+        # Two ulps inside an edge counts as on it (I = +1): the unit vector is the outward
+        # normal there too, not d/|d| (inward), so U_h's force does not push the agent out.
+        inner = pts - 2 * (np.spacing(np.abs(pts)) * want).astype(np.float32)
+        g = _np(geometry.boundary_features(pg, jnp.asarray(inner)))
+        assert np.all(g.dist > 0) and np.all(g.indicator == 1.0)
+        np.testing.assert_allclose(g.unit, want, atol=1e-7)
 
 
 def test_gradient_finite_on_boundary():
