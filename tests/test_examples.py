@@ -39,3 +39,25 @@ def test_sweep_example_vmaps_seeds_and_learning_rates(tmp_path):
     np.testing.assert_array_equal(phi[:, 1], phi[:, 2])
     # After one update the learning rate has changed the actor, so the second rollout differs.
     assert np.all(phi[:, 0, 1] != phi[:, 1, 1])
+
+
+def _readme_block(after: str) -> str:
+    """The first ```python block of the README after the line ``after``."""
+    with open(os.path.join(ROOT, "README.md")) as f:
+        text = f.read()
+    rest = text[text.index(after) :]
+    start = rest.index("```python\n") + len("```python\n")
+    return rest[start : rest.index("```", start)]
+
+
+def test_readme_library_example_runs():
+    """The README's "Library use" snippet runs as printed: a controller episode on the square,
+    then the same policy from that episode's final positions (held there: Phi stays low)."""
+    ns = {}
+    exec(compile(_readme_block("Library use:"), "README.md", "exec"), ns)  # noqa: S102
+    steps = ns["cfg"].max_steps
+    assert ns["traj"].phi.shape == (steps + 1,)
+    assert float(ns["traj"].phi[-1]) < 0.15 < float(ns["traj"].phi[0])
+    # the second episode starts from the first one's end, at rest, and stays there
+    assert float(ns["again"].phi[0]) == float(ns["traj"].phi[-1])
+    assert float(np.max(np.asarray(ns["again"].phi))) < 0.15
