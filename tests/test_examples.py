@@ -61,3 +61,14 @@ def test_readme_library_example_runs():
     # the second episode starts from the first one's end, at rest, and stays there
     assert float(ns["again"].phi[0]) == float(ns["traj"].phi[-1])
     assert float(np.max(np.asarray(ns["again"].phi))) < 0.15
+
+
+def test_readme_training_example_runs(monkeypatch):
+    """The README's "Several devices" snippet runs as printed (from the repository root, as
+    its config path assumes): BC pre-training and 10 PPO iterations of configs/smoke.yaml."""
+    monkeypatch.chdir(ROOT)
+    ns = {}
+    exec(compile(_readme_block("### Several devices"), "README.md", "exec"), ns)  # noqa: S102
+    m = ns["metrics"]
+    assert m["final_phi"].shape == (10,) and np.isfinite(np.asarray(m["final_phi"])).all()
+    np.testing.assert_array_equal(np.asarray(m["iteration"]), np.arange(1, 11))
