@@ -216,10 +216,10 @@ def _clip_norm(x, y, max_norm):
     return x * scale, y * scale
 
 
-def boundary_query(bparams: BatchParams, px, py, with_normal: bool = False):
-    """Nearest boundary point (qx, qy) and crossing parity of points (A, B); with
-    ``with_normal`` also the nearest edge's outward unit normal (nx, ny) (vertices are
-    counter-clockwise, :func:`jaxcover.geometry.make_polygon`).
+def boundary_query(bparams: BatchParams, px, py):
+    """Nearest boundary point (qx, qy), crossing parity and the nearest edge's outward unit
+    normal (nx, ny) of points (A, B) (vertices are counter-clockwise,
+    :func:`jaxcover.geometry.make_polygon`).
 
     An unrolled running minimum over the edges finds the nearest edge (strict ``<``: the first
     minimum, like argmin; a product by 1/|ab|^2 for speed). The nearest point is then computed
@@ -253,11 +253,8 @@ def boundary_query(bparams: BatchParams, px, py, with_normal: bool = False):
                                   zip(edge(e), (ax, ay, abx, aby, len2), strict=True))  # fmt: skip
     t = jnp.clip(((px - ax) * abx + (py - ay) * aby) / len2, 0.0, 1.0)
     one = _runtime_one(px)
-    out = (ax + t * abx) / one, (ay + t * aby) / one, _pin(odd, bound) == 1
-    if not with_normal:
-        return out
     inv = 1.0 / jnp.sqrt(len2)
-    return (*out, aby * inv, -abx * inv)
+    return (ax + t * abx) / one, (ay + t * aby) / one, _pin(odd, bound) == 1, aby * inv, -abx * inv
 
 
 # XLA's fusion pass copies a chain of cheap elementwise ops into every consumer, so a value
@@ -330,7 +327,7 @@ def sort_others(px, py, mask):
 
 def _observe(config: EnvConfig, bparams: BatchParams, px, py, vx, vy, mask):
     """Observation (Sec. IV-A) plus inside flags and signed distance [[d]], all (A, B)."""
-    qx, qy, odd, nx, ny = boundary_query(bparams, px, py, with_normal=True)
+    qx, qy, odd, nx, ny = boundary_query(bparams, px, py)
     dx, dy = px - qx, py - qy
     dist = safe_sqrt(dx * dx + dy * dy)
     # As geometry.boundary_features: within float32 rounding of an edge counts as outside.
