@@ -2,7 +2,8 @@
 
 A trajectory succeeds if Phi falls below the threshold (0.15) before the end (30 s) and stays
 below for the rest of the simulation; its convergence time is the first time after which Phi
-stays below. Phi curves are sampled at t = 0, dt, ..., T dt.
+stays below. Phi curves are sampled at t = 0, dt, ..., T dt. "Before the end" is strict: a curve
+that is below only at its last sample (t = T dt) has not converged before 30 s and fails.
 """
 
 from __future__ import annotations
@@ -16,15 +17,17 @@ PHI_THRESHOLD = 0.15
 def success_and_time(phi, dt: float, threshold: float = PHI_THRESHOLD):
     """Success flags (...,) and convergence times (...,) in seconds (NaN where failed).
 
-    ``phi`` has time on its last axis, sample k at time k*dt.
+    ``phi`` has time on its last axis, sample k at time k*dt. The convergence time is the
+    first sample from which Phi stays below ``threshold``; success needs it before the last
+    sample (the end of the simulation), so at least the last two samples are below.
     """
     phi = jnp.asarray(phi)
     t = phi.shape[-1]
     above = ~(phi < threshold)  # NaN counts as above
-    success = ~above[..., -1]
     idx = jnp.arange(t)
-    last_above = jnp.max(jnp.where(above, idx, -1), axis=-1)
-    time = (last_above + 1).astype(jnp.float32) * dt
+    first_below = jnp.max(jnp.where(above, idx, -1), axis=-1) + 1  # stays below from here
+    success = first_below < t - 1
+    time = first_below.astype(jnp.float32) * dt
     return success, jnp.where(success, time, jnp.nan)
 
 

@@ -657,19 +657,27 @@ def test_success_and_time():
     start = np.full(t, 0.01)
     at_threshold = np.full(t, th)  # "below" is strict
     last_only = np.full(t, 1.0)
-    last_only[-1] = 0.0
+    last_only[-1] = 0.0  # below only at t = 30 s: not "before 30 s"
+    last_two = np.full(t, 1.0)
+    last_two[-2:] = 0.0  # below from t = 29.9 s to the end
     nan_mid = np.full(t, 0.0)
     nan_mid[10] = np.nan  # NaN counts as above
-    curves = np.stack([never, dips, late, from_t0, start, at_threshold, last_only, nan_mid])
+    curves = np.stack(
+        [never, dips, late, from_t0, start, at_threshold, last_only, nan_mid, last_two, never]
+    )
     ok, time = metrics.success_and_time(jnp.asarray(curves), dt)
     ok, time = np.asarray(ok), np.asarray(time)
-    np.testing.assert_array_equal(ok, [False, False, True, True, True, False, True, True])
-    assert np.isnan(time[[0, 1, 5]]).all()
-    np.testing.assert_allclose(time[[2, 3, 4, 6, 7]], [20.0, 12.3, 0.0, 30.0, 1.1], atol=1e-5)
+    np.testing.assert_array_equal(
+        ok, [False, False, True, True, True, False, False, True, True, False]
+    )
+    assert np.isnan(time[[0, 1, 5, 6, 9]]).all()
+    np.testing.assert_allclose(time[[2, 3, 4, 7, 8]], [20.0, 12.3, 0.0, 1.1, 29.9], atol=1e-5)
     # Batched leading axes and a custom threshold.
-    ok2, time2 = metrics.success_and_time(jnp.asarray(curves.reshape(2, 4, t)), dt, threshold=0.5)
-    assert ok2.shape == (2, 4) and time2.shape == (2, 4)
-    np.testing.assert_array_equal(np.asarray(ok2).ravel(), [False, False] + [True] * 6)
+    ok2, time2 = metrics.success_and_time(jnp.asarray(curves.reshape(2, 5, t)), dt, threshold=0.5)
+    assert ok2.shape == (2, 5) and time2.shape == (2, 5)
+    np.testing.assert_array_equal(
+        np.asarray(ok2).ravel(), [False, False, True, True, True, True, False, True, True, False]
+    )
     # On a real controller rollout the metric is consistent with the Phi curve.
     cfg, params, _ = _setup(domains.square(), 9, 9)
     traj = _fns(cfg)[4](jax.random.PRNGKey(0), params)
@@ -679,4 +687,4 @@ def test_success_and_time():
         k0 = int(round(float(tc) / cfg.dt))
         assert np.all(phi[k0:] < th) and (k0 == 0 or phi[k0 - 1] >= th)
     else:
-        assert phi[-1] >= th
+        assert phi[-1] >= th or phi[-2] >= th
