@@ -22,12 +22,17 @@ import numpy as np
 # ------------------------------------------------------------------------------------------
 
 
-def polygon_area(verts) -> float:
-    """Unsigned shoelace area."""
+def polygon_signed_area(verts) -> float:
+    """Shoelace area, positive for counter-clockwise vertices."""
     v = np.asarray(verts, np.float64)
     x, y = v[:, 0], v[:, 1]
     xn, yn = np.roll(x, -1), np.roll(y, -1)
-    return 0.5 * abs(float(np.sum(x * yn - xn * y)))
+    return 0.5 * float(np.sum(x * yn - xn * y))
+
+
+def polygon_area(verts) -> float:
+    """Unsigned shoelace area."""
+    return abs(polygon_signed_area(verts))
 
 
 def project_to_segment(p, a, b):
@@ -116,11 +121,7 @@ def boundary(points, verts) -> Boundary:
     # on the boundary (|d| = 0): the nearest edge's outward unit normal, the limit of d/|d|
     # from outside (rotate the edge by -90 degrees for counter-clockwise vertices)
     e = ab[0, k]
-    ccw = (
-        1.0
-        if 0.5 * np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]) > 0
-        else -1.0
-    )
+    ccw = 1.0 if polygon_signed_area(v) > 0 else -1.0
     unit = ccw * np.stack([e[:, 1], -e[:, 0]], axis=-1) / np.linalg.norm(e, axis=-1)[:, None]
     nz = dist > 0
     unit[nz] = d[nz] / dist[nz, None]

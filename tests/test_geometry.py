@@ -74,6 +74,12 @@ def _sample_points(v, rng, n_far=8):
     return pts, np.array(kinds)
 
 
+def _outward_normals(v):
+    """(V, 2) outward unit normals (e_y, -e_x) of the edges of counter-clockwise vertices v."""
+    e = np.roll(v, -1, axis=0) - v
+    return np.stack([e[:, 1], -e[:, 0]], 1) / np.linalg.norm(e, axis=1)[:, None]
+
+
 def _edge_lines(v):
     """The polygon's edges as shapely LineStrings (edge k from vertex k to k + 1)."""
     w = np.roll(v, -1, axis=0)
@@ -103,8 +109,7 @@ def _check_against_shapely(v32, pts, kinds, feats):
     np.testing.assert_allclose(np.linalg.norm(feats.unit, axis=1), 1.0, atol=1e-5)
     # on the boundary (within the library's float32 tolerance of an edge, |d| = 0 included):
     # the outward normal of an edge through the point
-    e = np.roll(v32, -1, axis=0) - v32  # counter-clockwise (make_polygon)
-    normals = np.stack([e[:, 1], -e[:, 0]], 1) / np.linalg.norm(e, axis=1)[:, None]
+    normals = _outward_normals(v32)  # counter-clockwise (make_polygon)
     mag = np.maximum(np.abs(p64).max(axis=1), np.abs(proj).max(axis=1))
     for i in np.flatnonzero(feats.dist <= 1e-6 * mag):
         through = shapely.distance(shapely.points(p64[i]), _edge_lines(v32)) <= TOL * s
@@ -272,8 +277,7 @@ def test_points_on_vertices_and_edges_finite():
         np.testing.assert_array_equal(f.dist[: len(v)], 0.0)
         np.testing.assert_array_equal(f.indicator[: len(v)], 1.0)
         # on a vertex d/|d| is undefined: the outward normal of one of its two edges
-        e = w - v
-        normal = np.stack([e[:, 1], -e[:, 0]], 1) / np.linalg.norm(e, axis=1)[:, None]
+        normal = _outward_normals(v)
         for i in range(len(v)):
             near = [np.abs(f.unit[i] - normal[j]).max() for j in (i, i - 1)]
             assert min(near) < 1e-5, (i, f.unit[i])
