@@ -13,26 +13,32 @@ often put an agent on it: the discrete-time controller (dt = 0.1 s) then chatter
 kink and Phi rises above the minimum. Where it rises above 0.15 no policy that hands over to the
 controller at rest (the speed-gated residual actor) can stay below the threshold there.
 
+With ``--settle R:K`` the actor runs with the settling base (``network.residual_settle``: the
+controller's potential force f scaled by clip(K c |v| / |f|, R, 1)), and a third column runs
+that base alone (the actor without its learned correction). ``--gains G ...`` adds the controller
+with both potential gains set to G (the calibrated default is 8).
+
     python bench/hold_minimum.py [--policy policies/shipped.msgpack|none] [--counts 5 6 7 8 9]
-        [--sigma 0 0.01] [--starts 8]
+        [--sigma 0 0.01] [--starts 8] [--settle R:K] [--gains 1 2 4]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxcover import checkpoint, evalcli, subcover, tasks
 from jaxcover import domains as D
+from jaxcover import evalcli, subcover, tasks
 from jaxcover import evaluation as EV
 from jaxcover.controller import ControllerConfig, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig
 from jaxcover.metrics import success_and_time
-from jaxcover.networks import make_actor_policy
+from jaxcover.networks import base_action
 from jaxcover.rollout import batched_rollout
 
 
@@ -56,19 +62,42 @@ def main(argv=None):
     ap.add_argument("--counts", type=int, nargs="+", default=[5, 6, 7, 8, 9])
     ap.add_argument("--sigma", type=float, nargs="+", default=[0.0, 0.01], help="start noise (m)")
     ap.add_argument("--starts", type=int, default=8, help="noisy starts per pair and sigma > 0")
+    ap.add_argument("--settle", default=None, metavar="R:K", help="the actor's settling base")
+    ap.add_argument(
+        "--gains",
+        type=float,
+        nargs="*",
+        default=[],
+        metavar="G",
+        help="also run the controller with both potential gains a_h = a_I = G",
+    )
     args = ap.parse_args(argv)
     if args.starts < 1 or min(args.sigma) < 0:
         ap.error("--starts must be >= 1 and --sigma >= 0")
     t0 = time.perf_counter()
     env_cfg, ctrl_cfg = EnvConfig(max_agents=max(args.counts)), ControllerConfig()
     methods = {}
+    if args.settle is not None and args.policy == "none":
+        ap.error("--settle needs a residual actor (--policy)")
     if args.policy != "none":
-        actor_params, cfg, _ = checkpoint.load_policy(args.policy)
+        settle = evalcli.parse_settle(args.settle) if args.settle else None
+        policy, cfg = evalcli.load_policy_for_eval(args.policy, settle=settle)
         env_cfg, ctrl_cfg = cfg.env, cfg.controller
         if max(args.counts) > env_cfg.max_agents:
             raise SystemExit(f"error: wrong agent count: the policy supports {env_cfg.max_agents}")
-        methods["policy"] = make_actor_policy(cfg.network, actor_params, ctrl_cfg=ctrl_cfg)
-    methods = {"controller": make_controller_policy(ctrl_cfg), **methods}
+        methods["policy"] = policy
+        if settle is not None:
+            net = cfg.network
+            methods["settling base"] = lambda k, obs, p: jnp.where(
+                obs.agent_mask[:, None], base_action(net, ctrl_cfg, obs, p), 0.0
+            )
+    gains = {
+        f"controller, gains {g:g}": make_controller_policy(
+            dataclasses.replace(ctrl_cfg, a_h=g, a_i=g)
+        )
+        for g in args.gains
+    }
+    methods = {"controller": make_controller_policy(ctrl_cfg), **gains, **methods}
     domain_list = D.load_domains(args.domains)
     feas = evalcli.feasibility_table(domain_list, args.counts, env_cfg)
     rng = np.random.default_rng(0)

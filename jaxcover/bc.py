@@ -26,7 +26,7 @@ from flax import struct
 from jaxcover import losses, metrics
 from jaxcover.controller import ControllerConfig, controller_action, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvParams
-from jaxcover.networks import Actor, Critic, NetworkConfig, make_actor_policy
+from jaxcover.networks import Actor, Critic, NetworkConfig, base_action, make_actor_policy
 
 
 @struct.dataclass
@@ -118,10 +118,17 @@ def spread_subset(task: EnvParams, k: int) -> EnvParams:
 
 
 def sample_batch(
-    env: CoverageEnv, ctrl: ControllerConfig, data: ExpertData, key, batch_size, expert=None
+    env: CoverageEnv,
+    ctrl: ControllerConfig,
+    data: ExpertData,
+    key,
+    batch_size,
+    expert=None,
+    net: NetworkConfig | None = None,
 ):
-    """A minibatch of states: observations, expert actions, controller actions (the residual
-    actor's base; the expert's own when the expert is the controller), return targets.
+    """A minibatch of states: observations, expert actions, the residual actor's base actions
+    (:func:`jaxcover.networks.base_action` for ``net``; the controller's without it), return
+    targets.
 
     ``expert(obs, params) -> action`` labels the states; None is the classical controller."""
     n, t = data.pos.shape[:2]
@@ -132,8 +139,11 @@ def sample_batch(
     pos, vel = data.pos[i, j], data.vel[i, j]
     mask = jax.vmap(env.agent_mask)(task)
     obs = jax.vmap(lambda p, v, m, pr: env._observe(p, v, m, pr)[0])(pos, vel, mask, task)
-    base = jax.vmap(lambda o, pr: controller_action(o, pr, ctrl))(obs, task)
-    label = base if expert is None else jax.vmap(expert)(obs, task)
+    ctrl_a = jax.vmap(lambda o, pr: controller_action(o, pr, ctrl))(obs, task)
+    base = ctrl_a
+    if net is not None and net.residual:
+        base = jax.vmap(lambda o, pr: base_action(net, ctrl, o, pr))(obs, task)
+    label = ctrl_a if expert is None else jax.vmap(expert)(obs, task)
     return obs, label, base, data.returns[i, j], task.l_d, j / t
 
 
@@ -146,7 +156,9 @@ def make_bc_run(
     def run(pa, pc, data: ExpertData, key, steps):
         def step(carry, k):
             pa, pc, oa, oc = carry
-            obs, label, base, ret, l_d, tfrac = sample_batch(env, ctrl, data, k, batch_size, expert)
+            obs, label, base, ret, l_d, tfrac = sample_batch(
+                env, ctrl, data, k, batch_size, expert, net
+            )
             mask = obs.agent_mask
 
             def la(p):

@@ -50,9 +50,17 @@ def potential_force(obs: Observation, l_d, a_h=1.0, a_i=1.0, obs_direction: str 
     return f_h + a_i * jnp.sum(coef[..., None] * rel, axis=1)
 
 
-def controller_action(obs: Observation, params: EnvParams, cfg: ControllerConfig, key=None):
-    """Acceleration (A, 2) from the observation alone (eqn:fi), norm-clipped to a_max."""
+def controller_action(
+    obs: Observation, params: EnvParams, cfg: ControllerConfig, key=None, gain_scale=None
+):
+    """Acceleration (A, 2) from the observation alone (eqn:fi), norm-clipped to a_max.
+
+    ``gain_scale`` (A,), if given, multiplies both potential gains a_h and a_I per agent (the
+    settling base of :mod:`jaxcover.networks`); the damping c is unchanged.
+    """
     f = potential_force(obs, params.l_d, cfg.a_h, cfg.a_i, cfg.obs_direction)
+    if gain_scale is not None:
+        f = gain_scale[:, None] * f
     a = f - cfg.c * obs.own[:, 2:4]
     if cfg.noise > 0 and key is not None:
         a = a + cfg.noise * jax.random.normal(key, a.shape)

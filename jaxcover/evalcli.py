@@ -65,20 +65,43 @@ def evaluate_methods(
     return EV.evaluate(env, policies, domain_list, agents, episodes, key, feas, mesh=mesh)
 
 
-def load_policy_for_eval(path: str, gate: float | None = None):
+def parse_settle(spec: str) -> tuple[float, float | None]:
+    """``"R"`` or ``"R:K"`` -> (residual_settle, residual_settle_ratio or None)."""
+    try:
+        parts = [float(x) for x in spec.split(":")]
+    except ValueError:
+        parts = []
+    if len(parts) not in (1, 2):
+        raise ValueError(f"settle must read R or R:K (numbers), got {spec!r}")
+    return parts[0], (parts[1] if len(parts) == 2 else None)
+
+
+def load_policy_for_eval(
+    path: str, gate: float | None = None, settle: tuple[float, float | None] | None = None
+):
     """(policy fn, TrainConfig) for a policy file or run directory.
 
     ``gate``: run a residual actor with its correction's gate g set to this value instead of
     the trained one (``network.residual_gate``; the gate has no parameters, so no retraining;
-    0 removes it). The returned config carries the gate used.
+    0 removes it). ``settle`` = (r, k or None): run it with the settling base
+    (``network.residual_settle``, ``residual_settle_ratio``; no parameters either; r = 1
+    removes it). The returned config carries the settings used.
     """
     params, cfg, _ = ckpt.load_policy(path)
+    net = cfg.network
+    if (gate is not None or settle is not None) and not net.residual:
+        what = "gate" if gate is not None else "settle"
+        raise ValueError(f"{what}: {path!r} is not a residual actor (no controller base)")
     if gate is not None:
-        if not cfg.network.residual:
-            raise ValueError(f"gate: {path!r} is not a residual actor (no correction to gate)")
         if gate < 0:
             raise ValueError(f"gate must be >= 0 (m/s), got {gate}")
-        cfg = dataclasses.replace(cfg, network=dataclasses.replace(cfg.network, residual_gate=gate))
+        net = dataclasses.replace(net, residual_gate=gate)
+    if settle is not None:
+        r, k = settle
+        net = dataclasses.replace(net, residual_settle=r)  # validated by NetworkConfig
+        if k is not None:
+            net = dataclasses.replace(net, residual_settle_ratio=k)
+    cfg = dataclasses.replace(cfg, network=net)
     return make_actor_policy(cfg.network, params, ctrl_cfg=cfg.controller), cfg
 
 
@@ -295,6 +318,14 @@ def main(argv=None):
         "trained network.residual_gate (no retraining; 0 removes the gate)",
     )
     ap.add_argument(
+        "--settle",
+        default=None,
+        metavar="R[:K]",
+        help="run residual actors with the settling base: the controller's potential force f "
+        "scaled by clip(K c |v| / |f|, R, 1) (network.residual_settle, residual_settle_ratio; "
+        "no retraining; R = 1 removes it)",
+    )
+    ap.add_argument(
         "--devices",
         type=int,
         default=None,
@@ -323,6 +354,14 @@ def main(argv=None):
         sys.exit(f"error: --gate must be >= 0 (m/s), got {a.gate}")
     if a.gate is not None and policy_path in ("controller", "planner"):
         sys.exit(f"error: --gate applies to a residual actor, not to --policy {policy_path}")
+    settle = None
+    if a.settle is not None:
+        if policy_path in ("controller", "planner"):
+            sys.exit(f"error: --settle applies to a residual actor, not to --policy {policy_path}")
+        try:
+            settle = parse_settle(a.settle)
+        except ValueError as e:
+            sys.exit(f"error: --{e}")
     try:
         if policy_path == "controller":
             env_cfg, ctrl_cfg, net_cfg = EnvConfig(), ControllerConfig(), None
@@ -337,7 +376,7 @@ def main(argv=None):
             }
         else:
             paths = expand_policy_paths(policy_path)
-            loaded = [load_policy_for_eval(p, a.gate) for p in paths]
+            loaded = [load_policy_for_eval(p, a.gate, settle) for p in paths]
             cfg = loaded[0][1]
             for p, (_, c) in zip(paths[1:], loaded[1:], strict=True):
                 if (c.env, c.controller) != (cfg.env, cfg.controller):
@@ -386,6 +425,8 @@ def main(argv=None):
     extra = {"policy": policy_path, "domains": a.domains, "eval_seconds": wall}
     if a.gate is not None:
         extra["gate"] = a.gate
+    if settle is not None:
+        extra["settle"] = list(settle)
     extra["devices"] = parallel.mesh_size(mesh)
     summary = None
     if labels:

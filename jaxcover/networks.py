@@ -85,6 +85,17 @@ class NetworkConfig:
     # point of Phi), never in a configuration that a learned correction holds against the
     # controller's force (session 8: the zero-shot n = 7 failures of the planner-cloned actor).
     residual_gate_on_action: bool = True
+    # Beyond the paper: a settling base. With r < 1 the potential force f of the residual's base
+    # controller (eqn:fi without damping) is scaled by s = clip(k c |v| / |f|, r, 1): it may
+    # exceed the damping force c |v| at most k-fold (k = residual_settle_ratio), never dropping
+    # below r times itself. Where the controller descends or creeps, f and c v are comparable and
+    # s = 1; where an agent nearly at rest meets a strong force (a start from rest, or a minimum
+    # on a kink of U_h, the domain's medial axis where the nearest edge switches) the force is cut.
+    # At such a minimum the discrete-time controller with the calibrated gains chatters across
+    # the kink and Phi rises above the minimum; the cut force holds it (bench/hold_minimum.py,
+    # train_random107/5). A positive factor on -grad Phi keeps the controller's rest points.
+    residual_settle: float = 1.0
+    residual_settle_ratio: float = 4.0
 
     def __post_init__(self):
         if self.actor_encoder not in ENCODERS:
@@ -99,6 +110,14 @@ class NetworkConfig:
             raise ValueError(f"residual_gate must be >= 0, got {self.residual_gate}")
         if self.residual_gate_phi < 0:
             raise ValueError(f"residual_gate_phi must be >= 0, got {self.residual_gate_phi}")
+        if not 0 < self.residual_settle <= 1:
+            raise ValueError(
+                f"residual_settle must be in (0, 1] (1: off), got {self.residual_settle}"
+            )
+        if self.residual_settle_ratio <= 0:
+            raise ValueError(
+                f"residual_settle_ratio must be positive, got {self.residual_settle_ratio}"
+            )
         for name in (
             "lstm_hidden",
             "lstm_embed",
@@ -312,13 +331,27 @@ def init_networks(cfg: NetworkConfig, key, max_agents: int, own_features: int = 
     return pa, pc
 
 
+def settle_scale(cfg: NetworkConfig, ctrl_cfg, obs, params):
+    """The settling base's factor s = clip(k c |v| / |f|, r, 1) on the controller's potential
+    force f, per agent (A,); None when ``residual_settle`` is 1 (off)."""
+    if cfg.residual_settle >= 1.0:
+        return None
+    from jaxcover.controller import potential_force
+
+    f = potential_force(obs, params.l_d, ctrl_cfg.a_h, ctrl_cfg.a_i, ctrl_cfg.obs_direction)
+    damp = cfg.residual_settle_ratio * ctrl_cfg.c * safe_norm(obs.own[:, 2:4])
+    return jnp.clip(damp / jnp.maximum(safe_norm(f), 1e-9), cfg.residual_settle, 1.0)
+
+
 def base_action(cfg: NetworkConfig, ctrl_cfg, obs, params):
-    """The controller's action for residual actors (None otherwise)."""
+    """The residual actor's base: the controller's action, its potential force scaled by
+    :func:`settle_scale` when ``cfg.residual_settle`` < 1 (None for non-residual actors)."""
     if not cfg.residual:
         return None
     from jaxcover.controller import ControllerConfig, controller_action
 
-    return controller_action(obs, params, ctrl_cfg or ControllerConfig())
+    ctrl = ctrl_cfg or ControllerConfig()
+    return controller_action(obs, params, ctrl, gain_scale=settle_scale(cfg, ctrl, obs, params))
 
 
 def make_actor_policy(cfg: NetworkConfig, actor_params, deterministic: bool = True, ctrl_cfg=None):

@@ -384,6 +384,41 @@ def test_eval_gate_override():
         load_policy_for_eval(SHIPPED_POLICY, gate=-1.0)
 
 
+def test_eval_settle_override():
+    """--settle re-runs a residual actor with the settling base: the trained actor with r = 1,
+    another action at rest with r < 1; bad specs and non-residual policies are refused."""
+    import os
+
+    import jax
+
+    from jaxcover.env import CoverageEnv
+    from jaxcover.evalcli import SHIPPED_POLICY, load_policy_for_eval, parse_settle
+
+    if not os.path.exists(SHIPPED_POLICY):
+        pytest.skip("no shipped policy")
+    trained, cfg = load_policy_for_eval(SHIPPED_POLICY)
+    same, _ = load_policy_for_eval(SHIPPED_POLICY, settle=(1.0, None))
+    settled, cfg2 = load_policy_for_eval(SHIPPED_POLICY, settle=parse_settle("0.25:0.5"))
+    assert cfg.network.residual_settle == 1.0  # the shipped actor was trained without it
+    assert (cfg2.network.residual_settle, cfg2.network.residual_settle_ratio) == (0.25, 0.5)
+    env = CoverageEnv(cfg.env)
+    p = jax.tree.map(lambda x: x[0], tasks.params_from_specs(cfg.env, ["square:9"]))
+    key = jax.random.PRNGKey(0)
+    g = np.array([-10.0, 0.0, 10.0]) / 3.0  # near the 3x3 grid, at rest: small, unclipped forces
+    grid = np.stack(np.meshgrid(g, g), -1).reshape(9, 2)
+    _, obs = env.reset_to(grid + 0.1 * np.random.default_rng(0).standard_normal((9, 2)), p)
+    act = lambda pol: np.asarray(pol(key, obs, p))
+    np.testing.assert_array_equal(act(trained), act(same))
+    assert np.abs(act(trained) - act(settled)).max() > 1e-3
+    assert parse_settle("0.5") == (0.5, None)
+    with pytest.raises(ValueError, match="settle must read R or R:K"):
+        parse_settle("0.5:fast")
+    with pytest.raises(SystemExit, match="--settle applies to a residual actor"):
+        main(["--policy", "controller", "--settle", "0.5", "--no-figures"])
+    with pytest.raises(SystemExit, match=r"residual_settle must be in \(0, 1\]"):
+        main(["--settle", "0", "--no-figures"])
+
+
 def test_paired_times_on_hand_made_episodes():
     """Only episodes that both methods solve enter the paired ratio; the methods' own means
     (the paper's metric) average over different episodes."""

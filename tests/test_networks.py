@@ -301,3 +301,74 @@ def test_lstm_nearest_reads_only_the_nearest_others():
         NetworkConfig(lstm_nearest=-1)
     with pytest.raises(ValueError, match="lstm_nearest limits the LSTM, but actor_encoder 'set'"):
         NetworkConfig(actor_encoder="set", lstm_nearest=4)
+
+
+def test_settling_base_limits_the_force_to_k_times_the_damping():
+    """residual_settle r, ratio k: the base's potential force f is scaled by clip(k c |v| / |f|,
+    r, 1): r times it at rest, untouched where k c |v| >= |f|, exactly k c |v| in between; r = 1
+    is exactly the controller."""
+    from jaxcover.controller import ControllerConfig, controller_action, potential_force
+    from jaxcover.networks import base_action, settle_scale
+
+    obs, params = _obs(9)
+    ctrl = ControllerConfig(a_h=0.2, a_i=0.2)  # low gains: no action clipped to a_max here
+    res = dataclasses.replace(CFG, residual=True)
+    np.testing.assert_array_equal(
+        base_action(res, ctrl, obs, params), controller_action(obs, params, ctrl)
+    )
+    assert settle_scale(res, ctrl, obs, params) is None
+    cfg = dataclasses.replace(res, residual_settle=0.25, residual_settle_ratio=2.0)
+    rest = obs.replace(own=obs.own.at[:, 2:4].set(0.0))
+    low = dataclasses.replace(ctrl, a_h=0.25 * ctrl.a_h, a_i=0.25 * ctrl.a_i)
+    np.testing.assert_allclose(
+        base_action(cfg, ctrl, rest, params), controller_action(rest, params, low), atol=1e-6
+    )
+    real = np.asarray(obs.agent_mask)
+    diff = base_action(cfg, ctrl, rest, params) - base_action(res, ctrl, rest, params)
+    assert np.abs(np.asarray(diff)[real]).max() > 1e-2
+    f = np.linalg.norm(np.asarray(potential_force(obs, params.l_d, ctrl.a_h, ctrl.a_i)), axis=-1)
+    for speed, want in ((1e3, 1.0), (0.0, 0.25)):
+        v = np.tile([speed, 0.0], (9, 1)).astype(np.float32)
+        s = np.asarray(settle_scale(cfg, ctrl, obs.replace(own=obs.own.at[:, 2:4].set(v)), params))
+        np.testing.assert_allclose(s[real], want, rtol=1e-6)
+    # between: the scaled force is exactly k c |v|
+    v = (0.5 * f / (2.0 * ctrl.c))[:, None] * np.array([[0.6, 0.8]], np.float32)
+    mid = obs.replace(own=obs.own.at[:, 2:4].set(v))
+    s = np.asarray(settle_scale(cfg, ctrl, mid, params))
+    np.testing.assert_allclose(s[real], 0.5, rtol=1e-5)
+    for bad in ({"residual_settle": 0.0}, {"residual_settle": 1.5}, {"residual_settle_ratio": 0.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            NetworkConfig(**bad)
+
+
+def test_settling_base_holds_a_kink_minimum():
+    """At train_random107/5's minimum-Phi configuration (0.1447, agents on the medial axis where
+    U_h has a kink) the calibrated controller chatters and Phi rises above 0.15 (README, Which
+    minima a closed loop can hold); the settling base, the same rest points at r times the
+    gains at rest, holds it below."""
+    from jaxcover import subcover
+    from jaxcover.controller import ControllerConfig, make_controller_policy
+    from jaxcover.metrics import PHI_THRESHOLD
+    from jaxcover.networks import base_action
+    from jaxcover.rollout import rollout
+
+    dom = {d.name: d for d in domains.load_domains("train")}["train_random107"]
+    min_phi, pos = subcover.min_potential(
+        dom.polygon(), 5, jax.random.fold_in(jax.random.PRNGKey(0), 5), return_positions=True
+    )
+    assert 0.14 < min_phi < PHI_THRESHOLD
+    env = CoverageEnv(EnvConfig(max_agents=5))
+    params = make_params(env.config, dom.polygon(), 5)
+    start, _ = env.reset_to(pos, params)
+    ctrl = ControllerConfig()
+    cfg = dataclasses.replace(CFG, residual=True, residual_settle=0.125)
+
+    def settling(key, obs, p):
+        return base_action(cfg, ctrl, obs, p)
+
+    def last_10s(policy):
+        phi = rollout(env, policy, jax.random.PRNGKey(0), params, start=start).phi
+        return float(np.max(np.asarray(phi)[-100:]))
+
+    assert last_10s(make_controller_policy(ctrl)) > PHI_THRESHOLD
+    assert last_10s(settling) < PHI_THRESHOLD

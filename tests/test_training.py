@@ -1,10 +1,12 @@
 """Trainer tests on a tiny setting: BC learns, PPO updates, vmap over seeds, resume == straight run."""
 
+import dataclasses
 import json
 import os
 import re
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import chex
 import jax
@@ -17,6 +19,7 @@ import yaml
 from jaxcover import checkpoint as ckpt
 from jaxcover import ppo, tasks
 from jaxcover.config import ConfigError, load_config
+from jaxcover.networks import settle_scale
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -150,6 +153,20 @@ def test_dagger_rounds_aggregate_and_fit(trainer, tmp_path):
     a = bc.generate_expert_data(env, cfg.controller, key, sub, 0.99, 0.01)
     b = bc.generate_data(env, make_controller_policy(cfg.controller), key, sub, 0.99, 0.01)
     np.testing.assert_array_equal(np.asarray(a.pos), np.asarray(b.pos))
+    # BC fits a settling residual actor on its own base; the label stays the expert's action
+    low = dataclasses.replace(cfg.controller, a_h=0.2, a_i=0.2)  # no action clipped to a_max
+    obs, label, base, _, l_d, _ = bc.sample_batch(env, low, a, key, 64)
+    np.testing.assert_array_equal(base, label)  # the controller is the expert and the base
+    net = dataclasses.replace(cfg.network, residual=True, residual_settle=0.25)
+    obs2, label2, base2, *_ = bc.sample_batch(env, low, a, key, 64, None, net)
+    np.testing.assert_array_equal(obs2.own, obs.own)
+    np.testing.assert_array_equal(label2, label)
+    scale = jax.vmap(lambda o, ld: settle_scale(net, low, o, SimpleNamespace(l_d=ld)))(obs, l_d)
+    scale, real = np.asarray(scale), np.asarray(obs.agent_mask)
+    fast, slow = real & (scale > 1 - 1e-6), real & (scale < 0.9)
+    assert fast.any() and slow.any()
+    np.testing.assert_allclose(np.asarray(base2)[fast], np.asarray(label)[fast], atol=1e-5)
+    assert np.abs(np.asarray(base2) - np.asarray(label))[slow].max() > 1e-3
 
 
 def test_library_init_from_checkpoint(tmp_path, jitted):
