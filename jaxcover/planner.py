@@ -141,9 +141,17 @@ def tracking_action(e, vel, v_max, a_max, gain, alpha):
 
 
 def planner_action(
-    obs: Observation, params, table: TargetTable, cfg: PlannerConfig, ctrl: ControllerConfig
+    obs: Observation,
+    params,
+    table: TargetTable,
+    cfg: PlannerConfig,
+    ctrl: ControllerConfig,
+    handover=None,
 ):
-    """The expert's (A, 2) accelerations for one environment (module docstring)."""
+    """The expert's (A, 2) accelerations for one environment (module docstring).
+
+    ``handover(obs, params) -> (A, 2)`` is the law it blends into near the targets; None is the
+    classical controller (a residual actor's settling base, for an actor on one)."""
     p, v, mask = obs.own[:, 0:2], obs.own[:, 2:4], obs.agent_mask
     diff = jnp.sum(jnp.abs(table.signatures - polygon_signature(params.polygon)), axis=-1)
     d_idx = jnp.argmin(diff)
@@ -157,13 +165,16 @@ def planner_action(
     e = t[assignment(p, t, mask, cfg.sweeps)] - p
     a_plan, dist = tracking_action(e, v, params.v_max, params.a_max, cfg.gain, cfg.alpha)
     w = jnp.where(known, jnp.clip(dist / cfg.blend, 0.0, 1.0), 0.0)
-    a = w * a_plan + (1.0 - w) * controller_action(obs, params, ctrl)
+    near = controller_action(obs, params, ctrl) if handover is None else handover(obs, params)
+    a = w * a_plan + (1.0 - w) * near
     return jnp.where(mask[:, None], clip_norm(a, params.a_max), 0.0)
 
 
-def make_planner_expert(table: TargetTable, cfg: PlannerConfig, ctrl: ControllerConfig):
+def make_planner_expert(
+    table: TargetTable, cfg: PlannerConfig, ctrl: ControllerConfig, handover=None
+):
     """``expert(obs, params) -> action``, the form :func:`jaxcover.bc.pretrain` takes."""
-    return lambda obs, params: planner_action(obs, params, table, cfg, ctrl)
+    return lambda obs, params: planner_action(obs, params, table, cfg, ctrl, handover)
 
 
 def make_planner_policy(table: TargetTable, cfg: PlannerConfig, ctrl: ControllerConfig):

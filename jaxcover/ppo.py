@@ -145,7 +145,14 @@ def make_train(
 
         # targets computed here, on the host, for the pairs that get trajectories
         table = planner.make_target_table(bc_pairs, cfg_env.max_agents, config.planner.seed)
-        bc_expert = planner.make_planner_expert(table, config.planner, config.controller)
+
+        def actor_base(o, p):
+            return base_action(cfg_net, config.controller, o, p)
+
+        # near its targets the expert hands over to the settling actor's own base controller
+        settles = cfg_net.residual and cfg_net.residual_settle < 1.0
+        handover = actor_base if settles else None
+        bc_expert = planner.make_planner_expert(table, config.planner, config.controller, handover)
     actor, critic = Actor(cfg_net), Critic(cfg_net)
     steps_per_iter = cfg_ppo.epochs * cfg_ppo.minibatches
     anneal = cfg_ppo.iterations * steps_per_iter if cfg_ppo.anneal_lr else None
