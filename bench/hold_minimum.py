@@ -38,7 +38,7 @@ from jaxcover import evaluation as EV
 from jaxcover.controller import ControllerConfig, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig
 from jaxcover.metrics import success_and_time
-from jaxcover.networks import base_action
+from jaxcover.networks import make_base_policy
 from jaxcover.rollout import batched_rollout
 
 
@@ -87,10 +87,7 @@ def main(argv=None):
             raise SystemExit(f"error: wrong agent count: the policy supports {env_cfg.max_agents}")
         methods["policy"] = policy
         if settle is not None:
-            net = cfg.network
-            methods["settling base"] = lambda k, obs, p: jnp.where(
-                obs.agent_mask[:, None], base_action(net, ctrl_cfg, obs, p), 0.0
-            )
+            methods["settling base"] = make_base_policy(cfg.network, ctrl_cfg)
     gains = {
         f"controller, gains {g:g}": make_controller_policy(
             dataclasses.replace(ctrl_cfg, a_h=g, a_i=g)

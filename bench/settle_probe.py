@@ -19,14 +19,11 @@ success / mean time, one line per method and agent count.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
-
-import jax.numpy as jnp
 
 from jaxcover import evalcli
 from jaxcover.controller import make_controller_policy
-from jaxcover.networks import base_action
+from jaxcover.networks import make_base_policy
 
 
 def main(argv=None):
@@ -54,17 +51,8 @@ def main(argv=None):
             pols[f"policy+settle {spec}"] = evalcli.load_policy_for_eval(
                 args.policy, settle=settle
             )[0]
-        r, k = settle
-        net = dataclasses.replace(cfg.network, residual_settle=r)
-        if k is not None:
-            net = dataclasses.replace(net, residual_settle_ratio=k)
-
-        def base(key, obs, params, net=net):
-            return jnp.where(
-                obs.agent_mask[:, None], base_action(net, cfg.controller, obs, params), 0.0
-            )
-
-        pols[f"base {spec}"] = base
+        net = evalcli.with_settle(cfg.network, settle)
+        pols[f"base {spec}"] = make_base_policy(net, cfg.controller)
     t0 = time.perf_counter()
     rows, _ = evalcli.evaluate_methods(pols, cfg.env, args.domains, agents, args.episodes)
     width = max(len(m) for m in pols)

@@ -51,16 +51,16 @@ def potential_force(obs: Observation, l_d, a_h=1.0, a_i=1.0, obs_direction: str 
 
 
 def controller_action(
-    obs: Observation, params: EnvParams, cfg: ControllerConfig, key=None, gain_scale=None
+    obs: Observation, params: EnvParams, cfg: ControllerConfig, key=None, force=None
 ):
     """Acceleration (A, 2) from the observation alone (eqn:fi), norm-clipped to a_max.
 
-    ``gain_scale`` (A,), if given, multiplies both potential gains a_h and a_I per agent (the
-    settling base of :mod:`jaxcover.networks`); the damping c is unchanged.
+    ``force`` (A, 2), if given, replaces the potential force :func:`potential_force` (the
+    settling base of :mod:`jaxcover.networks` passes it scaled); the damping c is unchanged.
     """
-    f = potential_force(obs, params.l_d, cfg.a_h, cfg.a_i, cfg.obs_direction)
-    if gain_scale is not None:
-        f = gain_scale[:, None] * f
+    if force is None:
+        force = potential_force(obs, params.l_d, cfg.a_h, cfg.a_i, cfg.obs_direction)
+    f = force
     a = f - cfg.c * obs.own[:, 2:4]
     if cfg.noise > 0 and key is not None:
         a = a + cfg.noise * jax.random.normal(key, a.shape)

@@ -76,6 +76,13 @@ def parse_settle(spec: str) -> tuple[float, float | None]:
     return parts[0], (parts[1] if len(parts) == 2 else None)
 
 
+def with_settle(net, settle: tuple[float, float | None]):
+    """``net`` (a NetworkConfig) on the settling base (r, k or None: the trained ratio)."""
+    r, k = settle
+    net = dataclasses.replace(net, residual_settle=r)  # validated by NetworkConfig
+    return net if k is None else dataclasses.replace(net, residual_settle_ratio=k)
+
+
 def load_policy_for_eval(
     path: str, gate: float | None = None, settle: tuple[float, float | None] | None = None
 ):
@@ -97,10 +104,7 @@ def load_policy_for_eval(
             raise ValueError(f"gate must be >= 0 (m/s), got {gate}")
         net = dataclasses.replace(net, residual_gate=gate)
     if settle is not None:
-        r, k = settle
-        net = dataclasses.replace(net, residual_settle=r)  # validated by NetworkConfig
-        if k is not None:
-            net = dataclasses.replace(net, residual_settle_ratio=k)
+        net = with_settle(net, settle)
     cfg = dataclasses.replace(cfg, network=net)
     return make_actor_policy(cfg.network, params, ctrl_cfg=cfg.controller), cfg
 

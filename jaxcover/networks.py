@@ -331,14 +331,17 @@ def init_networks(cfg: NetworkConfig, key, max_agents: int, own_features: int = 
     return pa, pc
 
 
-def settle_scale(cfg: NetworkConfig, ctrl_cfg, obs, params):
+def settle_scale(cfg: NetworkConfig, ctrl_cfg, obs, params, force=None):
     """The settling base's factor s = clip(k c |v| / |f|, r, 1) on the controller's potential
-    force f, per agent (A,); None when ``residual_settle`` is 1 (off)."""
+    force f (``force``, computed when not given), per agent (A,); None when
+    ``residual_settle`` is 1 (off)."""
     if cfg.residual_settle >= 1.0:
         return None
     from jaxcover.controller import potential_force
 
-    f = potential_force(obs, params.l_d, ctrl_cfg.a_h, ctrl_cfg.a_i, ctrl_cfg.obs_direction)
+    f = force
+    if f is None:
+        f = potential_force(obs, params.l_d, ctrl_cfg.a_h, ctrl_cfg.a_i, ctrl_cfg.obs_direction)
     damp = cfg.residual_settle_ratio * ctrl_cfg.c * safe_norm(obs.own[:, 2:4])
     return jnp.clip(damp / jnp.maximum(safe_norm(f), 1e-9), cfg.residual_settle, 1.0)
 
@@ -348,10 +351,24 @@ def base_action(cfg: NetworkConfig, ctrl_cfg, obs, params):
     :func:`settle_scale` when ``cfg.residual_settle`` < 1 (None for non-residual actors)."""
     if not cfg.residual:
         return None
-    from jaxcover.controller import ControllerConfig, controller_action
+    from jaxcover.controller import ControllerConfig, controller_action, potential_force
 
     ctrl = ctrl_cfg or ControllerConfig()
-    return controller_action(obs, params, ctrl, gain_scale=settle_scale(cfg, ctrl, obs, params))
+    if cfg.residual_settle >= 1.0:  # off: the controller itself
+        return controller_action(obs, params, ctrl)
+    f = potential_force(obs, params.l_d, ctrl.a_h, ctrl.a_i, ctrl.obs_direction)  # once
+    s = settle_scale(cfg, ctrl, obs, params, force=f)
+    return controller_action(obs, params, ctrl, force=s[:, None] * f)
+
+
+def make_base_policy(cfg: NetworkConfig, ctrl_cfg):
+    """A residual actor's base alone (no learned correction) as ``policy(key, obs, params)``:
+    the controller, on the settling base when ``cfg.residual_settle`` < 1."""
+
+    def policy(key, obs, params):
+        return jnp.where(obs.agent_mask[:, None], base_action(cfg, ctrl_cfg, obs, params), 0.0)
+
+    return policy
 
 
 def make_actor_policy(cfg: NetworkConfig, actor_params, deterministic: bool = True, ctrl_cfg=None):

@@ -18,6 +18,7 @@ minibatch updates of the clipped surrogate (eqn:clip) and the critic MSE (eqn:cl
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -145,13 +146,9 @@ def make_train(
 
         # targets computed here, on the host, for the pairs that get trajectories
         table = planner.make_target_table(bc_pairs, cfg_env.max_agents, config.planner.seed)
-
-        def actor_base(o, p):
-            return base_action(cfg_net, config.controller, o, p)
-
         # near its targets the expert hands over to the settling actor's own base controller
         settles = cfg_net.residual and cfg_net.residual_settle < 1.0
-        handover = actor_base if settles else None
+        handover = functools.partial(base_action, cfg_net, config.controller) if settles else None
         bc_expert = planner.make_planner_expert(table, config.planner, config.controller, handover)
     actor, critic = Actor(cfg_net), Critic(cfg_net)
     steps_per_iter = cfg_ppo.epochs * cfg_ppo.minibatches
