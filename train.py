@@ -92,7 +92,7 @@ def parse_args(argv=None):
         default=1,
         help="train K seeds at once with jax.vmap (seed index 0 is the single-seed run)",
     )
-    ap.add_argument("--out", default=None, help="run directory (default: runs/<config>-<seed>)")
+    ap.add_argument("--out", default=None, help="run directory (default: runs/<config>-seed<seed>)")
     ap.add_argument(
         "--resume", action="store_true", help="continue from the newest checkpoint in --out"
     )
@@ -140,7 +140,10 @@ def main(argv=None):
     from jaxcover import parallel, ppo, tasks
     from jaxcover.config import ConfigError, load_config, save_config, to_dict
 
-    multihost = parallel.maybe_initialize_distributed()  # before any device is touched
+    try:
+        multihost = parallel.maybe_initialize_distributed()  # before any device is touched
+    except ValueError as e:
+        sys.exit(f"error: {e}")
     main_proc = parallel.is_main_process()
 
     try:
@@ -186,8 +189,8 @@ def main(argv=None):
     n_env = tasks.count_envs(cfg.ppo.envs, cfg.ppo.episodes_per_env)
     steps_per_iter = n_env * cfg.env.max_steps
     # seed index 0 of --seeds K is the single-seed run of the same config; the others get
-    # independent keys split from it
-    keys = jax.random.split(jax.random.PRNGKey(cfg.seed), K).at[0].set(jax.random.PRNGKey(cfg.seed))
+    # independent keys (ppo.seed_keys)
+    keys = ppo.seed_keys(cfg.seed, K)
     tags = jnp.arange(K, dtype=jnp.int32)
     logger = None  # attached once the start iteration is known (after --resume)
     if cfg.bc.enabled and cfg.bc.expert == "planner" and not cfg.init_from:
@@ -246,8 +249,8 @@ def main(argv=None):
                 f"--resume: config differs from the one saved in {cfg_path}; resume with that config"
             )
         if saved.ppo.iterations != cfg.ppo.iterations:
-            # Extending (or shortening) a run is exact unless the learning rate is annealed over
-            # the planned number of iterations.
+            # Extending a run is exact unless the learning rate is annealed over the planned
+            # number of iterations (shortening one past its newest checkpoint is refused below).
             if cfg.ppo.anneal_lr:
                 sys.exit(
                     "--resume: ppo.iterations differs from the saved run and ppo.anneal_lr is on "
@@ -276,6 +279,12 @@ def main(argv=None):
                 f"--resume: none of the {len(existing)} checkpoints in {out}/checkpoints can be "
                 "read into this run (reasons above); nothing was changed. Resume with the "
                 "run's own --seeds and config, or choose another --out"
+            )
+        if code > cfg.ppo.iterations:
+            sys.exit(
+                f"--resume: the newest checkpoint in {out} is at iteration {code}, past "
+                f"ppo.iterations={cfg.ppo.iterations}; nothing was changed. For an earlier "
+                f"iteration's actor: python -m jaxcover.export {out} --iteration N --out FILE"
             )
     if main_proc:
         os.makedirs(out, exist_ok=True)
@@ -311,7 +320,7 @@ def main(argv=None):
                 print(
                     f"behaviour cloning: {cfg.bc.trajectories} expert trajectories, {cfg.bc.steps} steps ..."
                 )
-            bc_keys = jax.jit(jax.vmap(lambda k: jax.random.fold_in(k, 1)))(keys)
+            bc_keys = jax.jit(jax.vmap(lambda k: ppo.role_keys(k).bc))(keys)
             bc_clock[0] = time.perf_counter()
             state, bcm = jax.jit(jax.vmap(trainer.pretrain))(state, bc_keys)
             bcm = parallel.to_host(bcm)

@@ -56,9 +56,14 @@ def load_checkpoint_raw(path: str):
     """The checkpoint's state dict without a template (to inspect shapes)."""
     try:
         with open(path, "rb") as f:
-            return serialization.msgpack_restore(f.read())
+            raw = serialization.msgpack_restore(f.read())
     except Exception as e:  # msgpack raises its own exception types
         raise ValueError(f"unreadable checkpoint {path!r}: {type(e).__name__}: {e}") from None
+    if not isinstance(raw, dict):  # valid msgpack, but not a saved state
+        raise ValueError(
+            f"unreadable checkpoint {path!r}: holds a {type(raw).__name__}, not a state"
+        )
+    return raw
 
 
 def load_checkpoint(path: str, template):

@@ -54,8 +54,8 @@ class BCConfig:
     critic_lr: float = 1e-3
     critic: bool = True  # also pre-train the critic on individual MC returns
     # DAgger (beyond the paper; 0 = plain BC as in the paper): rounds of actor rollouts on
-    # dagger_trajectories tasks, their states labelled by the controller and added to the data
-    # set, then dagger_steps more SGD steps on the aggregate.
+    # dagger_trajectories tasks, their states labelled by the expert (bc.expert) and added to
+    # the data set, then dagger_steps more SGD steps on the aggregate.
     dagger_rounds: int = 0
     dagger_trajectories: int = 1000
     dagger_steps: int = 2000
@@ -72,6 +72,11 @@ class BCConfig:
             )
         if self.actor_lr < 0 or self.critic_lr < 0:
             raise ConfigError("bc.actor_lr and bc.critic_lr must be >= 0")
+        if self.enabled and self.steps == 0 and self.dagger_rounds > 0:
+            raise ConfigError(
+                "bc.dagger_rounds > 0 needs bc.steps > 0: with bc.steps = 0 pre-training, "
+                "DAgger included, is skipped"
+            )
         if self.enabled and not self.envs:
             raise ConfigError(
                 "bc.envs must list at least one 'domain:agents' (or bc.enabled: false)"

@@ -35,6 +35,14 @@ class ControllerConfig:
     noise: float = 0.0  # std of Gaussian symmetry-breaking noise added to the action
     obs_direction: str = "paper"  # must match EnvConfig.obs_direction
 
+    def __post_init__(self):
+        if self.obs_direction not in ("paper", "inward"):
+            raise ValueError(
+                f"obs_direction must be 'paper' or 'inward', got {self.obs_direction!r}"
+            )
+        if self.noise < 0:
+            raise ValueError(f"noise must be >= 0, got {self.noise}")
+
 
 def potential_force(obs: Observation, l_d, a_h=1.0, a_i=1.0, obs_direction: str = "paper"):
     """-a_h grad U_h - a_I sum_j grad U_I (eqn:fi without the damping term), (A, 2)."""

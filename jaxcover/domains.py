@@ -91,6 +91,8 @@ def random_polygon(
     """
     if n_vertices < 8:
         raise ValueError(f"random_polygon needs n_vertices >= 8 to be non-convex, got {n_vertices}")
+    if area is not None and not (np.isfinite(area) and area > 0):
+        raise ValueError(f"random_polygon needs a positive, finite area, got {area}")
     rng = np.random.default_rng(seed)
     for _ in range(100):
         base = 2 * np.pi * np.arange(n_vertices) / n_vertices
@@ -177,10 +179,30 @@ def domain_by_name(name: str) -> Domain:
     raise ValueError(f"unknown domain {name!r}")
 
 
+def _unique(domains: list[Domain], where: str) -> list[Domain]:
+    """Drop repeats of a domain (same name and vertices, e.g. ``regular,square``); two
+    different polygons under one name are an error (results are keyed by name)."""
+    seen: dict[str, Domain] = {}
+    out = []
+    for d in domains:
+        first = seen.setdefault(d.name, d)
+        if first is d:
+            out.append(d)
+        elif not (
+            first.vertices.shape == d.vertices.shape and np.array_equal(first.vertices, d.vertices)
+        ):
+            raise ValueError(
+                f"{where}: two different polygons are named {d.name!r}; domain names must be "
+                "unique (results are reported per name)"
+            )
+    return out
+
+
 def load_domains(spec: str) -> list[Domain]:
     """Resolve a domain spec: a set name (train, heldout, regular, square, ...), a random pool
     ``random:START-STOP``, a single domain name, a comma-separated list of those, or a JSON
-    file holding a list of vertex lists (or of {"name": ..., "vertices": ...} objects)."""
+    file holding a list of vertex lists (or of {"name": ..., "vertices": ...} objects).
+    A domain listed twice is kept once; two different polygons with one name are refused."""
     if spec.endswith(".json"):
         try:
             with open(spec) as f:
@@ -198,7 +220,7 @@ def load_domains(spec: str) -> list[Domain]:
                 out.append(Domain(name, _ccw(validate_vertices(verts))))
             except ValueError as e:
                 raise ValueError(f"domains file {spec!r}, polygon {k}: {e}") from None
-        return out
+        return _unique(out, f"domains file {spec!r}")
     out = []
     for part in spec.split(","):
         part = part.strip()
@@ -216,4 +238,4 @@ def load_domains(spec: str) -> list[Domain]:
                     f"unknown domain set {part!r}: use one of {known}, random:START-STOP, a "
                     "domain name (e.g. random42), or a .json file"
                 ) from None
-    return out
+    return _unique(out, f"domains {spec!r}")

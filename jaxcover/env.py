@@ -168,10 +168,13 @@ def stack_params(params_list) -> EnvParams:
 
 
 def clip_norm(x, max_norm):
-    """Scale rows of x (..., 2) down to norm <= max_norm (inf allowed)."""
+    """Scale rows of x (..., 2) down to norm <= max_norm (inf allowed: no clipping, and a
+    finite gradient, as the unselected branch never sees inf)."""
     n = geometry.safe_norm(x, keepdims=True)
-    scale = jnp.minimum(1.0, max_norm / jnp.maximum(n, 1e-12))
-    return x * scale
+    finite = jnp.isfinite(max_norm)
+    bound = jnp.where(finite, max_norm, 1.0)
+    scale = jnp.minimum(1.0, bound / jnp.maximum(n, 1e-12))
+    return x * jnp.where(finite, scale, 1.0)
 
 
 # --------------------------------------------------------------------------------------------

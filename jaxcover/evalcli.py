@@ -153,11 +153,17 @@ def expand_policy_paths(spec: str) -> list[str]:
     return paths
 
 
+_RESERVED_LABELS = ("controller", "planner")  # method names of the baseline rows
+
+
 def policy_labels(paths) -> list[str]:
-    """Short unique method names: the file stem, with its directory when stems repeat."""
+    """Short unique method names: the file stem, with its directory when stems repeat or
+    when the stem is a baseline's name (a file ``controller.msgpack`` is not the controller)."""
     stems = [os.path.splitext(os.path.basename(p))[0] for p in paths]
     labels = [
-        f"{os.path.basename(os.path.dirname(os.path.abspath(p)))}/{s}" if stems.count(s) > 1 else s
+        f"{os.path.basename(os.path.dirname(os.path.abspath(p)))}/{s}"
+        if stems.count(s) > 1 or s in _RESERVED_LABELS
+        else s
         for p, s in zip(paths, stems, strict=True)
     ]
     if len(set(labels)) < len(labels):
@@ -247,12 +253,30 @@ def _agents(s: str):
     return out
 
 
+def _check_creatable(option: str, path: str, directory: bool) -> None:
+    """``path`` (a directory or a file) can be written: it is of the right kind if it exists,
+    and its nearest existing ancestor is a writable directory."""
+    if os.path.exists(path):
+        if directory != os.path.isdir(path):
+            kind = "a file, not a directory" if directory else "a directory, not a file"
+            raise ValueError(f"{option} {path!r} is {kind}")
+        if not os.access(path if directory else os.path.dirname(path) or ".", os.W_OK):
+            raise ValueError(f"{option} {path!r} is not writable")
+        return
+    up = os.path.dirname(os.path.abspath(path))
+    while not os.path.exists(up):
+        up = os.path.dirname(up)
+    if not os.path.isdir(up):
+        raise ValueError(f"{option} {path!r} cannot be created: {up!r} is a file")
+    if not os.access(up, os.W_OK):
+        raise ValueError(f"{option} {path!r} cannot be created: {up!r} is not writable")
+
+
 def _check_outputs(out_dir: str, out_json: str | None) -> None:
     """Fail before the evaluation, not after it, if the results cannot be written."""
-    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
-        raise ValueError(f"--out {out_dir!r} is a file, not a directory")
-    if out_json is not None and os.path.isdir(out_json):
-        raise ValueError(f"--json {out_json!r} is a directory, not a file")
+    _check_creatable("--out", out_dir, directory=True)
+    if out_json is not None:
+        _check_creatable("--json", out_json, directory=False)
 
 
 def planner_pairs(env_cfg, domains, agents, figures=False):
@@ -343,7 +367,10 @@ def main(argv=None):
         _check_outputs(a.out, a.json)
     except ValueError as e:
         sys.exit(f"error: {e}")
-    parallel.maybe_initialize_distributed()  # before any device is touched
+    try:
+        parallel.maybe_initialize_distributed()  # before any device is touched
+    except ValueError as e:
+        sys.exit(f"error: {e}")
     main_proc = parallel.is_main_process()
     try:
         mesh = parallel.make_mesh(a.devices)
@@ -459,6 +486,8 @@ def main(argv=None):
             from jaxcover import plots
         except ImportError:
             return
-        plots.make_all_figures(a.out, env_cfg, ctrl_cfg, net_cfg, fig_pols or pols, a.domains)
+        plots.make_all_figures(
+            a.out, env_cfg, ctrl_cfg, net_cfg, fig_pols or pols, a.domains, seed=a.seed
+        )
         note = f" (first policy: {paths[0]})" if fig_pols else ""
         print(f"figures written to {a.out}/{note}")

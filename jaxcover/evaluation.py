@@ -369,14 +369,30 @@ def format_domain_table(rows) -> str:
     return "\n".join(lines)
 
 
+def _json_ready(x):
+    """NumPy scalars as Python numbers and NaN (no value: e.g. the mean time of a method
+    without successes) as null, so that the files are standard JSON."""
+    if isinstance(x, dict):
+        return {k: _json_ready(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_json_ready(v) for v in x]
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
+
+
 def write_results(rows, excluded, out_json=None, out_dir=None, extra=None):
-    payload = {"rows": rows, "excluded": excluded, **(extra or {})}
+    """``results.json`` / ``--json`` (rows, excluded pairs, extra; NaN written as null),
+    ``table.md`` and ``results.csv`` (NaN written as nan)."""
+    payload = _json_ready({"rows": rows, "excluded": excluded, **(extra or {})})
     if out_json:
         d = os.path.dirname(out_json)
         if d:
             os.makedirs(d, exist_ok=True)
         with open(out_json, "w") as f:
-            json.dump(payload, f, indent=1, default=float)
+            json.dump(payload, f, indent=1, allow_nan=False)
     if out_dir:
         os.makedirs(out_dir, exist_ok=True)
         with open(os.path.join(out_dir, "table.md"), "w") as f:
@@ -385,7 +401,7 @@ def write_results(rows, excluded, out_json=None, out_dir=None, extra=None):
                 f.write("\nPer domain (success / mean convergence time):\n\n")
                 f.write(format_domain_table(rows) + "\n")
         with open(os.path.join(out_dir, "results.json"), "w") as f:
-            json.dump(payload, f, indent=1, default=float)
+            json.dump(payload, f, indent=1, allow_nan=False)
         keys = [k for k in rows[0] if not isinstance(rows[0][k], dict)] if rows else []
         with open(os.path.join(out_dir, "results.csv"), "w") as f:
             f.write(",".join(keys) + "\n")

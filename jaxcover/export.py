@@ -28,7 +28,7 @@ def export(run_dir: str, iteration: int, out: str, seed_index: int = 0) -> None:
         )
     leaves = jax.tree.leaves(ckpt.load_checkpoint_raw(found[iteration]))
     seeds = leaves[0].shape[0] if leaves and getattr(leaves[0], "ndim", 0) else 1
-    keys = jax.random.split(jax.random.PRNGKey(cfg.seed), seeds)
+    keys = ppo.seed_keys(cfg.seed, seeds)
     template = jax.vmap(trainer.init_bc_free)(keys)
     if not 0 <= seed_index < seeds:
         raise ValueError(f"--seed-index {seed_index}: the checkpoint holds seeds 0..{seeds - 1}")

@@ -138,6 +138,11 @@ def make_polygon(vertices, max_vertices: int | None = None) -> Polygon:
     v = validate_vertices(vertices)
     if polygon_area_np(v) < 0:
         v = v[::-1].copy()
+    v = v.astype(np.float32).astype(np.float64)  # as stored; rounding can break simplicity
+    try:
+        validate_vertices(v)
+    except ValueError as e:
+        raise ValueError(f"{e} (once the vertices are rounded to float32, as stored)") from None
     m = len(v)
     if max_vertices is None:
         max_vertices = m
@@ -267,8 +272,14 @@ def boundary_features(polygon: Polygon, points) -> BoundaryFeatures:
         # (e_y, -e_x)), so there U_h's force (eqn:Vh) pushes inward, as just outside
         normal = jnp.stack([e[1], -e[0]]) / jnp.maximum(safe_norm(e), _TINY)
         unit = jnp.where(on_boundary, normal, d / jnp.where(on_boundary, 1.0, dist))
+        # [[d]] is C^1 across the boundary with gradient the outward normal, but |d| has a zero
+        # gradient at d = 0 (safe_norm): on the boundary add d.n - stop_gradient(d.n), which
+        # is exactly 0 in value and has the normal as its gradient (autodiff users: subcover
+        # descent, differentiable rollouts).
+        dn = jnp.dot(d, normal)
+        signed = ind * dist + jnp.where(on_boundary, dn - jax.lax.stop_gradient(dn), 0.0)
         return BoundaryFeatures(
-            d=d, dist=dist, inside=inside, indicator=ind, signed=ind * dist, unit=unit
+            d=d, dist=dist, inside=inside, indicator=ind, signed=signed, unit=unit
         )
 
     return _map_points(one, polygon, points)

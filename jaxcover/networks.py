@@ -8,7 +8,8 @@ limits the LSTM to the nearest others). Its final hidden state h^i is embedded, 
 with the internal state s^i and passed through an MLP to the mean of a Gaussian policy; the
 log-std is a learned vector.
 
-Critic: a linear embedding of every agent's internal state s^i, scaled dot-product self-attention
+Critic: an embedding of every agent's internal state s^i (linear in the paper; a ReLU layer, as in
+the released code), scaled dot-product self-attention
 (eqn:attention) with padded agents masked out as keys, residual + layer norm, a feed-forward
 block with residual + layer norm, and a shared MLP giving one value V_phi(z^i) per agent. The
 state value is their sum (value decomposition).
@@ -303,6 +304,16 @@ class Critic(nn.Module):
         x = nn.LayerNorm()(x + ff)
         val = nn.Dense(1)(nn.relu(nn.Dense(c.critic_head)(x)))[..., 0]
         return jnp.where(agent_mask, val, 0.0)
+
+
+def project_log_std(actor_params, cfg: NetworkConfig):
+    """Clip the actor's stored ``log_std`` parameter into [min_log_std, max_log_std] (after
+    each optimiser step). The forward pass clips it too, where its gradient is zero: without
+    this projection a parameter pushed past a bound (e.g. by the entropy bonus) could never
+    come back, as the surrogate's gradient no longer reaches it."""
+    p = actor_params["params"]
+    clipped = jnp.clip(p["log_std"], cfg.min_log_std, cfg.max_log_std)
+    return {**actor_params, "params": {**p, "log_std": clipped}}
 
 
 def gaussian_log_prob(mean, log_std, x):

@@ -42,7 +42,14 @@ def distributed_launch_requested(environ=None) -> str | None:
     if env.get("JAXCOVER_NO_DISTRIBUTED", "") not in ("", "0"):
         return None
     if env.get("JAX_COORDINATOR_ADDRESS") and "JAX_NUM_PROCESSES" in env:
-        return "env" if int(env["JAX_NUM_PROCESSES"]) > 1 else None
+        if int(env["JAX_NUM_PROCESSES"]) <= 1:
+            return None
+        if "JAX_PROCESS_ID" not in env:  # else every process would claim to be process 0
+            raise ValueError(
+                "JAX_COORDINATOR_ADDRESS and JAX_NUM_PROCESSES > 1 are set but JAX_PROCESS_ID "
+                "is not: set it to this process's index (0 .. JAX_NUM_PROCESSES - 1)"
+            )
+        return "env"
     if all(v in env for v in _SLURM_VARS) and int(env["SLURM_NTASKS"]) > 1:
         return "slurm"
     if all(v in env for v in _OMPI_VARS) and int(env["OMPI_COMM_WORLD_SIZE"]) > 1:
@@ -64,7 +71,7 @@ def maybe_initialize_distributed(environ=None) -> bool:
             jax.distributed.initialize(
                 coordinator_address=env["JAX_COORDINATOR_ADDRESS"],
                 num_processes=int(env["JAX_NUM_PROCESSES"]),
-                process_id=int(env.get("JAX_PROCESS_ID", "0")),
+                process_id=int(env["JAX_PROCESS_ID"]),
             )
         else:
             jax.distributed.initialize()

@@ -6,9 +6,10 @@ This expert knows the domain's minimum-Phi configuration for n agents (the targe
 :func:`jaxcover.subcover.min_potential`) and, at every step, from the agents' current positions
 (all observable: each agent sees its own position and the others' relative positions):
 
-1. assigns agents to targets: agents and targets matched by rank in x, then improved by the
-   best pairwise swap of the cost |p_i - t_j|^4 until no swap helps (a 2-opt local optimum of a
-   cost close to the bottleneck one, the farthest trip);
+1. assigns agents to targets: agents and targets matched by rank in x, then improved by
+   ``sweeps * A`` steps of the best pairwise swap of the cost |p_i - t_j|^4 (a step where no
+   swap helps changes nothing, so this ends in a 2-opt local optimum when it converges in that
+   many steps; the cost is close to the bottleneck one, the farthest trip);
 2. tracks the target with near-bang-bang rest-to-rest control,
    a = sat_amax(k (v_ref - v)),  v_ref = e/|e| min(v_max, sqrt(2 alpha a_max |e|)),  e = t - p;
 3. hands over to the controller within ``blend`` metres of the target: there both descend the

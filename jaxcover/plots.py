@@ -42,9 +42,11 @@ _METHOD_STYLE = {
 }
 _OTHER_COLORS = ["tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:gray"]
 
-# Random training polygons that the paper's configuration trains at each agent count
-# (jaxcover.config.PAPER_ENVS); used when the evaluated domain set contains them.
-_PREFERRED_RANDOM = {6: "train_random104", 8: "train_random103", 9: "train_random101"}
+# Random training polygons shown at each agent count when the evaluated domain set contains
+# them: those jaxcover.config.PAPER_ENVS trains at 8 and 9 agents, which admit an l_d-subcover
+# (min Phi 0.140 and 0.130, jaxcover/data/subcover.json). No random training polygon admits one
+# at 6 agents; train_random107 comes closest (0.303).
+_PREFERRED_RANDOM = {6: "train_random107", 8: "train_random107", 9: "train_random104"}
 
 
 # --------------------------------------------------------------------------------------------

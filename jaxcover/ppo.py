@@ -30,7 +30,37 @@ from flax import struct
 from jaxcover import bc, losses, metrics, parallel, tasks
 from jaxcover.config import TrainConfig
 from jaxcover.env import CoverageEnv, EnvParams, Observation, own_width
-from jaxcover.networks import Actor, Critic, base_action, gaussian_log_prob, init_networks
+from jaxcover.networks import (
+    Actor,
+    Critic,
+    base_action,
+    gaussian_log_prob,
+    init_networks,
+    project_log_std,
+)
+
+
+class RoleKeys(NamedTuple):
+    """The keys one run derives from its seed key, one per use (never one key for two)."""
+
+    net: jax.Array  # network initialisation
+    bc: jax.Array  # BC / DAgger pre-training
+    run: jax.Array  # the PPO runner's key chain
+    seeds: jax.Array  # the roots of further seeds (:func:`seed_keys`)
+
+
+def role_keys(key) -> RoleKeys:
+    """Split a run's key into its roles. (``net`` and ``bc`` are the keys of sessions before
+    25, so BC-only runs are unchanged; ``run`` used to equal ``bc``.)"""
+    return RoleKeys(*jax.random.split(key, 4))
+
+
+def seed_keys(seed: int, k: int) -> jax.Array:
+    """(k,) root keys of ``k`` seeds of one config: index 0 is ``PRNGKey(seed)`` (the
+    single-seed run), the others are split from its ``seeds`` role, so that no seed's root is
+    a key another seed uses."""
+    root = jax.random.PRNGKey(seed)
+    return jax.random.split(role_keys(root).seeds, k).at[0].set(root)
 
 
 @struct.dataclass
@@ -171,7 +201,8 @@ def make_train(
         )
 
     def init_bc_free(key):
-        k_net, k_run = jax.random.split(key)
+        roles = role_keys(key)
+        k_net, k_run = roles.net, roles.run
         pa, pc = init_networks(cfg_net, k_net, cfg_env.max_agents, own_width(cfg_env))
         return replicated(
             RunnerState(
@@ -229,8 +260,8 @@ def make_train(
 
     def init(key):
         # the keys train.py uses: the same seed gives the same state from the library and the CLI
-        k_init, k_bc = key, jax.random.fold_in(key, 1)
-        state = init_bc_free(k_init)
+        state = init_bc_free(key)
+        k_bc = role_keys(key).bc
         if config.init_from:  # warm start instead of BC (fresh optimiser states)
             state = warm_start(state, *warm_params())
         elif cfg_bc.enabled and cfg_bc.steps > 0:
@@ -351,7 +382,8 @@ def make_train(
             def actor_step(pa, oa):
                 (loss_a, aux), ga = jax.value_and_grad(la, has_aux=True)(pa)
                 ua, oa = actor_tx.update(ga, oa, pa)
-                return optax.apply_updates(pa, ua), oa, (loss_a,) + aux
+                pa = project_log_std(optax.apply_updates(pa, ua), cfg_net)
+                return pa, oa, (loss_a,) + aux
 
             def actor_frozen(pa, oa):
                 # neither forward nor backward pass; its diagnostics are not computed (NaN)

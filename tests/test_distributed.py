@@ -213,6 +213,9 @@ def test_single_device_cli_flags_and_mesh_errors():
     assert parallel.distributed_launch_requested(env) == "env"
     assert parallel.distributed_launch_requested({**env, "JAX_NUM_PROCESSES": "1"}) is None
     assert parallel.distributed_launch_requested({**env, "JAXCOVER_NO_DISTRIBUTED": "1"}) is None
+    no_id = {k: v for k, v in env.items() if k != "JAX_PROCESS_ID"}
+    with pytest.raises(ValueError, match="JAX_PROCESS_ID is not"):  # all would be process 0
+        parallel.distributed_launch_requested(no_id)
     slurm = {"SLURM_JOB_ID": "1", "SLURM_STEP_NODELIST": "n[1-2]", "SLURM_NTASKS": "2"}
     assert parallel.distributed_launch_requested({**slurm, "SLURM_PROCID": "0"}) == "slurm"
     assert (

@@ -21,6 +21,7 @@ from jaxcover.env import (
     CoverageEnv,
     EnvConfig,
     EnvState,
+    clip_norm,
     make_params,
     own_width,
     sup_potential,
@@ -575,6 +576,29 @@ def test_bad_bounds_in_make_params():
 def test_bad_env_config(kw, match):
     with pytest.raises(ValueError, match=match):
         EnvConfig(**kw)
+
+
+def test_bad_controller_config_and_random_area():
+    """A misspelt direction would silently flip the force outside the domain."""
+    with pytest.raises(ValueError, match="obs_direction must be 'paper' or 'inward'"):
+        controller.ControllerConfig(obs_direction="inwards")
+    with pytest.raises(ValueError, match="noise"):
+        controller.ControllerConfig(noise=-0.1)
+    for area in (0.0, -5.0, float("nan")):
+        with pytest.raises(ValueError, match="positive, finite area"):
+            domains.random_polygon(1, area=area)
+
+
+def test_unbounded_dynamics_have_finite_gradients():
+    """v_max = a_max = inf (no bound, as in the released code): clip_norm is the identity and
+    its gradient is too, not NaN from inf / |x|^2 in the branch it does not take."""
+    x = jnp.array([[3.0, -4.0], [0.0, 0.0]])
+    jac = jax.jacobian(lambda y: clip_norm(y, jnp.inf))(x)
+    np.testing.assert_array_equal(np.asarray(clip_norm(x, jnp.inf)), np.asarray(x))
+    np.testing.assert_array_equal(np.asarray(jac).reshape(4, 4), np.eye(4))
+    np.testing.assert_allclose(  # a finite bound still clips: |(3, -4)| = 5 -> 1
+        np.asarray(clip_norm(x, 1.0)), [[0.6, -0.8], [0.0, 0.0]], rtol=1e-6
+    )
 
 
 # ------------------------------------------------------------------------------------------

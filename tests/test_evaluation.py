@@ -109,7 +109,7 @@ def test_eval_cli_controller_json(tmp_path, capsys):
         assert r["success_ci_low"] <= r["success_rate"] <= r["success_ci_high"]
         for k in ("convergence_time_mean", "lower_bound_mean", "lower_bound_ratio"):
             assert k in r
-        assert r["paired_episodes"] == 0 and np.isnan(r["paired_time_ratio"])  # no other method
+        assert r["paired_episodes"] == 0 and r["paired_time_ratio"] is None  # no other method
         per = r["per_domain"]  # where the failures are: one entry per evaluated domain
         assert sorted(per) == ["pentagon", "square"]
         assert sum(e["episodes"] for e in per.values()) == r["episodes"]
@@ -188,6 +188,11 @@ def test_eval_cli_user_domains_and_errors(tmp_path, capsys):
         main([*quick, "--out", str(good)])
     with pytest.raises(SystemExit, match="is a directory, not a file"):
         main([*quick, "--out", str(tmp_path / "o"), "--json", str(tmp_path)])
+    with pytest.raises(SystemExit, match=r"cannot be created: .*polys.json' is a file"):
+        main([*quick, "--out", str(tmp_path / "o2"), "--json", str(good / "r.json")])
+    with pytest.raises(SystemExit, match=r"--out .* cannot be created: .*polys.json' is a file"):
+        main([*quick, "--out", str(good / "sub")])
+    assert not (tmp_path / "o2").exists()
     assert json.loads(good.read_text()) == [[[0, 0], [8, 0], [8, 8], [0, 8]]]
     for agents, match in (("6,,8", "comma-separated integers"), ("6,6", "more than once")):
         with pytest.raises(SystemExit):  # argparse: usage and the message on stderr
@@ -300,6 +305,25 @@ def test_fast_paths_match_plain_path():
     r6 = EV.run_episodes(env6, EV.make_episode_fn(env6, pol), key, doms, 6, 8)
     np.testing.assert_array_equal(r9.success, r6.success)
     np.testing.assert_allclose(r9.final_phi, r6.final_phi, rtol=1e-3, atol=1e-4)
+
+
+def test_repeated_domains_are_kept_once_and_clashing_names_refused(tmp_path):
+    """Results and the feasibility filter are keyed by name: a repeat is dropped, two polygons
+    under one name are an error, not a silent mix-up."""
+    both = D.load_domains("regular,square,random3,random:2-4")
+    names = [d.name for d in both]
+    assert names == ["square", "pentagon", "hexagon", "heptagon", "random3", "random2"]
+    sq = D.square().vertices.tolist()
+    f = tmp_path / "clash.json"
+    f.write_text(json.dumps([{"name": "a", "vertices": sq}, {"name": "a", "vertices": sq[::-1]}]))
+    assert [d.name for d in D.load_domains(str(f))] == ["a"]  # the same polygon, either order
+    f.write_text(
+        json.dumps(
+            [{"name": "a", "vertices": sq}, {"name": "a", "vertices": [[0, 0], [1, 0], [0, 1]]}]
+        )
+    )
+    with pytest.raises(ValueError, match="two different polygons are named 'a'"):
+        D.load_domains(str(f))
 
 
 def test_random_pool_specs_and_trajectory_spread():
@@ -487,3 +511,14 @@ def test_meets_bar():
     weak = {"success_rate": 0.4, "convergence_time_mean": 20.0}
     assert EV.meets_bar(row(0.5, 10.0), weak, min_success=0.5, time_ratio=0.5)
     assert not EV.meets_bar(row(0.5, 10.1), weak, min_success=0.5, time_ratio=0.5)
+
+
+def test_policy_labels_never_take_a_baseline_name():
+    """A file named controller.msgpack would otherwise be overwritten by the controller's row."""
+    from jaxcover.evalcli import policy_labels
+
+    got = policy_labels(
+        ["runs/a/policy.msgpack", "runs/a/policy_seed1.msgpack", "x/controller.msgpack"]
+    )
+    assert got == ["policy", "policy_seed1", "x/controller"]
+    assert policy_labels(["a/p.msgpack", "b/p.msgpack"]) == ["a/p", "b/p"]

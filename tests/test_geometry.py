@@ -304,6 +304,18 @@ def test_unit_on_the_boundary_is_the_outward_normal():
         np.testing.assert_allclose(g.unit, want, atol=1e-7)
 
 
+def test_signed_distance_gradient_on_the_boundary_is_the_outward_normal():
+    """[[d]] is C^1 across an edge: at |d| = 0 exactly its gradient is the outward normal (not
+    the zero gradient of |d| at 0), as just inside and just outside."""
+    pg = geometry.make_polygon(domains.square().vertices)
+    pts = jnp.asarray([[5.0, 0.5], [-5.0, -1.25], [2.5, 5.0], [0.0, -5.0]], jnp.float32)
+    want = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    grad = jax.jit(jax.grad(lambda x: jnp.sum(geometry.signed_distance(pg, x))))
+    np.testing.assert_array_equal(_np(geometry.boundary_features(pg, pts)).dist, 0.0)
+    for shift in (0.0, -1e-3, 1e-3):  # on, inside, outside
+        np.testing.assert_allclose(np.asarray(grad(pts + shift * want)), want, atol=1e-6)
+
+
 def test_gradient_finite_on_boundary():
     pg = domains.random_polygon(5).polygon(V)
     v = geometry.polygon_vertices_np(pg)
@@ -476,6 +488,8 @@ def test_cw_and_ccw_agree():
         ([[0, 0], [2, 0], [2, 2], [1, -1], [0, 2]], "not simple"),
         ([[0, 0], [1, 0], [1, 0], [0, 1]], "duplicate consecutive"),
         ([[0, 0], [1, 0], [1, 1], [0, 1], [0, 1]], "duplicate consecutive"),
+        # simple in float64, but two vertices coincide once stored as float32
+        ([[0, 0], [1000, 0], [1000.00001, 1000], [1000, 1000.00001], [0, 1000]], "float32"),
         ([[0, 0, 0], [1, 0, 0], [1, 1, 0]], "shape"),
         ([0.0, 1.0, 2.0, 3.0], "shape"),
         ([[[0, 0], [1, 0], [0, 1]]], "shape"),

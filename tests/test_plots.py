@@ -168,3 +168,14 @@ def test_fig_dagger_progress(tmp_path):
     (tmp_path / "bc_metrics.json").write_text(json.dumps({"actor_loss": [1.0]}))
     with pytest.raises(ValueError, match="dagger_progress"):
         plots.fig_dagger_progress(tmp_path / "none.png", str(tmp_path))
+
+
+def test_random_figure_panels_show_pairs_that_admit_a_subcover():
+    """Figs. 5/6 and Fig. 1's non-convex panels at 8 and 9 agents show polygons on which an
+    l_d-subcover exists (the shipped minimum-Phi table), as the paper's captions claim."""
+    from jaxcover.evalcli import feasibility_table
+
+    cases = plots.figure_cases(EnvConfig(), "train")
+    for tag in ("poly8", "poly9", "final_random8", "final_random9"):
+        d, n = cases[tag]
+        assert feasibility_table([d], (n,))[f"{d.name}:{n}"]["feasible"], (tag, d.name, n)

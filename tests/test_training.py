@@ -308,6 +308,33 @@ def test_determinism_same_seed(jitted):
     chex.assert_trees_all_equal(a.actor_params, b.actor_params)
 
 
+def test_log_std_past_its_bound_comes_back(jitted, trainer):
+    """A stored log-std outside [min_log_std, max_log_std] has a zero gradient (the forward
+    pass clips it); the update projects it back, so it cannot stay stuck out there."""
+    net = trainer.config.network
+    rs = jitted["init"](jax.random.PRNGKey(5))
+    p = rs.actor_params["params"]
+    out = jnp.array([net.max_log_std + 1.0, net.min_log_std - 1.0])
+    rs = rs.replace(actor_params={**rs.actor_params, "params": {**p, "log_std": out}})
+    new, _ = jitted["update"](rs)
+    got = np.asarray(new.actor_params["params"]["log_std"])  # (unprojected: unchanged)
+    assert np.all(got >= net.min_log_std - 1e-6) and np.all(got <= net.max_log_std + 1e-6), got
+
+
+def test_run_keys_never_coincide():
+    """Seeds and roles get distinct keys: no seed's root is a key another seed (or another
+    role of the same seed) uses, and index 0 is the single-seed run's PRNGKey(seed)."""
+    keys = ppo.seed_keys(3, 4)
+    np.testing.assert_array_equal(np.asarray(keys[0]), np.asarray(jax.random.PRNGKey(3)))
+    nodes = []
+    for k in keys:
+        roles = ppo.role_keys(k)
+        nodes += [k, *roles]
+        nodes += [*jax.random.split(roles.bc, 3), *jax.random.split(roles.run, 3)]
+    rows = np.asarray(jnp.stack(nodes))
+    assert len(np.unique(rows, axis=0)) == len(rows)
+
+
 def test_resume_equals_uninterrupted(jitted, tmp_path, trainer):
     """Checkpoint + resume is exact: bit-identical to the uninterrupted run of the same length.
 
@@ -331,6 +358,12 @@ def test_broken_checkpoint_is_skipped(jitted, tmp_path):
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="unreadable checkpoint"):
         ckpt.load_checkpoint(str(bad), rs0)
+    from flax import serialization
+
+    not_a_state = tmp_path / "checkpoints" / "ckpt_000003.msgpack"  # valid msgpack: an int
+    not_a_state.write_bytes(serialization.msgpack_serialize(5))
+    with pytest.raises(ValueError, match="holds a int, not a state"):
+        ckpt.load_checkpoint(str(not_a_state), rs0)
     it, _ = ckpt.latest_checkpoint(str(tmp_path), rs0)
     assert it == 0
 
@@ -440,6 +473,10 @@ def _train_main():
     return _load_script("train.py").main
 
 
+def saved_iterations(run_dir) -> int:
+    return yaml.safe_load((run_dir / "config.yaml").read_text())["ppo"]["iterations"]
+
+
 def test_train_cli_end_to_end(tmp_path, capsys):
     """train.py on the tiny setting: run dir, metrics, policy; resume, extend, warm start, errors.
 
@@ -472,6 +509,9 @@ def test_train_cli_end_to_end(tmp_path, capsys):
     assert "ppo.iterations 2 -> 4" in printed and "resumed from iteration 2" in printed
     its = [json.loads(x)["iteration"] for x in (out / "metrics.jsonl").read_text().splitlines()]
     assert its == [1, 2, 3, 4]
+    # shortening past the newest checkpoint is refused, and nothing is written
+    fails([*argv, "--resume", "--set", "ppo.iterations=3"], "at iteration 4, past ppo.iterations=3")
+    assert saved_iterations(out) == 4
     fails(more + ["--set", "ppo.clip_eps=0.3"], "config differs")
     annealed = tmp_path / "annealed"  # a saved run whose schedule depends on ppo.iterations
     annealed.mkdir()
