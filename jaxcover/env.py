@@ -167,14 +167,32 @@ def stack_params(params_list) -> EnvParams:
     return jax.tree.map(lambda *xs: jnp.stack(xs), *params_list)
 
 
+@jax.custom_jvp
 def clip_norm(x, max_norm):
-    """Scale rows of x (..., 2) down to norm <= max_norm (inf allowed: no clipping, and a
-    finite gradient, as the unselected branch never sees inf)."""
+    """Scale rows of x (..., 2) down to norm <= max_norm (inf allowed: no clipping).
+
+    The derivative is written out (:func:`_clip_norm_jvp`): autodiff of this expression gives
+    NaN for an infinite bound (0 * inf in the branch the minimum does not take).
+    """
     n = geometry.safe_norm(x, keepdims=True)
-    finite = jnp.isfinite(max_norm)
-    bound = jnp.where(finite, max_norm, 1.0)
-    scale = jnp.minimum(1.0, bound / jnp.maximum(n, 1e-12))
-    return x * jnp.where(finite, scale, 1.0)
+    scale = jnp.minimum(1.0, max_norm / jnp.maximum(n, 1e-12))
+    return x * scale
+
+
+@clip_norm.defjvp
+def _clip_norm_jvp(primals, tangents):
+    """Where clipped, y = m x / |x|: dy = (m / |x|)(dx - u (u . dx)) + u dm with u = x / |x|;
+    elsewhere dy = dx."""
+    x, max_norm = primals
+    dx, dm = tangents
+    n = geometry.safe_norm(x, keepdims=True)
+    m = jnp.broadcast_to(jnp.asarray(max_norm, x.dtype), n.shape)
+    clipped = n > m  # never for an infinite bound
+    u = x / jnp.where(clipped, n, 1.0)
+    ratio = jnp.where(clipped, m, 1.0) / jnp.where(clipped, n, 1.0)
+    dm = jnp.broadcast_to(jnp.asarray(dm, x.dtype), n.shape)
+    d_clip = ratio * (dx - u * jnp.sum(u * dx, axis=-1, keepdims=True)) + u * dm
+    return clip_norm(x, max_norm), jnp.where(clipped, d_clip, dx)
 
 
 # --------------------------------------------------------------------------------------------
