@@ -13,6 +13,8 @@ import glob
 import json
 import os
 import re
+import threading
+import uuid
 
 import jax
 import numpy as np
@@ -24,7 +26,7 @@ POLICY_FORMAT = "jaxcover-policy-v1"
 def atomic_write(path: str, data: bytes) -> None:
     d = os.path.dirname(path) or "."
     os.makedirs(d, exist_ok=True)
-    tmp = f"{path}.tmp-{os.getpid()}"
+    tmp = f"{path}.tmp-{os.getpid()}-{threading.get_ident()}-{uuid.uuid4().hex[:8]}"
     try:
         with open(tmp, "wb") as f:
             f.write(data)

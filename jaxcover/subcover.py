@@ -232,10 +232,21 @@ def load_or_compute_table(
         phi = float(shipped[ck] if ck in shipped else cache[ck])
         out[(domains[i].name, n)] = SubcoverEntry(domains[i].name, n, phi, phi < threshold)
     if cache_path and new and write:
-        from jaxcover.checkpoint import atomic_write
-
-        atomic_write(cache_path, json.dumps(cache, indent=1, sort_keys=True).encode())
+        _write_cache(cache_path, {keys[t]: cache[keys[t]] for t in todo})
     return out
+
+
+def _write_cache(path: str, fresh: dict) -> None:
+    """Add ``fresh`` entries to the user cache: merged with the file as it is now (another run
+    may have added entries since this one read it), written atomically. A cache that cannot
+    be written is a warning, as an unreadable one is: the estimates are in the results."""
+    from jaxcover.checkpoint import atomic_write
+
+    try:
+        merged = {**_read_cache(path), **fresh}
+        atomic_write(path, json.dumps(merged, indent=1, sort_keys=True).encode())
+    except OSError as e:
+        print(f"warning: cannot write the subcover cache {path!r}: {e}", file=sys.stderr)
 
 
 def table_to_json(table: dict[tuple[str, int], SubcoverEntry]) -> list[dict]:

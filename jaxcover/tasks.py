@@ -56,10 +56,18 @@ def _split(items, total: int) -> list:
 def spread_specs(specs, total: int) -> list[tuple[D.Domain, int]]:
     """``total`` (domain, n) entries, spec by spec: each spec gets an equal share (the first
     ``total % len(specs)`` one more), spread evenly over the domains of a set spec. So
-    'random:1000-1100:9' weighs as much as 'square:9' (BC trajectories)."""
+    'random:1000-1100:9' weighs as much as 'square:9' (BC trajectories). Every domain gets at
+    least one entry: a ``total`` too small for that is an error, not a silent drop."""
     out = []
     for spec, count in _split(list(specs), total):
-        for pair, c in _split(expand_spec(spec), count):
+        pairs = expand_spec(spec)
+        if count < len(pairs):
+            raise ValueError(
+                f"{total} trajectories over {len(specs)} specs give {spec!r} {count}, fewer "
+                f"than its {len(pairs)} domains: raise bc.trajectories to at least "
+                f"{len(specs) * len(pairs)} (or list fewer domains)"
+            )
+        for pair, c in _split(pairs, count):
             out.extend([pair] * c)
     return out
 

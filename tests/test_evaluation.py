@@ -342,6 +342,8 @@ def test_random_pool_specs_and_trajectory_spread():
     assert got[:6] == [("square", 9)] * 6
     counts = {name: sum(g == (name, 8) for g in got) for name in [d.name for d in pool]}
     assert counts == {"random1000": 2, "random1001": 1, "random1002": 1, "random1003": 1}
+    with pytest.raises(ValueError, match="give 'random:1000-1004:8' 3, fewer than its 4 domains"):
+        tasks.spread_specs(["square:9", "random:1000-1004:8"], 7)  # no domain silently dropped
 
 
 def test_eval_cli_planner_expert(tmp_path):

@@ -102,6 +102,9 @@ def test_table_tells_domains_apart_and_falls_back_to_the_controller():
     with pytest.raises(ValueError, match="same signature"):
         sq2 = D.Domain("square_copy", D.square().vertices)
         planner.make_target_table([(D.square(), 4), (sq2, 4)], 9)
+    with pytest.raises(ValueError, match="two different polygons are named 'square'"):
+        big = D.Domain("square", 1.2 * D.square().vertices)  # e.g. from a user's file
+        planner.make_target_table([(D.square(), 4), (big, 8)], 9)
     env, table = _square_setup(9)
     cfg, ctrl = planner.PlannerConfig(), ControllerConfig()
     for dom, n in [(D.square(), 8), (D.pentagon(), 9)]:

@@ -1,5 +1,7 @@
 """Minimum attainable Phi (jaxcover.subcover) on the known square cases."""
 
+import json
+
 import jax
 import numpy as np
 
@@ -77,6 +79,33 @@ def test_cache_roundtrip(tmp_path):
     t1 = subcover.load_or_compute_table([domains.square()], [9], path, **kw)
     t2 = subcover.load_or_compute_table([domains.square()], [9], path, **kw)
     assert t1[("square", 9)].min_phi == t2[("square", 9)].min_phi
+
+
+def test_cache_writes_merge_and_never_fail_the_caller(tmp_path, monkeypatch, capsys):
+    """Entries another run wrote since this one read the cache are kept; a cache that cannot
+    be written is a warning, and the estimates are still returned."""
+    monkeypatch.setattr(subcover, "min_potential", lambda *a, **k: 0.5)
+    path = tmp_path / "sub.json"
+    path.write_text("{}")
+    real_read = subcover._read_cache
+
+    def read_then_other_writer(p):  # another process adds an entry right after this one reads
+        out = real_read(p)
+        if p == str(path) and not out:
+            path.write_text(json.dumps({"other|entry": 0.25}))
+        return out
+
+    monkeypatch.setattr(subcover, "_read_cache", read_then_other_writer)
+    subcover.load_or_compute_table([domains.square()], [9], str(path), shipped_path=None)
+    data = json.loads(path.read_text())
+    assert data["other|entry"] == 0.25 and len(data) == 2
+    a_file = tmp_path / "afile"
+    a_file.write_text("keep")
+    got = subcover.load_or_compute_table(
+        [domains.square()], [7], str(a_file / "sub.json"), shipped_path=None
+    )
+    assert got[("square", 7)].min_phi == 0.5 and a_file.read_text() == "keep"
+    assert "cannot write the subcover cache" in capsys.readouterr().err
 
 
 def test_shipped_table_covers_builtin_domains(tmp_path, monkeypatch):
