@@ -54,11 +54,6 @@ def time_call2(fn, *args, min_time: float = 0.3, max_reps: int = 50) -> tuple[fl
     return float(np.median(walls)), float(np.median(cpus))
 
 
-def time_call(fn, *args, min_time: float = 0.3, max_reps: int = 50) -> float:
-    """Median wall seconds per call (see :func:`time_call2`)."""
-    return time_call2(fn, *args, min_time=min_time, max_reps=max_reps)[0]
-
-
 def success_time_cells(succ, tconv, groups, counts, pct=".0f", t=".1f"):
     """Markdown cells "success% / mean convergence time" for each agent count (episodes with
     ``groups == n``) and over all episodes ("mean", always 0.1% / 0.01 s); failed episodes

@@ -1,6 +1,6 @@
 """Calibrate the classical controller's gains and the dynamics bounds under the paper's protocol.
 
-Protocol (paper Sec. V-B, REFERENCE.md): episodes of 300 steps of dt = 0.1 (30 s) starting at
+Protocol (paper Sec. V-B and the authors' released code): episodes of 300 steps of dt = 0.1 (30 s) starting at
 rest on a near-horizontal line below the domain (``CoverageEnv.reset``); success when Phi < 0.15
 from some time on until the end; convergence time = the first time after which Phi stays below.
 Domains: ``jaxcover.domains.train_domains()``; agent counts 5..9; at each n only the domains on

@@ -35,7 +35,8 @@ from jaxcover.networks import own_potential
 
 
 def make_runner(env: CoverageEnv, law: str):
-    """jit(run(keys, params, x0..x3) -> Phi (episodes, T)); the four numbers are traced."""
+    """jit(run(keys, params, x0..x3) -> Phi (episodes, T + 1), from t = 0); the four numbers
+    are traced."""
 
     def action(k, t, obs, p, x):
         if law == "cascade":
@@ -68,7 +69,8 @@ def make_runner(env: CoverageEnv, law: str):
             steps = env.config.max_steps
             ts = jnp.arange(steps) * env.config.dt
             _, phi = jax.lax.scan(body, (state, obs), (jax.random.split(k_run, steps), ts))
-            return phi
+            # sample k at t = k dt, as metrics.success_and_time assumes (t = 0 included)
+            return jnp.concatenate([env.potential(state, p)[None], phi])
 
         return jax.vmap(episode)(keys, params)
 

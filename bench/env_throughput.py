@@ -1,8 +1,9 @@
 """Environment throughput: env-steps/s with the classical controller in the loop.
 
 One env-step = one step of all agents of one environment (9 agents, a 24-vertex random polygon
-from ``jaxcover.domains.random_polygon``). Implementations, all producing the same observation,
-reward and Phi each step (checked at start-up):
+from ``jaxcover.domains.random_polygon``). Implementations, all producing the same trajectory
+(positions and Phi after 30 steps are compared at start-up and the differences printed; the
+step-by-step agreement of observation, reward and Phi is asserted in tests/test_batched.py):
 
 * ``jax``: ``CoverageEnv.step`` + ``controller_action`` in a ``lax.scan`` of ``--steps`` steps,
   vmapped over the batch, one ``jit``; timed after a warm-up call, with ``block_until_ready``.

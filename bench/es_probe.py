@@ -29,7 +29,7 @@ from jaxcover.domains import train_domains
 from jaxcover.env import CoverageEnv
 from jaxcover.evalcli import feasibility_table
 from jaxcover.evaluation import feasible_domains
-from jaxcover.metrics import PHI_THRESHOLD
+from jaxcover.metrics import PHI_THRESHOLD, success_and_time
 from jaxcover.networks import make_actor_policy
 from jaxcover.rollout import rollout
 
@@ -79,7 +79,8 @@ def main(argv=None):
         pol = make_actor_policy(cfg.network, theta, True, cfg.controller)
         phi = jax.vmap(lambda k, p: rollout(env, pol, k, p).phi)(keys, task)
         above = (phi[:, 1:] >= PHI_THRESHOLD).sum(-1).astype(jnp.float32)
-        return above.mean(), (phi[:, -1] < PHI_THRESHOLD).mean()
+        success, _ = success_and_time(phi, env.config.dt)  # the paper's reading (Table 1's)
+        return above.mean(), success.astype(jnp.float32).mean()
 
     @jax.jit
     def es_step(z, opt, key):

@@ -87,9 +87,9 @@ def main(argv=None):
         )
     )
     pa, _, curve, _, _ = fit(pa, pc, k_bc)
-    c = np.split(
-        np.asarray(curve), np.cumsum([args.steps] + [args.dagger_steps] * (args.dagger_rounds - 1))
-    )
+    # BC's steps, then dagger_steps per round: split points between the pieces only
+    cuts = np.cumsum([args.steps] + [args.dagger_steps] * args.dagger_rounds)[:-1]
+    c = np.split(np.asarray(curve), cuts)
     for name, x in zip(
         ["BC"] + [f"DAgger {r + 1}" for r in range(args.dagger_rounds)], c, strict=True
     ):

@@ -2,8 +2,9 @@
 
 The cloned actor is bounded by its expert, so the expert's settings matter. For each setting
 (``gain,alpha,blend,sweeps`` of :class:`jaxcover.planner.PlannerConfig`) and agent count, the
-expert runs on the same episodes as ``eval.py`` would use for the feasible training pairs
-(episode i on pair i mod P), with targets for every pair it is evaluated on.
+expert runs on the feasible training pairs as ``eval.py`` does (episode i on pair i mod P),
+with targets for every pair it is evaluated on; the start lines come from ``PRNGKey(--seed)``
+at every count (``eval.py`` folds the count into its key, so its episodes differ).
 
     python bench/planner_variants.py --episodes 100 --counts 5 6 7 8 9 \\
         --settings 4,0.5,0.5,3 4,0.5,0.1,3 4,0.5,0.02,3 8,0.5,0.02,3 4,0.8,0.5,3 4,0.5,0.02,0

@@ -67,20 +67,11 @@ def _setup_jax():
 
 def _time(fn, *args, min_time=0.5, max_reps=20, cpu=False):
     """Median seconds per call after a warm-up call; with ``cpu``, also the median CPU seconds
-    (``time.process_time``, all threads of this process), which other jobs on the machine
-    disturb much less than the wall clock."""
-    import jax
+    (:func:`_common.time_call2`; imported here, after this process has set up JAX)."""
+    from _common import time_call2
 
-    jax.block_until_ready(fn(*args))
-    wall, proc = [], []
-    t_start = time.perf_counter()
-    while len(wall) < max_reps and (time.perf_counter() - t_start < min_time or len(wall) < 3):
-        t0, c0 = time.perf_counter(), time.process_time()
-        jax.block_until_ready(fn(*args))
-        wall.append(time.perf_counter() - t0)
-        proc.append(time.process_time() - c0)
-    med = lambda x: float(sorted(x)[len(x) // 2])
-    return (med(wall), med(proc)) if cpu else med(wall)
+    wall, proc = time_call2(fn, *args, min_time=min_time, max_reps=max_reps)
+    return (wall, proc) if cpu else wall
 
 
 def _compile_update(tr, rs):

@@ -109,7 +109,7 @@ def main(argv=None):
         )
     if first is None:
         print("time-to-bar: the bar is not met by any evaluated round")
-    elif files[0][0] > 0 or args.every > 1:
+    elif [r for r, _ in files if r <= first[0]] != list(range(first[0] + 1)):  # rounds skipped
         print(f"time-to-bar: round {first[0]} (first of the evaluated rounds), {first[1]} s")
     else:
         print(f"time-to-bar: round {first[0]}, {first[1]} s after train.py started")

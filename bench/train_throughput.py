@@ -29,9 +29,10 @@ def measure(config_path, overrides, iters, frozen=False):
     steps = n_env * cfg.env.max_steps
     upd = jax.jit(tr.update)
     t0 = time.perf_counter()
-    rs, m = upd(rs)
-    jax.block_until_ready(m)
+    upd = upd.lower(rs).compile()  # compilation alone (the first call would add an iteration)
     compile_s = time.perf_counter() - t0
+    rs, m = upd(rs)  # warm-up
+    jax.block_until_ready(m)
     t0 = time.perf_counter()
     for _ in range(iters):
         rs, m = upd(rs)
