@@ -68,8 +68,7 @@ def controller_action(
     """
     if force is None:
         force = potential_force(obs, params.l_d, cfg.a_h, cfg.a_i, cfg.obs_direction)
-    f = force
-    a = f - cfg.c * obs.own[:, 2:4]
+    a = force - cfg.c * obs.own[:, 2:4]
     if cfg.noise > 0 and key is not None:
         a = a + cfg.noise * jax.random.normal(key, a.shape)
     a = clip_norm(a, params.a_max)

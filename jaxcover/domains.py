@@ -179,18 +179,17 @@ def domain_by_name(name: str) -> Domain:
     raise ValueError(f"unknown domain {name!r}")
 
 
-def _unique(domains: list[Domain], where: str) -> list[Domain]:
+def unique_domains(domains, where: str) -> list[Domain]:
     """Drop repeats of a domain (same name and vertices, e.g. ``regular,square``); two
-    different polygons under one name are an error (results are keyed by name)."""
+    different polygons under one name are an error (results and the planner's targets are
+    keyed by name). ``where`` starts the message."""
     seen: dict[str, Domain] = {}
     out = []
     for d in domains:
         first = seen.setdefault(d.name, d)
         if first is d:
             out.append(d)
-        elif not (
-            first.vertices.shape == d.vertices.shape and np.array_equal(first.vertices, d.vertices)
-        ):
+        elif not np.array_equal(first.vertices, d.vertices):  # False for other shapes too
             raise ValueError(
                 f"{where}: two different polygons are named {d.name!r}; domain names must be "
                 "unique (results are reported per name)"
@@ -220,7 +219,7 @@ def load_domains(spec: str) -> list[Domain]:
                 out.append(Domain(name, _ccw(validate_vertices(verts))))
             except ValueError as e:
                 raise ValueError(f"domains file {spec!r}, polygon {k}: {e}") from None
-        return _unique(out, f"domains file {spec!r}")
+        return unique_domains(out, f"domains file {spec!r}")
     out = []
     for part in spec.split(","):
         part = part.strip()
@@ -238,4 +237,4 @@ def load_domains(spec: str) -> list[Domain]:
                     f"unknown domain set {part!r}: use one of {known}, random:START-STOP, a "
                     "domain name (e.g. random42), or a .json file"
                 ) from None
-    return _unique(out, f"domains {spec!r}")
+    return unique_domains(out, f"domains {spec!r}")

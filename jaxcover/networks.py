@@ -350,11 +350,10 @@ def settle_scale(cfg: NetworkConfig, ctrl_cfg, obs, params, force=None):
         return None
     from jaxcover.controller import potential_force
 
-    f = force
-    if f is None:
-        f = potential_force(obs, params.l_d, ctrl_cfg.a_h, ctrl_cfg.a_i, ctrl_cfg.obs_direction)
+    if force is None:
+        force = potential_force(obs, params.l_d, ctrl_cfg.a_h, ctrl_cfg.a_i, ctrl_cfg.obs_direction)
     damp = cfg.residual_settle_ratio * ctrl_cfg.c * safe_norm(obs.own[:, 2:4])
-    return jnp.clip(damp / jnp.maximum(safe_norm(f), 1e-9), cfg.residual_settle, 1.0)
+    return jnp.clip(damp / jnp.maximum(safe_norm(force), 1e-9), cfg.residual_settle, 1.0)
 
 
 def base_action(cfg: NetworkConfig, ctrl_cfg, obs, params):

@@ -76,15 +76,10 @@ def polygon_signature(polygon: Polygon) -> jax.Array:
 def make_target_table(pairs, max_agents: int, seed: int = 0) -> TargetTable:
     """Targets for (Domain, n) pairs: each pair's minimum-Phi configuration (host-side)."""
     from jaxcover import subcover
+    from jaxcover.domains import unique_domains
 
-    by_name = {}
-    for d, _ in pairs:
-        first = by_name.setdefault(d.name, d)
-        if first is not d and not np.array_equal(first.vertices, d.vertices):
-            raise ValueError(  # e.g. two user files' 'user0', or a user polygon named 'square'
-                f"two different polygons are named {d.name!r}: the planner's targets are keyed "
-                "by name; rename one"
-            )
+    # e.g. two user files' 'user0', or a user polygon named 'square', are refused
+    by_name = {d.name: d for d in unique_domains([d for d, _ in pairs], "planner targets")}
     names = list(by_name)
     sigs = np.stack([np.asarray(polygon_signature(by_name[k].polygon())) for k in names])
     dist = np.abs(sigs[:, None] - sigs[None]).sum(-1) + np.eye(len(names)) * 1e9
