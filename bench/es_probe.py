@@ -61,7 +61,7 @@ def main(argv=None):
 
     params0, cfg, _ = ckpt.load_policy(args.policy)
     env = CoverageEnv(cfg.env)
-    feas = feasibility_table(train_domains(), COUNTS, cfg.env)
+    feas = feasibility_table(train_domains(), COUNTS)
     train_task, train_keys = episode_batch(cfg.env, feas, 777, args.episodes_per_n)
     val_task, val_keys = episode_batch(cfg.env, feas, 4242, 2 * args.episodes_per_n)
     leaves, treedef = jax.tree.flatten(jax.tree.map(jnp.asarray, params0))

@@ -48,7 +48,7 @@ def main():
         env_cfg, pols = EnvConfig(), {"controller": make_controller_policy()}
     env = CoverageEnv(env_cfg)
     doms = D.train_domains()
-    feas = feasibility_table(doms, agents, env_cfg)
+    feas = feasibility_table(doms, agents)
     variants = [("default", True)] + ([("baseline", False)] if a.baseline else [])
     totals = {}
     print(f"device: {jax.devices()[0].device_kind}; episodes per agent count: {a.episodes}")

@@ -96,7 +96,7 @@ def main(argv=None):
     }
     methods = {"controller": make_controller_policy(ctrl_cfg), **gains, **methods}
     domain_list = D.load_domains(args.domains)
-    feas = evalcli.feasibility_table(domain_list, args.counts, env_cfg)
+    feas = evalcli.feasibility_table(domain_list, args.counts)
     rng = np.random.default_rng(0)
     rows = []
     print(

@@ -58,7 +58,7 @@ def main(argv=None):
     counts = sorted(set(args.counts) | set(args.eval_counts or args.counts))
     env = CoverageEnv(EnvConfig(max_agents=max(counts)))
     ctrl = ControllerConfig()
-    feas = feasibility_table(doms, counts, env.config)
+    feas = feasibility_table(doms, counts)
     keep = {n: EV.feasible_domains(doms, n, feas)[0] for n in counts}
     pairs = [(d, n) for n in counts for d in keep[n]]
     table = planner.make_target_table(pairs, env.config.max_agents, args.seed)

@@ -31,9 +31,10 @@ SHIPPED_POLICY = os.path.join(
 )
 
 
-def feasibility_table(domain_list, agent_counts, env_cfg: EnvConfig | None = None):
+def feasibility_table(domain_list, agent_counts):
     """{"domain:n": {"min_phi": x, "feasible": bool}}: the shipped table of the built-in
-    domains, the user cache, and a fresh estimate (:mod:`jaxcover.subcover`) for the rest."""
+    domains, the user cache, and a fresh estimate (:mod:`jaxcover.subcover`) for the rest.
+    It depends on the polygons and counts only (Phi has no environment settings)."""
     from jaxcover import subcover
 
     table = subcover.load_or_compute_table(
@@ -60,7 +61,7 @@ def evaluate_methods(
 ):
     env = CoverageEnv(env_cfg)
     domain_list = D.load_domains(domain_spec)
-    feas = feasibility_table(domain_list, agents, env_cfg) if check_feasible else None
+    feas = feasibility_table(domain_list, agents) if check_feasible else None
     key = jax.random.PRNGKey(seed)
     return EV.evaluate(env, policies, domain_list, agents, episodes, key, feas, mesh=mesh)
 
@@ -395,10 +396,10 @@ def main(argv=None):
             sys.exit(f"error: --{e}")
     try:
         if policy_path == "controller":
-            env_cfg, ctrl_cfg, net_cfg = EnvConfig(), ControllerConfig(), None
+            env_cfg, ctrl_cfg = EnvConfig(), ControllerConfig()
             pols = {"controller": make_controller_policy(ctrl_cfg)}
         elif policy_path == "planner":
-            env_cfg, ctrl_cfg, net_cfg = EnvConfig(), ControllerConfig(), None
+            env_cfg, ctrl_cfg = EnvConfig(), ControllerConfig()
             pols = {
                 "planner": _planner_policy(
                     env_cfg, ctrl_cfg, a.domains, a.agents, figures=not a.no_figures
@@ -415,7 +416,7 @@ def main(argv=None):
                         f"{p!r} was trained with other env/controller settings than "
                         f"{paths[0]!r}; evaluate them separately"
                     )
-            env_cfg, ctrl_cfg, net_cfg = cfg.env, cfg.controller, cfg.network
+            env_cfg, ctrl_cfg = cfg.env, cfg.controller
             controller = make_controller_policy(ctrl_cfg)
             if len(paths) == 1:
                 pols = {"policy": loaded[0][0], "controller": controller}
@@ -487,7 +488,7 @@ def main(argv=None):
         except ImportError:
             return
         plots.make_all_figures(
-            a.out, env_cfg, ctrl_cfg, net_cfg, fig_pols or pols, a.domains, seed=a.seed
+            a.out, env_cfg, ctrl_cfg, pols=fig_pols or pols, domain_spec=a.domains, seed=a.seed
         )
         note = f" (first policy: {paths[0]})" if fig_pols else ""
         print(f"figures written to {a.out}/{note}")

@@ -593,7 +593,7 @@ def make_all_figures(
     out_dir,
     env_cfg,
     ctrl_cfg=None,
-    net_cfg=None,
+    *,
     pols: Mapping | None = None,
     domain_spec="train",
     seed=0,

@@ -373,3 +373,36 @@ def test_agents_on_the_boundary_are_pushed_inward(ulps):
     np.testing.assert_allclose(np.asarray(batched.to_env_obs(bobs).own), np.asarray(obs.own))
     b_a = batched.to_env_action(batched.controller_action(bobs, bp, ccfg))
     np.testing.assert_allclose(np.asarray(b_a), a, atol=1e-6)
+
+
+@pytest.mark.parametrize("bound", [np.inf, 0.5])
+def test_step_gradient_equals_the_env_step(bound):
+    """d(velocity)/d(action) of one step equals the library env's, finite with unbounded
+    dynamics (v_max = a_max = inf, as in the released code: dt times the identity) and with a
+    bound that clips some agents."""
+    f = _fns("paper-paper")
+    params = f["params"].replace(
+        v_max=jnp.full_like(f["params"].v_max, bound), a_max=jnp.full_like(f["params"].a_max, bound)
+    )
+    state = jax.tree.map(lambda x: x[:2], f["state"])
+    params = jax.tree.map(lambda x: x[:2], params)
+    a0 = jax.random.normal(jax.random.PRNGKey(3), (2, A, 2))
+    env = CoverageEnv(f["cfg"])
+
+    def ref(a):
+        return jax.vmap(env.step)(state, a, params)[0].vel
+
+    def got(a):
+        bs, bp = batched.from_env_state(state), batched.from_env_params(params)
+        out = batched.step(f["cfg"], bs, batched.from_env_action(a), bp)[0]
+        return batched.to_env_state(out).vel
+
+    j_ref, j_got = (np.asarray(jax.jit(jax.jacobian(fn))(a0)) for fn in (ref, got))
+    assert np.isfinite(j_got).all()
+    np.testing.assert_allclose(j_got, j_ref, atol=1e-5, rtol=1e-5)
+    eye = np.eye(2 * A * 2).reshape(2, A, 2, 2, A, 2) * f["cfg"].dt
+    free = eye * np.asarray(state.agent_mask)[:, :, None, None, None, None]
+    if np.isinf(bound):
+        np.testing.assert_allclose(j_got, free, atol=1e-6)
+    else:  # the bound bites: not the unclipped derivative
+        assert np.abs(j_got - free).max() > 1e-3

@@ -117,7 +117,11 @@ def test_make_all_figures_controller_only(tmp_path):
     env_cfg = EnvConfig(max_agents=9, max_steps=60)
     ctrl = ControllerConfig()
     written = plots.make_all_figures(
-        str(tmp_path), env_cfg, ctrl, None, {"controller": make_controller_policy(ctrl)}, "train"
+        str(tmp_path),
+        env_cfg,
+        ctrl,
+        pols={"controller": make_controller_policy(ctrl)},
+        domain_spec="train",
     )
     expected = {
         "fig1": "fig1_final.png",
@@ -140,9 +144,8 @@ def test_make_all_figures_respects_max_agents(tmp_path):
         str(tmp_path),
         env_cfg,
         ControllerConfig(),
-        None,
-        {"controller": make_controller_policy()},
-        "square",
+        pols={"controller": make_controller_policy()},
+        domain_spec="square",
         gif=False,
     )
     # only 5 and 6 agents fit: Fig. 1 (pentagon and random polygon at 6) and Fig. 8 (5 only)
