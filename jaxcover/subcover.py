@@ -165,9 +165,18 @@ def pair_key(key, domain, n: int):
     return jax.random.fold_in(jax.random.fold_in(key, int(_vertex_hash(domain)[:7], 16)), n)
 
 
+# The search's version, part of every cache key: bump it whenever min_potential (or pair_key)
+# would compute another value for the same settings, so that cached estimates of the old
+# search are recomputed instead of read (and recompute the shipped table).
+SEARCH_VERSION = 1
+
+
 def _cache_key(domain, n: int, starts: int, steps: int, lr: float, seed: int) -> str:
     h = _vertex_hash(domain)
-    return f"{domain.name}|{h}|n={n}|starts={starts}|steps={steps}|lr={lr}|seed={seed}"
+    return (
+        f"{domain.name}|{h}|n={n}|starts={starts}|steps={steps}|lr={lr}|seed={seed}"
+        f"|v={SEARCH_VERSION}"
+    )
 
 
 SHIPPED_TABLE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "subcover.json")
@@ -205,8 +214,8 @@ def load_or_compute_table(
 ) -> dict[tuple[str, int], SubcoverEntry]:
     """:func:`subcover_table` with JSON caches.
 
-    Entries are keyed by domain name, a hash of its vertices, n, the search settings and the
-    seed, so a changed domain or setting is recomputed; the threshold is applied on load.
+    Entries are keyed by domain name, a hash of its vertices, n, the search settings, the seed
+    and :data:`SEARCH_VERSION`, so a changed domain, setting or search is recomputed; the threshold is applied on load.
     ``shipped_path`` (the package's table for the built-in domains) is read only;
     ``cache_path`` (None disables it) is read and, for newly computed pairs, rewritten
     atomically when ``write`` (False on all but one process of a multi-host run).

@@ -81,6 +81,24 @@ def test_cache_roundtrip(tmp_path):
     assert t1[("square", 9)].min_phi == t2[("square", 9)].min_phi
 
 
+def test_cache_entries_of_another_search_version_are_recomputed(tmp_path, monkeypatch):
+    """A cached estimate made by another version of the search is not read: the pair is
+    estimated again (and both entries are kept in the file)."""
+    calls = []
+    monkeypatch.setattr(subcover, "min_potential", lambda *a, **k: calls.append(a) or 0.5)
+    path = tmp_path / "sub.json"
+    subcover.load_or_compute_table([domains.square()], [9], str(path), shipped_path=None)
+    assert len(calls) == 1
+    (old_key,) = json.loads(path.read_text())
+    assert old_key.endswith(f"|v={subcover.SEARCH_VERSION}")
+    subcover.load_or_compute_table([domains.square()], [9], str(path), shipped_path=None)
+    assert len(calls) == 1  # same version: read from the cache
+    monkeypatch.setattr(subcover, "SEARCH_VERSION", subcover.SEARCH_VERSION + 1)
+    got = subcover.load_or_compute_table([domains.square()], [9], str(path), shipped_path=None)
+    assert len(calls) == 2 and got[("square", 9)].min_phi == 0.5
+    assert len(json.loads(path.read_text())) == 2
+
+
 def test_cache_writes_merge_and_never_fail_the_caller(tmp_path, monkeypatch, capsys):
     """Entries another run wrote since this one read the cache are kept; a cache that cannot
     be written is a warning, and the estimates are still returned."""
