@@ -55,19 +55,20 @@ TINY = [
 ONE_STEP = ["ppo.epochs=1", "ppo.minibatches=1", "ppo.subsample=1.0", "ppo.advantage=gae"]
 
 
-def update_cosines(cfg_warm, cfg, warmup: int, repeats: int):
-    """(pairwise cosines of the actor updates, mean episode return, seconds). The critic is
-    warmed with ``cfg_warm``'s trainer, the updates made with ``cfg``'s (same state shapes)."""
+def update_cosines(cfg_warm, cfg, warmup: int, seeds):
+    """(pairwise cosines of the actor updates, mean episode return, seconds): one update per
+    runner key ``PRNGKey(s)``, s in ``seeds``. The critic is warmed with ``cfg_warm``'s trainer,
+    the updates made with ``cfg``'s (same state shapes)."""
     t0 = time.perf_counter()
     tr = ppo.make_train(cfg_warm)
     rs = jax.jit(tr.init if cfg.init_from else tr.init_bc_free)(jax.random.PRNGKey(0))
     if warmup:
         rs, _ = jax.jit(tr.run, static_argnums=1)(rs, warmup)  # the critic alone
-    update = jax.jit(ppo.make_train(cfg).update)
+    update = jax.jit((tr if cfg == cfg_warm else ppo.make_train(cfg)).update)
     flat0 = ravel_pytree(rs.actor_params)[0]
     deltas, returns = [], []
-    for i in range(repeats):
-        new, m = update(rs.replace(key=jax.random.PRNGKey(1000 + i)))
+    for s in seeds:
+        new, m = update(rs.replace(key=jax.random.PRNGKey(s)))
         deltas.append(np.asarray(ravel_pytree(new.actor_params)[0] - flat0, np.float64))
         returns.append(float(m["episode_return"]))
     cos = [
@@ -109,7 +110,7 @@ def main(argv=None):
     print("|---|---|---|---|---|---|---|")
     for name, path, over, one_step, warmup, repeats in settings:
         cfg_warm, cfg = load_config(path, over), load_config(path, over + one_step)
-        cos, ret, sec = update_cosines(cfg_warm, cfg, warmup, repeats)
+        cos, ret, sec = update_cosines(cfg_warm, cfg, warmup, range(1000, 1000 + repeats))
         n_ep = len(cfg.ppo.envs) * cfg.ppo.episodes_per_env
         rows.append(dict(setting=name, episodes=n_ep, cosines=cos.tolist(), episode_return=ret))
         print(

@@ -677,15 +677,7 @@ def test_ppo_signal_probe_cosines():
     (cosine 1); from independent rollouts they do not."""
     probe = _load_script("bench/ppo_signal.py")
     cfg = load_config(None, probe.TINY + probe.ONE_STEP + ["env.max_steps=10"])
-    cos, ret, _ = probe.update_cosines(cfg, cfg, warmup=0, repeats=2)
-    assert cos.shape == (1,) and np.isfinite(ret)
-    assert -1.0 <= cos[0] < 0.999
-    same = ppo.make_train(cfg)
-    rs = jax.jit(same.init_bc_free)(jax.random.PRNGKey(0))
-    upd = jax.jit(same.update)
-    from jax.flatten_util import ravel_pytree
-
-    flat = lambda r: np.asarray(ravel_pytree(r.actor_params)[0])
-    d1, d2 = (flat(upd(rs)[0]) - flat(rs) for _ in range(2))
-    assert np.linalg.norm(d1) > 0
-    np.testing.assert_allclose(d1 @ d2 / (np.linalg.norm(d1) * np.linalg.norm(d2)), 1.0, rtol=1e-6)
+    cos, ret, _ = probe.update_cosines(cfg, cfg, warmup=0, seeds=[1, 1, 2])  # pairs 01, 02, 12
+    assert cos.shape == (3,) and np.isfinite(ret)
+    np.testing.assert_allclose(cos[0], 1.0, rtol=1e-6)
+    assert -1.0 <= cos[1] < 0.999 and -1.0 <= cos[2] < 0.999
