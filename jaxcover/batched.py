@@ -36,7 +36,16 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxcover.controller import ControllerConfig
-from jaxcover.env import OWN_FEATURES, EnvConfig, EnvParams, EnvState, Observation, u_h, u_i
+from jaxcover.env import (
+    OWN_FEATURES,
+    EnvConfig,
+    EnvParams,
+    EnvState,
+    Observation,
+    clip_norm,
+    u_h,
+    u_i,
+)
 from jaxcover.geometry import Polygon, safe_sqrt
 
 _TINY = 1e-12  # as geometry._TINY
@@ -213,29 +222,25 @@ def to_env_obs(bobs: BatchObservation) -> Observation:
 @jax.custom_jvp
 def _clip_norm(x, y, max_norm):
     """Scale (x, y) down to norm <= max_norm, as :func:`jaxcover.env.clip_norm` (inf allowed),
-    with its derivative written out the same way (autodiff of this expression is NaN for an
-    infinite bound)."""
+    whose written-out derivative it uses (autodiff of this expression is NaN for an infinite
+    bound)."""
     scale = jnp.minimum(1.0, max_norm / jnp.maximum(safe_sqrt(x * x + y * y), _TINY))
     return x * scale, y * scale
 
 
 @_clip_norm.defjvp
 def _clip_norm_jvp(primals, tangents):
-    """Where clipped, (x, y) -> m u with u = (x, y) / r: d = (m / r)(dv - u (u . dv)) + u dm;
-    elsewhere d = dv."""
+    """The tangent of :func:`jaxcover.env.clip_norm` on the stacked (..., 2) vectors; only
+    differentiation pays for the stacking, the forward pass keeps the batch-minor layout."""
     x, y, max_norm = primals
     dx, dy, dm = tangents
-    r = safe_sqrt(x * x + y * y)
-    m = jnp.broadcast_to(jnp.asarray(max_norm, x.dtype), r.shape)
-    dm = jnp.broadcast_to(jnp.asarray(dm, x.dtype), r.shape)
-    clipped = r > m  # never for an infinite bound
-    rr = jnp.where(clipped, r, 1.0)
-    ux, uy = x / rr, y / rr
-    ratio = jnp.where(clipped, m, 1.0) / rr
-    along = ux * dx + uy * dy
-    ex = ratio * (dx - ux * along) + ux * dm
-    ey = ratio * (dy - uy * along) + uy * dm
-    return _clip_norm(x, y, max_norm), (jnp.where(clipped, ex, dx), jnp.where(clipped, ey, dy))
+    per_point = lambda m: jnp.broadcast_to(jnp.asarray(m, x.dtype), x.shape)[..., None]
+    _, dv = jax.jvp(
+        clip_norm,
+        (jnp.stack([x, y], -1), per_point(max_norm)),
+        (jnp.stack([dx, dy], -1), per_point(dm)),
+    )
+    return _clip_norm(x, y, max_norm), (dv[..., 0], dv[..., 1])
 
 
 def boundary_query(bparams: BatchParams, px, py):

@@ -215,7 +215,8 @@ def load_or_compute_table(
     """:func:`subcover_table` with JSON caches.
 
     Entries are keyed by domain name, a hash of its vertices, n, the search settings, the seed
-    and :data:`SEARCH_VERSION`, so a changed domain, setting or search is recomputed; the threshold is applied on load.
+    and :data:`SEARCH_VERSION`, so a changed domain, setting or search is recomputed; the
+    threshold is applied on load.
     ``shipped_path`` (the package's table for the built-in domains) is read only;
     ``cache_path`` (None disables it) is read and, for newly computed pairs, rewritten
     atomically when ``write`` (False on all but one process of a multi-host run).
