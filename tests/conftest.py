@@ -8,6 +8,10 @@ compile without LLVM's backend optimisation and without the fusion emitters: abo
 compiles, the same operations and float32 semantics. ``JAXCOVER_TEST_OPTIMIZED=1`` runs the
 suite with XLA's defaults instead. The flags reach the tests' subprocesses through the
 environment (``JAXCOVER_TEST_XLA_FLAGS`` for the ones that build their own ``XLA_FLAGS``).
+
+The README's command runs the suite on two pytest-xdist workers with ``--dist loadfile``: each
+module stays on one worker, so the compiled functions a module shares (module-level jits and
+fixtures) are compiled once, as in a serial run. Serial ``python -m pytest -q`` also works.
 """
 
 import os
