@@ -681,3 +681,26 @@ def test_ppo_signal_probe_cosines():
     assert cos.shape == (3,) and np.isfinite(ret)
     np.testing.assert_allclose(cos[0], 1.0, rtol=1e-6)
     assert -1.0 <= cos[1] < 0.999 and -1.0 <= cos[2] < 0.999
+
+
+def test_layout_basins_lloyd_spreads_a_line_into_the_square_grid():
+    """bench/layout_basins.py: Lloyd's algorithm takes 9 agents from a short line outside the
+    square (most cells empty at first) to a spread layout inside it, one agent per cell of the
+    3x3 grid (the sampled cells settle up to ~0.4 m off their centres); the descent from there
+    ends at the grid itself, an l_d-subcover (Phi = 0), which plain descent from the line misses."""
+    from jaxcover import domains
+    from jaxcover.env import EnvConfig, make_params
+    from jaxcover.subcover import sample_inside
+
+    probe = _load_script("bench/layout_basins.py")
+    sq = domains.square()
+    params = make_params(EnvConfig(max_agents=9), sq.polygon(), 9)
+    samples = sample_inside(params.polygon, jax.random.PRNGKey(0), (20000,))
+    line = np.stack([np.linspace(-1.0, 1.0, 9), np.full(9, -7.0)], axis=-1).astype(np.float32)
+    out = np.asarray(probe.lloyd(jnp.asarray(line), samples, 100))
+    grid = ref.square_grid(sq.vertices)
+    nearest = np.argmin(np.linalg.norm(out[:, None, :] - grid[None, :, :], axis=-1), axis=1)
+    assert sorted(nearest) == list(range(9)), np.round(out, 2)
+    assert np.max(np.linalg.norm(out - grid[nearest], axis=-1)) < 0.5, np.round(out, 2)
+    plain, cvt = probe.basins(params, jnp.asarray(line)[None], samples, n=9, iters=100)
+    assert float(cvt[0]) < 1e-6 and float(plain[0]) > 0.15, (plain, cvt)
