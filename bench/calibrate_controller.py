@@ -58,7 +58,7 @@ class Protocol(NamedTuple):
     """The calibration protocol's episodes (:func:`protocol_episodes`)."""
 
     env: CoverageEnv
-    domains: list  # the training domains
+    domains: list  # the training domains (or the ones given)
     by_n: dict  # n -> indices of the domains feasible at n
     params: object  # stacked EnvParams, one per episode
     keys: jax.Array  # (E, 2)
@@ -67,10 +67,11 @@ class Protocol(NamedTuple):
     counts: list  # the requested counts that have a feasible pair
 
 
-def protocol_episodes(counts, episodes, seed) -> Protocol:
-    """The calibration protocol's episodes at a_max = v_max = 2 on the feasible training pairs."""
+def protocol_episodes(counts, episodes, seed, domains=None) -> Protocol:
+    """The calibration protocol's episodes at a_max = v_max = 2 on the feasible training pairs
+    (or on the feasible pairs of ``domains``, a list of Domain)."""
     env = CoverageEnv(EnvConfig(max_agents=max(counts)))
-    domains = train_domains()
+    domains = train_domains() if domains is None else list(domains)
     _, by_n = feasible_domains(domains, counts, subcover.user_cache_path(), seed)
     params, keys, index = build_batch(env, domains, by_n, counts, episodes, [(2.0, 2.0)], seed)
     nn = np.array([n for _, n, _ in index])

@@ -45,7 +45,8 @@ from jaxcover.subcover import DEFAULT_LR, DEFAULT_STEPS, sample_inside
 
 
 def descend(phi_fn, pos0, steps: int = DEFAULT_STEPS, lr: float = DEFAULT_LR):
-    """Adam on Phi under a cosine-decaying step (the subcover search's descent); final Phi."""
+    """Adam on Phi under a cosine-decaying step (the subcover search's descent):
+    (final Phi, final positions)."""
     opt = optax.adam(optax.cosine_decay_schedule(lr, steps, alpha=1e-3))
 
     def body(carry, _):
@@ -54,7 +55,7 @@ def descend(phi_fn, pos0, steps: int = DEFAULT_STEPS, lr: float = DEFAULT_LR):
         return (optax.apply_updates(p, u), s), None
 
     (p, _), _ = jax.lax.scan(body, (pos0, opt.init(pos0)), None, length=steps)
-    return phi_fn(p)
+    return phi_fn(p), p
 
 
 def lloyd(pos0, samples, iters: int):
@@ -73,12 +74,21 @@ def lloyd(pos0, samples, iters: int):
 
 
 @partial(jax.jit, static_argnames=("n", "iters"))
+def lloyd_layouts(params, pos0, samples, n: int, iters: int):
+    """Lloyd + descent from each start (S, n, 2): (Phi (S,), layouts (S, n, 2)); agent i of a
+    start ends at row i of its layout."""
+    mask = jnp.ones((n,), bool)
+    phi_fn = lambda p: total_potential(p, mask, params)
+    return jax.vmap(lambda p: descend(phi_fn, lloyd(p, samples, iters)))(pos0)
+
+
+@partial(jax.jit, static_argnames=("n", "iters"))
 def basins(params, pos0, samples, n: int, iters: int):
     """(Phi after descent from the line, Phi after Lloyd + descent), one per start."""
     mask = jnp.ones((n,), bool)
     phi_fn = lambda p: total_potential(p, mask, params)
-    plain = jax.vmap(lambda p: descend(phi_fn, p))(pos0)
-    cvt = jax.vmap(lambda p: descend(phi_fn, lloyd(p, samples, iters)))(pos0)
+    plain, _ = jax.vmap(lambda p: descend(phi_fn, p))(pos0)
+    cvt, _ = lloyd_layouts(params, pos0, samples, n, iters)
     return plain, cvt
 
 

@@ -11,11 +11,17 @@ that knows what no agent observes: the domain's best configuration and every age
 - Tracking: a = sat_amax(k (v_ref - v)) with v_ref = e/|e| min(v_max, sqrt(2 alpha a_max |e|)),
   e = target - p: near-bang-bang rest-to-rest with a braking margin alpha.
 
+With ``--lloyd``, a **Lloyd planner** row tracks, under the same law, targets that need neither
+a search nor a per-pair table: each episode's own start line, moved by Lloyd's algorithm to a
+centroidal Voronoi layout and descended on Phi (``bench/layout_basins.py``), assigned as above.
+It uses the map and every agent's start, like the oracle, but works for any n and any polygon as
+it comes.
+
 Same episodes as the controller row (the calibration protocol's start lines: same keys, same
 domains); the environment, Phi, success and time are the evaluation's. The physical lower
 bound (the farthest agent's rest-to-rest time to the shrunk domain) is printed for scale.
 
-    python bench/oracle_planner.py --episodes 200 --track 4,0.8 8,0.6
+    python bench/oracle_planner.py --episodes 200 --track 4,0.8 8,0.6 [--lloyd] [--domains train]
 
 Prints success rate / mean convergence time per agent count for the controller and each
 tracking setting (k, alpha).
@@ -33,6 +39,7 @@ from _common import success_time_cells
 from calibrate_controller import protocol_episodes
 from scipy.optimize import linear_sum_assignment
 
+from jaxcover import domains as D
 from jaxcover import subcover
 from jaxcover.controller import ControllerConfig, controller_action
 from jaxcover.env import CoverageEnv
@@ -85,12 +92,32 @@ def make_runner(env: CoverageEnv):
     return run, starts
 
 
+def lloyd_targets(pos0, index, domains, iters: int = 60, samples: int = 4000):
+    """{episode: (n, 2) layout}: Lloyd + descent from the episode's own start line
+    (``bench/layout_basins.py``): no search over starts and no per-pair table, any n."""
+    from layout_basins import lloyd_layouts
+
+    from jaxcover.env import EnvConfig, make_params
+    from jaxcover.subcover import sample_inside
+
+    out, groups = {}, {}
+    for e, (_, n, di) in enumerate(index):
+        groups.setdefault((di, n), []).append(e)
+    for (di, n), eps in groups.items():
+        p = make_params(EnvConfig(max_agents=n), domains[di].polygon(), n)
+        pts = sample_inside(p.polygon, jax.random.PRNGKey(7), (samples,))
+        _, lay = lloyd_layouts(p, jnp.asarray(pos0[eps, :n]), pts, n=n, iters=iters)
+        out.update(zip(eps, np.asarray(lay), strict=True))
+    return out
+
+
 def assign(pos0, index, targets, max_agents):
     """Per episode, (max_agents, 2) targets: real agent i gets its assigned target; padded
-    slots keep their start (they are inert anyway)."""
+    slots keep their start (they are inert anyway). ``targets`` is keyed by (domain index, n),
+    or by episode."""
     out = np.array(pos0, dtype=np.float32)
     for e, (_, n, di) in enumerate(index):
-        t = targets[(di, n)]
+        t = targets[e] if e in targets else targets[(di, n)]
         cost = np.sum((pos0[e, :n, None, :] - t[None, :, :]) ** 2, axis=-1) ** 2
         rows, cols = linear_sum_assignment(cost)
         out[e, rows] = t[cols]
@@ -104,30 +131,43 @@ def main(argv=None):
     ap.add_argument("--track", nargs="*", default=["4,0.8"], metavar="k,alpha")
     ap.add_argument("--counts", type=int, nargs="+", default=[5, 6, 7, 8, 9])
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--domains", default="train", help="as eval.py's --domains")
+    ap.add_argument(
+        "--lloyd",
+        action="store_true",
+        help="also track each episode's Lloyd + descent layout from its own start line "
+        "(count-general, no per-pair search; bench/layout_basins.py)",
+    )
     args = ap.parse_args(argv)
 
     t0 = time.perf_counter()
-    pr = protocol_episodes(args.counts, args.episodes, args.seed)
+    domains = None if args.domains == "train" else D.load_domains(args.domains)
+    pr = protocol_episodes(args.counts, args.episodes, args.seed, domains)
     env, params, keys, index, nn, counts = pr.env, pr.params, pr.keys, pr.index, pr.nn, pr.counts
     targets = targets_for(pr.domains, pr.by_n, args.counts, args.seed)
     run, starts = make_runner(env)
     pos0 = np.asarray(starts(keys, params))
     tgt = jnp.asarray(assign(pos0, index, targets, env.config.max_agents))
+    if args.lloyd:
+        lloyd = lloyd_targets(pos0, index, pr.domains)
+        tgt_lloyd = jnp.asarray(assign(pos0, index, lloyd, env.config.max_agents))
     print(
         f"setup (targets, assignment, compile of the start positions) {time.perf_counter() - t0:.0f} s"
     )
     print("| method | setting | " + " | ".join(f"n={n}" for n in counts) + " | mean | s |")
     print("|---|---|" + "---|" * (len(counts) + 2))
-    rows = [("controller", "eqn:fi", 0.0, 0.0, False)]
+    rows = [("controller", "eqn:fi", 0.0, 0.0, False, tgt)]
     for s in args.track:
         x = s.split(",")
         if len(x) != 2:
             raise SystemExit(f"--track takes two comma-separated numbers k,alpha, got {s!r}")
-        rows.append(("oracle planner", s, float(x[0]), float(x[1]), True))
+        rows.append(("oracle planner", s, float(x[0]), float(x[1]), True, tgt))
+        if args.lloyd:
+            rows.append(("Lloyd planner", s, float(x[0]), float(x[1]), True, tgt_lloyd))
     lb = None
-    for method, setting, gain, alpha, planner in rows:
+    for method, setting, gain, alpha, planner, t in rows:
         t1 = time.perf_counter()
-        phi, lb = run(keys, params, tgt, jnp.float32(gain), jnp.float32(alpha), planner)
+        phi, lb = run(keys, params, t, jnp.float32(gain), jnp.float32(alpha), planner)
         succ, tconv = map(np.asarray, success_and_time(phi, env.config.dt))
         cells, mean = success_time_cells(succ, tconv, nn, counts, ".1f", ".2f")
         dt = time.perf_counter() - t1
