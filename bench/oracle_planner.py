@@ -92,23 +92,25 @@ def make_runner(env: CoverageEnv):
     return run, starts
 
 
-def lloyd_targets(pos0, index, domains, iters: int = 60, samples: int = 4000):
+def lloyd_targets(pos0, index, domains, iters: int = 60, samples: int = 4000, with_phi=False):
     """{episode: (n, 2) layout}: Lloyd + descent from the episode's own start line
-    (``bench/layout_basins.py``): no search over starts and no per-pair table, any n."""
+    (``bench/layout_basins.py``): no search over starts and no per-pair table, any n. With
+    ``with_phi`` also {episode: Phi of its layout}."""
     from layout_basins import lloyd_layouts
 
     from jaxcover.env import EnvConfig, make_params
     from jaxcover.subcover import sample_inside
 
-    out, groups = {}, {}
+    out, phis, groups = {}, {}, {}
     for e, (_, n, di) in enumerate(index):
         groups.setdefault((di, n), []).append(e)
     for (di, n), eps in groups.items():
         p = make_params(EnvConfig(max_agents=n), domains[di].polygon(), n)
         pts = sample_inside(p.polygon, jax.random.PRNGKey(7), (samples,))
-        _, lay = lloyd_layouts(p, jnp.asarray(pos0[eps, :n]), pts, n=n, iters=iters)
+        phi, lay = lloyd_layouts(p, jnp.asarray(pos0[eps, :n]), pts, n=n, iters=iters)
         out.update(zip(eps, np.asarray(lay), strict=True))
-    return out
+        phis.update(zip(eps, np.asarray(phi).tolist(), strict=True))
+    return (out, phis) if with_phi else out
 
 
 def assign(pos0, index, targets, max_agents):

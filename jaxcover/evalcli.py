@@ -110,6 +110,31 @@ def load_policy_for_eval(
     return make_actor_policy(cfg.network, params, ctrl_cfg=cfg.controller), cfg
 
 
+def with_layout(pols: dict, mode: str, policy_path: str, paths=()) -> dict:
+    """``pols`` with every method but the controller run on a per-episode Lloyd layout
+    (:class:`jaxcover.layout.PlannedPolicy`, mode ``switch`` or ``base``); for ``--policy
+    controller`` (switch only) a "policy" row, the controller on the layout, is added."""
+    from jaxcover.layout import LayoutConfig, PlannedPolicy
+
+    if policy_path == "planner":
+        raise ValueError("--layout applies to a trained policy or the controller, not the planner")
+    cfg = LayoutConfig()
+    if policy_path == "controller":
+        if mode != "switch":
+            raise ValueError("--layout base needs a residual actor, not --policy controller")
+        return {"policy": PlannedPolicy("switch", cfg, policy=pols["controller"]), **pols}
+    if mode == "base":
+        for p in paths:
+            if not ckpt.load_policy(p)[1].network.residual:
+                raise ValueError(f"--layout base: {p!r} is not a residual actor (no base)")
+    wrap = (
+        (lambda pol: PlannedPolicy("switch", cfg, policy=pol))
+        if mode == "switch"
+        else (lambda pol: PlannedPolicy("base", cfg, actor=pol))
+    )
+    return {m: pol if m == "controller" else wrap(pol) for m, pol in pols.items()}
+
+
 def evaluate_policy_file(
     path, episodes=1000, agents=None, domains=None, out_dir=None, out_json=None, mesh=None
 ):
@@ -355,6 +380,15 @@ def main(argv=None):
         "no retraining; R = 1 removes it)",
     )
     ap.add_argument(
+        "--layout",
+        choices=("switch", "base"),
+        default=None,
+        help="plan each episode's Lloyd layout from its start line (jaxcover.layout; no "
+        "per-pair search, any n) and, where it is below Phi = 0.15, track it: 'switch' instead "
+        "of the policy's action (also for --policy controller), 'base' as a residual actor's "
+        "base under its learned correction",
+    )
+    ap.add_argument(
         "--devices",
         type=int,
         default=None,
@@ -386,6 +420,10 @@ def main(argv=None):
         sys.exit(f"error: --gate must be >= 0 (m/s), got {a.gate}")
     if a.gate is not None and policy_path in ("controller", "planner"):
         sys.exit(f"error: --gate applies to a residual actor, not to --policy {policy_path}")
+    if a.layout is not None and policy_path == "planner":
+        sys.exit("error: --layout applies to a trained policy or the controller, not the planner")
+    if a.layout == "base" and policy_path == "controller":
+        sys.exit("error: --layout base needs a residual actor, not --policy controller")
     settle = None
     if a.settle is not None:
         if policy_path in ("controller", "planner"):
@@ -425,6 +463,11 @@ def main(argv=None):
                 pols = {lab: pol for lab, (pol, _) in zip(labels, loaded, strict=True)}
                 pols["controller"] = controller
                 fig_pols = {"policy": loaded[0][0], "controller": controller}
+        if a.layout is not None:
+            pols = with_layout(pols, a.layout, policy_path, paths)
+            fig_pols = (
+                None if fig_pols is None else with_layout(fig_pols, a.layout, policy_path, paths)
+            )
         D.load_domains(a.domains)
     except ValueError as e:
         sys.exit(f"error: {e}")
@@ -459,6 +502,8 @@ def main(argv=None):
         extra["gate"] = a.gate
     if settle is not None:
         extra["settle"] = list(settle)
+    if a.layout is not None:
+        extra["layout"] = a.layout
     extra["devices"] = parallel.mesh_size(mesh)
     summary = None
     if labels:

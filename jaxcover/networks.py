@@ -382,11 +382,18 @@ def make_base_policy(cfg: NetworkConfig, ctrl_cfg):
 
 
 def make_actor_policy(cfg: NetworkConfig, actor_params, deterministic: bool = True, ctrl_cfg=None):
-    """A trained actor as ``policy(key, obs, env_params) -> action`` (eval/rollouts)."""
+    """A trained actor as ``policy(key, obs, env_params) -> action`` (eval/rollouts).
+
+    ``base_fn(base) -> base`` (optional) replaces a residual actor's base action, e.g. by a
+    planner's (:class:`jaxcover.layout.PlannedPolicy`)."""
     actor = Actor(cfg)
 
-    def policy(key, obs, params):
+    def policy(key, obs, params, base_fn=None):
         base = base_action(cfg, ctrl_cfg, obs, params)
+        if base_fn is not None:
+            if base is None:
+                raise ValueError("base_fn needs a residual actor (network.residual)")
+            base = base_fn(base)
         mean, log_std = actor.apply(
             actor_params, obs.own, obs.others, obs.others_mask, params.l_d, base
         )

@@ -105,16 +105,17 @@ def make_target_table(pairs, max_agents: int, seed: int = 0) -> TargetTable:
     )
 
 
-def assignment(pos, targets, mask, sweeps: int = 3):
+def assignment(pos, targets, mask, sweeps: int = 3, perm=None):
     """perm (A,): real agent i goes to targets[perm[i]]; padded agents keep padded slots.
 
-    Rank matching in x, then ``sweeps * A`` best-pairwise-swap steps on |p_i - t_j|^4.
-    Real agents and targets are the first n slots (the env's agent mask).
+    Rank matching in x (or the given ``perm``), then ``sweeps * A`` best-pairwise-swap steps on
+    |p_i - t_j|^4. Real agents and targets are the first n slots (the env's agent mask).
     """
     a = pos.shape[0]
     big = jnp.asarray(1e9, pos.dtype)
-    rank = jnp.argsort(jnp.argsort(jnp.where(mask, pos[:, 0], big)))
-    perm = jnp.argsort(jnp.where(mask, targets[:, 0], big))[rank]
+    if perm is None:
+        rank = jnp.argsort(jnp.argsort(jnp.where(mask, pos[:, 0], big)))
+        perm = jnp.argsort(jnp.where(mask, targets[:, 0], big))[rank]
     d2 = jnp.sum(jnp.square(pos[:, None, :] - targets[None, :, :]), axis=-1)
     cost = jnp.where(
         mask[:, None] & mask[None, :],

@@ -1,12 +1,15 @@
 """Batched episode rollouts (one ``lax.scan`` over time, vmapped over episodes).
 
 A policy is any function ``policy(key, obs, params) -> action (A, 2)``: the classical controller
-(:mod:`jaxcover.controller`) and a trained actor (:mod:`jaxcover.networks`) share it.
+(:mod:`jaxcover.controller`) and a trained actor (:mod:`jaxcover.networks`) share it. A policy
+with an ``init_plan(state, params)`` method is called as ``policy(key, obs, params, plan)`` with
+the plan it made from the episode's start state (:class:`jaxcover.layout.PlannedPolicy`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -45,10 +48,13 @@ def rollout(
     else:
         state, obs = start, env.observe(start, params)
     phi0 = env.potential(state, params)
+    # a policy that plans once per episode (jaxcover.layout.PlannedPolicy) plans here
+    init_plan = getattr(policy, "init_plan", None)
+    act = policy if init_plan is None else partial(policy, plan=init_plan(state, params))
 
     def body(carry, k):
         state, obs = carry
-        action = policy(k, obs, params)
+        action = act(k, obs, params)
         state, obs, reward, _, info = env.step(state, action, params)
         out = (info["phi"], reward, state.pos if record_positions else None)
         return (state, obs), out

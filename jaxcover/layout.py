@@ -1,0 +1,177 @@
+"""Count-general target layouts: Lloyd's algorithm, then descent of Phi (beyond the paper).
+
+The planner expert (:mod:`jaxcover.planner`) knows each training pair's minimum-Phi
+configuration from a multi-start search; at an agent count or a polygon without such a table it
+knows nothing. A centroidal Voronoi layout exists for any n and any polygon and needs no search:
+from the agents' start positions,
+
+1. Lloyd's algorithm, from the start positions plus fixed offsets of ``jitter`` l_d (generators
+   on one line would stay on it): ``lloyd_iters`` times, every agent moves to the centroid of its Voronoi
+   cell in the polygon (cells estimated on a ``grid`` x ``grid`` lattice over the polygon's
+   bounding box, points outside weighted 0; an agent whose cell is empty jumps to the nearest
+   inside point);
+2. ``descent_steps`` of Adam on Phi (eqn:energy-total) from there, as in
+   :func:`jaxcover.subcover.min_potential` (the local minimum of that basin);
+3. agents assigned to the layout's points: Lloyd's own pairing (agent i generated point i),
+   improved by :func:`jaxcover.planner.assignment`'s pairwise swaps.
+
+The result is a :class:`Plan`: the targets, and whether the layout is an l_d-subcover candidate
+(Phi below the success threshold). It is a function of the start configuration and the polygon
+only, so every agent can compute the same plan from its first observation.
+:func:`make_planned_policy` turns it into a policy: where the plan is usable, the residual actor's
+base (or the whole action) becomes the tracking law toward the agent's target
+(:func:`jaxcover.planner.tracking_action`); elsewhere the wrapped policy acts unchanged.
+``bench/layout_basins.py`` and ``bench/lloyd_base_probe.py`` measure both steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from jaxcover import geometry
+from jaxcover.env import EnvParams, total_potential
+from jaxcover.metrics import PHI_THRESHOLD
+
+
+@dataclass(frozen=True)
+class LayoutConfig:
+    grid: int = 64  # lattice points per side for the Voronoi cells
+    jitter: float = 0.05  # fixed offsets (x l_d) that break a collinear start's symmetry
+    lloyd_iters: int = 60
+    descent_steps: int = 2000
+    lr: float = 0.05  # Adam's initial step (m), cosine-decayed to 1e-3 of it
+    sweeps: int = 10  # assignment swap passes per agent (enough to converge from a start line)
+    gain: float = 8.0  # tracking law: k (1/s)
+    alpha: float = 0.4  # tracking law: braking margin
+
+    def __post_init__(self):
+        if (
+            min(self.grid, self.lloyd_iters) < 1
+            or min(self.descent_steps, self.sweeps, self.jitter) < 0
+        ):
+            raise ValueError(
+                "layout needs grid >= 1, lloyd_iters >= 1 and descent_steps, sweeps, jitter >= 0, "
+                f"got {self}"
+            )
+        if self.lr <= 0 or self.gain <= 0 or not 0 < self.alpha <= 1:
+            raise ValueError(f"layout needs lr > 0, gain > 0 and 0 < alpha <= 1, got {self}")
+
+
+@struct.dataclass
+class Plan:
+    targets: jax.Array  # (A, 2): agent i's target (padded agents: their own position)
+    phi: jax.Array  # () Phi of the layout
+    usable: jax.Array  # () bool: phi below the success threshold
+
+
+def lattice(polygon: geometry.Polygon, grid: int):
+    """(grid^2, 2) points over the polygon's bounding box and (grid^2,) weights: 1 inside."""
+    verts = polygon.vertices  # padding repeats vertex 0: min/max unaffected
+    lo, hi = jnp.min(verts, axis=0), jnp.max(verts, axis=0)
+    u = (jnp.arange(grid, dtype=verts.dtype) + 0.5) / grid
+    gx, gy = jnp.meshgrid(lo[0] + u * (hi[0] - lo[0]), lo[1] + u * (hi[1] - lo[1]))
+    pts = jnp.stack([gx.ravel(), gy.ravel()], axis=-1)
+    return pts, geometry.contains(polygon, pts).astype(verts.dtype)
+
+
+def lloyd(pos, agent_mask, points, weights, iters: int):
+    """``iters`` Lloyd steps: each real agent to the weighted centroid of the points nearest to
+    it among the real agents; padded agents stay."""
+    big = jnp.asarray(1e30, pos.dtype)
+
+    def body(p, _):
+        d2 = jnp.sum(jnp.square(points[:, None, :] - p[None]), axis=-1)  # (S, A)
+        d2 = jnp.where(agent_mask[None, :], d2, big)
+        owner = jax.nn.one_hot(jnp.argmin(d2, axis=1), p.shape[0]) * weights[:, None]
+        mass = jnp.sum(owner, axis=0)[:, None]
+        centroid = owner.T @ points / jnp.maximum(mass, 1e-9)
+        # an empty cell: the nearest inside point
+        nearest = points[jnp.argmin(jnp.where(weights[:, None] > 0, d2, big), axis=0)]
+        new = jnp.where(mass > 0, centroid, nearest)
+        return jnp.where(agent_mask[:, None], new, p), None
+
+    p, _ = jax.lax.scan(body, pos, None, length=iters)
+    return p
+
+
+def descend(pos, agent_mask, params: EnvParams, steps: int, lr: float):
+    """``steps`` of Adam on Phi (cosine-decaying step): (positions, Phi)."""
+    phi_fn = lambda p: total_potential(p, agent_mask, params)
+    if steps == 0:
+        return pos, phi_fn(pos)
+    opt = optax.adam(optax.cosine_decay_schedule(lr, steps, alpha=1e-3))
+
+    def body(carry, _):
+        p, s = carry
+        u, s = opt.update(jax.grad(phi_fn)(p), s, p)
+        return (optax.apply_updates(p, u), s), None
+
+    (p, _), _ = jax.lax.scan(body, (pos, opt.init(pos)), None, length=steps)
+    p = jnp.where(agent_mask[:, None], p, pos)
+    return p, phi_fn(p)
+
+
+def make_plan(pos0, agent_mask, params: EnvParams, cfg: LayoutConfig) -> Plan:
+    """The plan from start positions (A, 2) (module docstring)."""
+    from jaxcover.planner import assignment
+
+    points, weights = lattice(params.polygon, cfg.grid)
+    # Generators on one line keep Voronoi cells that are strips, and Lloyd keeps them on a line
+    # (the env's start line is nearly one): fixed offsets, the same for every episode, break it.
+    offsets = jax.random.normal(jax.random.PRNGKey(0), pos0.shape, pos0.dtype)
+    start = pos0 + cfg.jitter * params.l_d * offsets
+    layout = lloyd(start, agent_mask, points, weights, cfg.lloyd_iters)
+    layout, phi = descend(layout, agent_mask, params, cfg.descent_steps, cfg.lr)
+    # from Lloyd's own pairing (agent i generated point i), improved by pairwise swaps
+    perm = assignment(pos0, layout, agent_mask, cfg.sweeps, perm=jnp.arange(pos0.shape[0]))
+    targets = jnp.where(agent_mask[:, None], layout[perm], pos0)
+    return Plan(targets=targets, phi=phi, usable=phi < PHI_THRESHOLD)
+
+
+PLAN_MODES = ("switch", "base")
+
+
+class PlannedPolicy:
+    """A policy with a plan made once per episode, at its start.
+
+    ``init_plan(state, params) -> Plan`` is called by :func:`jaxcover.rollout.rollout` after the
+    reset, and the policy is then called as ``policy(key, obs, params, plan)``. Modes:
+
+    * ``"switch"``: where the plan is usable, the tracking law toward the agent's target; else
+      the wrapped policy's action.
+    * ``"base"``: a residual actor whose base is that tracking law where the plan is usable (its
+      own base elsewhere); its learned correction is added as trained, gated by speed, so at rest
+      the agent holds its target.
+    """
+
+    def __init__(self, mode: str, cfg: LayoutConfig, policy=None, actor=None):
+        if mode not in PLAN_MODES:
+            raise ValueError(f"unknown plan mode {mode!r}: expected one of {PLAN_MODES}")
+        if (mode == "switch") == (policy is None) or (mode == "base") == (actor is None):
+            raise ValueError("plan mode 'switch' wraps a policy, 'base' a residual actor")
+        self.mode, self.cfg, self.policy, self.actor = mode, cfg, policy, actor
+
+    def init_plan(self, state, params: EnvParams) -> Plan:
+        return make_plan(state.pos, state.agent_mask, params, self.cfg)
+
+    def tracking(self, obs, params: EnvParams, plan: Plan):
+        from jaxcover.planner import tracking_action
+
+        p, v = obs.own[:, 0:2], obs.own[:, 2:4]
+        a, _ = tracking_action(
+            plan.targets - p, v, params.v_max, params.a_max, self.cfg.gain, self.cfg.alpha
+        )
+        return a
+
+    def __call__(self, key, obs, params: EnvParams, plan: Plan):
+        track = self.tracking(obs, params, plan)
+        if self.mode == "switch":
+            a = jnp.where(plan.usable, track, self.policy(key, obs, params))
+        else:
+            a = self.actor(key, obs, params, base_fn=lambda b: jnp.where(plan.usable, track, b))
+        return jnp.where(obs.agent_mask[:, None], a, 0.0)

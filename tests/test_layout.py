@@ -1,0 +1,100 @@
+"""Lloyd layouts (jaxcover.layout): the plan, the planned policy in rollouts, and eval.py --layout."""
+
+from __future__ import annotations
+
+import json
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import reference_numpy as ref
+
+from jaxcover import domains, layout
+from jaxcover.controller import ControllerConfig, make_controller_policy
+from jaxcover.env import CoverageEnv, EnvConfig, make_params
+from jaxcover.evalcli import main
+from jaxcover.rollout import rollout
+
+CFG = layout.LayoutConfig()
+
+
+def _line(n, y=-7.0):
+    return np.stack([np.linspace(-1.0, 1.0, n), np.full(n, y)], axis=-1).astype(np.float32)
+
+
+def test_plan_of_nine_in_the_square_is_the_grid_and_ignores_padding():
+    """From a line outside the square the layout is the 3x3 grid (an exact l_d-subcover, Phi = 0),
+    one target per cell; padded agent slots change nothing and keep their own positions."""
+    sq = domains.square()
+    grid = ref.square_grid(sq.vertices)
+    plans = []
+    for max_agents in (9, 12):
+        params = make_params(EnvConfig(max_agents=max_agents), sq.polygon(), 9)
+        pos = np.zeros((max_agents, 2), np.float32)
+        pos[:9] = _line(9)
+        pos[9:] = 50.0  # padded slots, far away: must not own any cell
+        mask = jnp.arange(max_agents) < 9
+        plan = jax.jit(layout.make_plan, static_argnums=3)(jnp.asarray(pos), mask, params, CFG)
+        chex.assert_shape(plan.targets, (max_agents, 2))
+        t = np.asarray(plan.targets)
+        np.testing.assert_array_equal(t[9:], pos[9:])
+        plans.append((t[:9], float(plan.phi), bool(plan.usable)))
+    for t, phi, usable in plans:
+        assert usable and phi < 1e-4, phi
+        d = np.linalg.norm(t[:, None, :] - grid[None], axis=-1)
+        assert sorted(np.argmin(d, axis=1)) == list(range(9)) and d.min(axis=1).max() < 0.05
+    np.testing.assert_allclose(plans[0][0], plans[1][0], atol=1e-5)
+
+
+def test_plan_is_unusable_where_no_subcover_exists():
+    """Five agents in the square admit no l_d-subcover (min Phi 0.423): the plan says so."""
+    sq = domains.square()
+    params = make_params(EnvConfig(max_agents=5), sq.polygon(), 5)
+    plan = layout.make_plan(jnp.asarray(_line(5)), jnp.ones(5, bool), params, CFG)
+    assert not bool(plan.usable) and float(plan.phi) > 0.4
+
+
+def test_planned_controller_tracks_its_layout_in_a_rollout():
+    """rollout() makes the plan at the start; 'switch' on the controller drives 9 agents to the
+    grid and holds it (Phi ~ 0 at the end, agents on their targets and nearly at rest)."""
+    sq = domains.square()
+    env = CoverageEnv(EnvConfig(max_agents=9))
+    params = make_params(env.config, sq.polygon(), 9)
+    ctrl = make_controller_policy(ControllerConfig())
+    planned = layout.PlannedPolicy("switch", CFG, policy=ctrl)
+    tr = jax.jit(lambda k: rollout(env, planned, k, params))(jax.random.PRNGKey(3))
+    assert float(tr.phi[-1]) < 1e-3, float(tr.phi[-1])
+    grid = ref.square_grid(sq.vertices)
+    end = np.asarray(tr.final_state.pos)
+    assert np.linalg.norm(end[:, None] - grid[None], axis=-1).min(axis=1).max() < 0.05
+    # near rest: the tracking law's sqrt braking profile chatters by a few cm/s at dt = 0.1 s
+    assert float(jnp.abs(tr.final_state.vel).max()) < 0.1
+
+
+def test_planned_policy_checks_its_arguments():
+    ctrl = make_controller_policy(ControllerConfig())
+    with pytest.raises(ValueError, match="unknown plan mode"):
+        layout.PlannedPolicy("track", CFG, policy=ctrl)
+    with pytest.raises(ValueError, match="'base' a residual actor"):
+        layout.PlannedPolicy("base", CFG, policy=ctrl)
+    with pytest.raises(ValueError, match="lloyd_iters"):
+        layout.LayoutConfig(lloyd_iters=0)
+
+
+def test_eval_cli_layout_switch_on_the_controller(tmp_path, capsys):
+    """eval.py --policy controller --layout switch: a "policy" row (the controller on its Lloyd
+    layouts) beside the plain controller; 9 agents in the square are all covered."""
+    out_json = tmp_path / "r.json"
+    argv = ["--policy", "controller", "--layout", "switch", "--episodes", "4", "--agents", "9"]
+    argv += ["--domains", "square", "--no-figures", "--out", str(tmp_path / "o")]
+    main([*argv, "--json", str(out_json)])
+    data = json.loads(out_json.read_text())
+    rows = {r["method"]: r for r in data["rows"]}
+    assert set(rows) == {"policy", "controller"} and data["layout"] == "switch"
+    assert rows["policy"]["success_rate"] == 1.0
+    with pytest.raises(SystemExit, match="--layout base needs a residual actor"):
+        main(["--policy", "controller", "--layout", "base", "--no-figures"])
+    with pytest.raises(SystemExit, match="not the planner"):
+        main(["--policy", "planner", "--layout", "switch", "--no-figures"])
