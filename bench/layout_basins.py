@@ -32,62 +32,41 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from jaxcover import domains as D
-from jaxcover import evalcli, tasks
+from jaxcover import evalcli, layout, tasks
 from jaxcover import evaluation as EV
 from jaxcover.controller import ControllerConfig, make_controller_policy
-from jaxcover.env import CoverageEnv, EnvConfig, total_potential
+from jaxcover.env import CoverageEnv, EnvConfig
 from jaxcover.metrics import PHI_THRESHOLD, success_and_time
 from jaxcover.rollout import batched_rollout
 from jaxcover.subcover import DEFAULT_LR, DEFAULT_STEPS, sample_inside
 
 
-def descend(phi_fn, pos0, steps: int = DEFAULT_STEPS, lr: float = DEFAULT_LR):
-    """Adam on Phi under a cosine-decaying step (the subcover search's descent):
-    (final Phi, final positions)."""
-    opt = optax.adam(optax.cosine_decay_schedule(lr, steps, alpha=1e-3))
-
-    def body(carry, _):
-        p, s = carry
-        u, s = opt.update(jax.grad(phi_fn)(p), s, p)
-        return (optax.apply_updates(p, u), s), None
-
-    (p, _), _ = jax.lax.scan(body, (pos0, opt.init(pos0)), None, length=steps)
-    return phi_fn(p), p
-
-
 def lloyd(pos0, samples, iters: int):
-    """``iters`` Lloyd steps: each agent to the centroid of the samples nearest to it."""
+    """``iters`` Lloyd steps: each agent to the centroid of the samples (all inside) nearest to it
+    (:func:`jaxcover.layout.lloyd` with unit weights)."""
+    n = pos0.shape[0]
+    return layout.lloyd(pos0, jnp.ones((n,), bool), samples, jnp.ones(samples.shape[:1]), iters)
 
-    def body(p, _):
-        d2 = jnp.sum((samples[:, None, :] - p[None]) ** 2, axis=-1)  # (S, n)
-        owner = jax.nn.one_hot(jnp.argmin(d2, axis=1), p.shape[0])  # (S, n)
-        count = owner.sum(0)[:, None]
-        centroid = owner.T @ samples / jnp.maximum(count, 1.0)
-        nearest = samples[jnp.argmin(d2, axis=0)]
-        return jnp.where(count > 0, centroid, nearest), None
 
-    p, _ = jax.lax.scan(body, pos0, None, length=iters)
-    return p
+def _descend(params, pos, n):
+    """(Phi, positions) after the subcover search's descent (:func:`jaxcover.layout.descend`)."""
+    p, phi = layout.descend(pos, jnp.ones((n,), bool), params, DEFAULT_STEPS, DEFAULT_LR)
+    return phi, p
 
 
 @partial(jax.jit, static_argnames=("n", "iters"))
 def lloyd_layouts(params, pos0, samples, n: int, iters: int):
     """Lloyd + descent from each start (S, n, 2): (Phi (S,), layouts (S, n, 2)); agent i of a
     start ends at row i of its layout."""
-    mask = jnp.ones((n,), bool)
-    phi_fn = lambda p: total_potential(p, mask, params)
-    return jax.vmap(lambda p: descend(phi_fn, lloyd(p, samples, iters)))(pos0)
+    return jax.vmap(lambda p: _descend(params, lloyd(p, samples, iters), n))(pos0)
 
 
 @partial(jax.jit, static_argnames=("n", "iters"))
 def basins(params, pos0, samples, n: int, iters: int):
     """(Phi after descent from the line, Phi after Lloyd + descent), one per start."""
-    mask = jnp.ones((n,), bool)
-    phi_fn = lambda p: total_potential(p, mask, params)
-    plain, _ = jax.vmap(lambda p: descend(phi_fn, p))(pos0)
+    plain, _ = jax.vmap(lambda p: _descend(params, p, n))(pos0)
     cvt, _ = lloyd_layouts(params, pos0, samples, n, iters)
     return plain, cvt
 
