@@ -24,6 +24,7 @@ from jaxcover import evaluation as EV
 from jaxcover import parallel
 from jaxcover.controller import ControllerConfig, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig
+from jaxcover.layout import LayoutConfig
 from jaxcover.networks import make_actor_policy
 
 SHIPPED_POLICY = os.path.join(
@@ -110,15 +111,15 @@ def load_policy_for_eval(
     return make_actor_policy(cfg.network, params, ctrl_cfg=cfg.controller), cfg
 
 
-def with_layout(pols: dict, mode: str, policy_path: str, paths=()) -> dict:
+def with_layout(pols: dict, mode: str, policy_path: str, paths=(), cfg=None) -> dict:
     """``pols`` with every method but the controller run on a per-episode Lloyd layout
     (:class:`jaxcover.layout.PlannedPolicy`, mode ``switch`` or ``base``); for ``--policy
     controller`` (switch only) a "policy" row, the controller on the layout, is added."""
-    from jaxcover.layout import LayoutConfig, PlannedPolicy
+    from jaxcover.layout import PlannedPolicy
 
     if policy_path == "planner":
         raise ValueError("--layout applies to a trained policy or the controller, not the planner")
-    cfg = LayoutConfig()
+    cfg = cfg or LayoutConfig()
     if policy_path == "controller":
         if mode != "switch":
             raise ValueError("--layout base needs a residual actor, not --policy controller")
@@ -389,6 +390,13 @@ def main(argv=None):
         "base under its learned correction",
     )
     ap.add_argument(
+        "--layout-restarts",
+        type=int,
+        default=LayoutConfig.restarts,
+        metavar="K",
+        help="--layout: plan K layouts from the start line (fixed offsets) and keep the lowest Phi",
+    )
+    ap.add_argument(
         "--devices",
         type=int,
         default=None,
@@ -464,9 +472,12 @@ def main(argv=None):
                 pols["controller"] = controller
                 fig_pols = {"policy": loaded[0][0], "controller": controller}
         if a.layout is not None:
-            pols = with_layout(pols, a.layout, policy_path, paths)
+            lcfg = LayoutConfig(restarts=a.layout_restarts)
+            pols = with_layout(pols, a.layout, policy_path, paths, lcfg)
             fig_pols = (
-                None if fig_pols is None else with_layout(fig_pols, a.layout, policy_path, paths)
+                None
+                if fig_pols is None
+                else with_layout(fig_pols, a.layout, policy_path, paths, lcfg)
             )
         D.load_domains(a.domains)
     except ValueError as e:
@@ -504,6 +515,7 @@ def main(argv=None):
         extra["settle"] = list(settle)
     if a.layout is not None:
         extra["layout"] = a.layout
+        extra["layout_restarts"] = a.layout_restarts
     extra["devices"] = parallel.mesh_size(mesh)
     summary = None
     if labels:

@@ -12,6 +12,9 @@ from the agents' start positions,
    inside point);
 2. ``descent_steps`` of Adam on Phi (eqn:energy-total) from there, as in
    :func:`jaxcover.subcover.min_potential` (the local minimum of that basin);
+   (with ``restarts`` > 1, steps 1-2 run from as many fixed offset draws, the first being
+   restarts = 1's, and the layout with the lowest Phi is kept: a small search from the
+   episode's own start, still without any per-pair table);
 3. agents assigned to the layout's points: Lloyd's own pairing (agent i generated point i),
    improved by :func:`jaxcover.planner.assignment`'s pairwise swaps.
 
@@ -42,6 +45,7 @@ from jaxcover.metrics import PHI_THRESHOLD
 class LayoutConfig:
     grid: int = 64  # lattice points per side for the Voronoi cells
     jitter: float = 0.05  # fixed offsets (x l_d) that break a collinear start's symmetry
+    restarts: int = 1  # layouts from as many fixed offset draws; the lowest Phi is kept
     lloyd_iters: int = 60
     descent_steps: int = 2000
     lr: float = 0.05  # Adam's initial step (m), cosine-decayed to 1e-3 of it
@@ -51,11 +55,11 @@ class LayoutConfig:
 
     def __post_init__(self):
         if (
-            min(self.grid, self.lloyd_iters) < 1
+            min(self.grid, self.lloyd_iters, self.restarts) < 1
             or min(self.descent_steps, self.sweeps, self.jitter) < 0
         ):
             raise ValueError(
-                "layout needs grid >= 1, lloyd_iters >= 1 and descent_steps, sweeps, jitter >= 0, "
+                "layout needs grid, lloyd_iters, restarts >= 1 and descent_steps, sweeps, jitter >= 0, "
                 f"got {self}"
             )
         if self.lr <= 0 or self.gain <= 0 or not 0 < self.alpha <= 1:
@@ -121,12 +125,18 @@ def make_plan(pos0, agent_mask, params: EnvParams, cfg: LayoutConfig) -> Plan:
     from jaxcover.planner import assignment
 
     points, weights = lattice(params.polygon, cfg.grid)
-    # Generators on one line keep Voronoi cells that are strips, and Lloyd keeps them on a line
-    # (the env's start line is nearly one): fixed offsets, the same for every episode, break it.
-    offsets = jax.random.normal(jax.random.PRNGKey(0), pos0.shape, pos0.dtype)
-    start = pos0 + cfg.jitter * params.l_d * offsets
-    layout = lloyd(start, agent_mask, points, weights, cfg.lloyd_iters)
-    layout, phi = descend(layout, agent_mask, params, cfg.descent_steps, cfg.lr)
+
+    def one(k):
+        # Generators on one line keep Voronoi cells that are strips, and Lloyd keeps them on a
+        # line (the env's start line is nearly one): fixed offsets, the same in every episode.
+        offsets = jax.random.normal(jax.random.PRNGKey(k), pos0.shape, pos0.dtype)
+        start = pos0 + cfg.jitter * params.l_d * offsets
+        lay = lloyd(start, agent_mask, points, weights, cfg.lloyd_iters)
+        return descend(lay, agent_mask, params, cfg.descent_steps, cfg.lr)
+
+    layouts, phis = jax.lax.map(one, jnp.arange(cfg.restarts))
+    best = jnp.argmin(phis)
+    layout, phi = layouts[best], phis[best]
     # from Lloyd's own pairing (agent i generated point i), improved by pairwise swaps
     perm = assignment(pos0, layout, agent_mask, cfg.sweeps, perm=jnp.arange(pos0.shape[0]))
     targets = jnp.where(agent_mask[:, None], layout[perm], pos0)

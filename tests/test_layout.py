@@ -56,6 +56,27 @@ def test_plan_is_unusable_where_no_subcover_exists():
     assert not bool(plan.usable) and float(plan.phi) > 0.4
 
 
+def test_restarts_keep_the_lowest_layout():
+    """restarts = 4 plans from four offset draws (the first is restarts = 1's) and keeps the lowest
+    Phi: never above the single plan, and lower on some heptagon/7 start lines (where a single
+    layout often puts all seven agents on the ring)."""
+    hep = domains.heptagon()
+    env = CoverageEnv(EnvConfig(max_agents=7))
+    params = make_params(env.config, hep.polygon(), 7)
+    pos = jax.vmap(lambda k: env.reset(k, params)[0].pos)(
+        jax.random.split(jax.random.PRNGKey(0), 8)
+    )
+    mask = jnp.ones(7, bool)
+
+    def phis(restarts):
+        cfg = layout.LayoutConfig(restarts=restarts)
+        return np.asarray(jax.vmap(lambda p: layout.make_plan(p, mask, params, cfg).phi)(pos))
+
+    one, four = phis(1), phis(4)
+    assert np.all(four <= one + 1e-6), (one, four)
+    assert np.any(four < one - 1e-2), (one, four)
+
+
 def test_planned_controller_tracks_its_layout_in_a_rollout():
     """rollout() makes the plan at the start; 'switch' on the controller drives 9 agents to the
     grid and holds it (Phi ~ 0 at the end, agents on their targets and nearly at rest)."""
@@ -81,6 +102,8 @@ def test_planned_policy_checks_its_arguments():
         layout.PlannedPolicy("base", CFG, policy=ctrl)
     with pytest.raises(ValueError, match="lloyd_iters"):
         layout.LayoutConfig(lloyd_iters=0)
+    with pytest.raises(ValueError, match="restarts"):
+        layout.LayoutConfig(restarts=0)
 
 
 def test_eval_cli_layout_switch_on_the_controller(tmp_path, capsys):
@@ -96,5 +119,7 @@ def test_eval_cli_layout_switch_on_the_controller(tmp_path, capsys):
     assert rows["policy"]["success_rate"] == 1.0
     with pytest.raises(SystemExit, match="--layout base needs a residual actor"):
         main(["--policy", "controller", "--layout", "base", "--no-figures"])
+    with pytest.raises(SystemExit, match="restarts >= 1"):
+        main([*argv, "--layout-restarts", "0"])
     with pytest.raises(SystemExit, match="not the planner"):
         main(["--policy", "planner", "--layout", "switch", "--no-figures"])
