@@ -24,7 +24,7 @@ from jaxcover import evaluation as EV
 from jaxcover import parallel
 from jaxcover.controller import ControllerConfig, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig
-from jaxcover.layout import LayoutConfig
+from jaxcover.layout import LayoutConfig, PlannedPolicy
 from jaxcover.networks import make_actor_policy
 
 SHIPPED_POLICY = os.path.join(
@@ -111,28 +111,17 @@ def load_policy_for_eval(
     return make_actor_policy(cfg.network, params, ctrl_cfg=cfg.controller), cfg
 
 
-def with_layout(pols: dict, mode: str, policy_path: str, paths=(), cfg=None) -> dict:
+def with_layout(pols: dict, mode: str, cfg: LayoutConfig) -> dict:
     """``pols`` with every method but the controller run on a per-episode Lloyd layout
-    (:class:`jaxcover.layout.PlannedPolicy`, mode ``switch`` or ``base``); for ``--policy
-    controller`` (switch only) a "policy" row, the controller on the layout, is added."""
-    from jaxcover.layout import PlannedPolicy
-
-    if policy_path == "planner":
-        raise ValueError("--layout applies to a trained policy or the controller, not the planner")
-    cfg = cfg or LayoutConfig()
-    if policy_path == "controller":
-        if mode != "switch":
-            raise ValueError("--layout base needs a residual actor, not --policy controller")
+    (:class:`jaxcover.layout.PlannedPolicy`, mode ``switch`` or ``base``). When the controller
+    is the only method (``--policy controller``, switch only), a "policy" row is added: the
+    controller on the layout. ``main`` checks the combinations before anything is loaded."""
+    if set(pols) == {"controller"}:
         return {"policy": PlannedPolicy("switch", cfg, policy=pols["controller"]), **pols}
-    if mode == "base":
-        for p in paths:
-            if not ckpt.load_policy(p)[1].network.residual:
-                raise ValueError(f"--layout base: {p!r} is not a residual actor (no base)")
-    wrap = (
-        (lambda pol: PlannedPolicy("switch", cfg, policy=pol))
-        if mode == "switch"
-        else (lambda pol: PlannedPolicy("base", cfg, actor=pol))
-    )
+    if mode == "switch":
+        wrap = lambda pol: PlannedPolicy("switch", cfg, policy=pol)
+    else:
+        wrap = lambda pol: PlannedPolicy("base", cfg, actor=pol)
     return {m: pol if m == "controller" else wrap(pol) for m, pol in pols.items()}
 
 
@@ -455,6 +444,9 @@ def main(argv=None):
         else:
             paths = expand_policy_paths(policy_path)
             loaded = [load_policy_for_eval(p, a.gate, settle) for p in paths]
+            for p, (_, c) in zip(paths, loaded, strict=True):
+                if a.layout == "base" and not c.network.residual:
+                    raise ValueError(f"--layout base: {p!r} is not a residual actor (no base)")
             cfg = loaded[0][1]
             for p, (_, c) in zip(paths[1:], loaded[1:], strict=True):
                 if (c.env, c.controller) != (cfg.env, cfg.controller):
@@ -473,12 +465,8 @@ def main(argv=None):
                 fig_pols = {"policy": loaded[0][0], "controller": controller}
         if a.layout is not None:
             lcfg = LayoutConfig(restarts=a.layout_restarts)
-            pols = with_layout(pols, a.layout, policy_path, paths, lcfg)
-            fig_pols = (
-                None
-                if fig_pols is None
-                else with_layout(fig_pols, a.layout, policy_path, paths, lcfg)
-            )
+            pols = with_layout(pols, a.layout, lcfg)
+            fig_pols = None if fig_pols is None else with_layout(fig_pols, a.layout, lcfg)
         D.load_domains(a.domains)
     except ValueError as e:
         sys.exit(f"error: {e}")

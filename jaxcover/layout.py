@@ -39,6 +39,7 @@ from flax import struct
 from jaxcover import geometry
 from jaxcover.env import EnvParams, total_potential
 from jaxcover.metrics import PHI_THRESHOLD
+from jaxcover.planner import assignment, tracking_action
 
 
 @dataclass(frozen=True)
@@ -122,8 +123,6 @@ def descend(pos, agent_mask, params: EnvParams, steps: int, lr: float):
 
 def make_plan(pos0, agent_mask, params: EnvParams, cfg: LayoutConfig) -> Plan:
     """The plan from start positions (A, 2) (module docstring)."""
-    from jaxcover.planner import assignment
-
     points, weights = lattice(params.polygon, cfg.grid)
 
     def one(k):
@@ -170,8 +169,6 @@ class PlannedPolicy:
         return make_plan(state.pos, state.agent_mask, params, self.cfg)
 
     def tracking(self, obs, params: EnvParams, plan: Plan):
-        from jaxcover.planner import tracking_action
-
         p, v = obs.own[:, 0:2], obs.own[:, 2:4]
         a, _ = tracking_action(
             plan.targets - p, v, params.v_max, params.a_max, self.cfg.gain, self.cfg.alpha
