@@ -37,46 +37,39 @@ from jaxcover import checkpoint as ckpt
 from jaxcover import domains as D
 from jaxcover import evalcli, tasks
 from jaxcover.env import CoverageEnv
+from jaxcover.layout import LayoutConfig, Plan, PlannedPolicy
 from jaxcover.metrics import PHI_THRESHOLD, success_and_time
-from jaxcover.networks import Actor, base_action
-from jaxcover.planner import tracking_action
+from jaxcover.networks import make_actor_policy, make_base_policy
+from jaxcover.rollout import rollout
 
 
-def make_runner(env, net, ctrl_cfg, actor_params, gain, alpha):
-    """jit(run(keys, params, targets, use_target, mode) -> Phi (E, T+1)); ``mode`` (static):
-    0 the controller base alone, 1 the actor on it, 2 and 3 the same with the Lloyd base, 4 the
-    Lloyd base alone where it is used and the actor (on the controller) elsewhere."""
-    actor = Actor(net)
+def make_runner(env, net, ctrl_cfg, actor_params, layout_cfg):
+    """jit(run(keys, params, targets, use_target, rows) -> {row: Phi (E, T+1)}); rows (static):
+    0 the controller base alone, 1 the actor on it, 2 the Lloyd planner where ``use_target``
+    and the controller elsewhere, 3 the actor on that base, 4 the Lloyd planner where
+    ``use_target`` and the actor elsewhere (jaxcover.layout.PlannedPolicy's switch and base
+    modes, with the plan passed in instead of planned by it)."""
+    base = make_base_policy(net, ctrl_cfg)
+    actor = make_actor_policy(net, actor_params, ctrl_cfg=ctrl_cfg)
+    pols = {
+        0: base,
+        1: actor,
+        2: PlannedPolicy("switch", layout_cfg, policy=base),
+        3: PlannedPolicy("base", layout_cfg, actor=actor),
+        4: PlannedPolicy("switch", layout_cfg, policy=actor),
+    }
 
-    def episode(key, p, target, use, mode):
-        state, obs = env.reset(jax.random.split(key)[0], p)  # the protocol's start line
-        phi0 = env.potential(state, p)
-
-        def body(carry, _):
-            state, obs = carry
-            b = base_action(net, ctrl_cfg, obs, p)
-            if mode >= 2:
-                track, _ = tracking_action(
-                    target - state.pos, state.vel, p.v_max, p.a_max, gain, alpha
-                )
-                b = jnp.where(use, track, b)
-            a = b
-            if mode in (1, 3, 4):
-                a, _ = actor.apply(actor_params, obs.own, obs.others, obs.others_mask, p.l_d, b)
-            if mode == 4:  # the tracking law alone on the Lloyd base, the actor elsewhere
-                a = jnp.where(use, b, a)
-            a = jnp.where(state.agent_mask[:, None], a, 0.0)
-            state, obs, _, _, info = env.step(state, a, p)
-            return (state, obs), info["phi"]
-
-        _, phi = jax.lax.scan(body, (state, obs), None, length=env.config.max_steps)
-        return jnp.concatenate([phi0[None], phi])
+    def episode(key, p, target, use, row):
+        pol = pols[row]
+        if row >= 2:
+            pol = partial(pol, plan=Plan(targets=target, phi=jnp.zeros(()), usable=use))
+        return rollout(env, pol, key, p).phi  # its reset: the protocol's start line
 
     @partial(jax.jit, static_argnums=4)
-    def run(keys, params, targets, use, modes):
+    def run(keys, params, targets, use, rows):
         return {
             m: jax.vmap(lambda k, p, t, u, m=m: episode(k, p, t, u, m))(keys, params, targets, use)
-            for m in modes
+            for m in rows
         }
 
     return run
@@ -93,6 +86,7 @@ def main(argv=None):
     ap.add_argument("--rows", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="rows to run")
     args = ap.parse_args(argv)
     gain, alpha = (float(x) for x in args.track.split(","))
+    layout_cfg = LayoutConfig(gain=gain, alpha=alpha)  # its tracking law; the plans are given
     t0 = time.perf_counter()
     actor_params, cfg, _ = ckpt.load_policy(args.policy)
     if not cfg.network.residual:
@@ -117,7 +111,7 @@ def main(argv=None):
     )
     t1 = time.perf_counter()
     out = jax.device_get(
-        make_runner(env, cfg.network, cfg.controller, actor_params, gain, alpha)(
+        make_runner(env, cfg.network, cfg.controller, actor_params, layout_cfg)(
             pr.keys, params, tgt, use, tuple(args.rows)
         )
     )
