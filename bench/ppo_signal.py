@@ -31,11 +31,12 @@ from jax.flatten_util import ravel_pytree
 from jaxcover import ppo
 from jaxcover.config import load_config
 
-# The tiny task of tests/test_training.py::test_ppo_learns_a_tiny_task.
+# The tiny task on which PPO learns: tests/test_training.py::test_ppo_learns_a_tiny_task reads
+# it from here. (Its actor_lr is the rate that test sets; the control there sets 0.)
 TINY = [
     "env.max_agents=3",
     "env.max_steps=30",
-    "env.init_gap=-4",
+    "env.init_gap=-4",  # the start line 4 m above the bottom edge, inside the square
     "env.init_span=0",
     "env.init_jitter=0.3",
     "network.lstm_hidden=8",

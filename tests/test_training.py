@@ -253,29 +253,8 @@ def test_ppo_learns_a_tiny_task():
     step; the actor starts from random weights (no BC). The control is the same program with the
     actor's learning rate set to 0 (one compile: the rates live in the optimiser state).
     """
-    cfg = load_config(
-        None,
-        [
-            "env.max_agents=3",
-            "env.max_steps=30",
-            "env.init_gap=-4",  # the start line 4 m above the bottom edge, inside the square
-            "env.init_span=0",
-            "env.init_jitter=0.3",
-            "network.lstm_hidden=8",
-            "network.lstm_embed=8",
-            "network.actor_hidden=[32, 32]",
-            "network.critic_model=8",
-            "network.critic_key=8",
-            "network.critic_ff=16",
-            "network.critic_head=16",
-            "bc.enabled=false",
-            "ppo.envs=[square:3]",
-            "ppo.episodes_per_env=16",
-            "ppo.critic_lr=3e-3",
-            "ppo.ent_coef=0",
-            "ppo.advantage=gae",
-        ],
-    )
+    # the task's settings live in bench/ppo_signal.py, whose reference row measures it
+    cfg = load_config(None, _load_script("bench/ppo_signal.py").TINY + ["ppo.advantage=gae"])
     trainer = ppo.make_train(cfg, inject_lr=True)
     run = jax.jit(trainer.run, static_argnums=1)
     s0 = jax.jit(trainer.init_bc_free)(jax.random.PRNGKey(0))
