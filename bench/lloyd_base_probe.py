@@ -100,7 +100,7 @@ def main(argv=None):
     pos0 = np.asarray(
         jax.jit(jax.vmap(lambda k, p: env.reset(jax.random.split(k)[0], p)[0].pos))(pr.keys, params)
     )
-    layouts, phis = lloyd_targets(pos0, pr.index, pr.domains, with_phi=True)
+    layouts, phis = lloyd_targets(pos0, pr.index, pr.domains)
     tgt = jnp.asarray(assign(pos0, pr.index, layouts, env.config.max_agents))
     use = jnp.asarray([phis[e] < PHI_THRESHOLD for e in range(len(pr.index))])
     print(f"setup (Lloyd layouts, assignment) {time.perf_counter() - t0:.0f} s")

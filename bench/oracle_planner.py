@@ -92,10 +92,10 @@ def make_runner(env: CoverageEnv):
     return run, starts
 
 
-def lloyd_targets(pos0, index, domains, iters: int = 60, samples: int = 4000, with_phi=False):
-    """{episode: (n, 2) layout}: Lloyd + descent from the episode's own start line
-    (``bench/layout_basins.py``): no search over starts and no per-pair table, any n. With
-    ``with_phi`` also {episode: Phi of its layout}."""
+def lloyd_targets(pos0, index, domains, iters: int = 60, samples: int = 4000):
+    """({episode: (n, 2) layout}, {episode: Phi of its layout}): Lloyd + descent from the
+    episode's own start line (``bench/layout_basins.py``): no search over starts and no per-pair
+    table, any n."""
     from layout_basins import lloyd_layouts
 
     from jaxcover.env import EnvConfig, make_params
@@ -110,7 +110,7 @@ def lloyd_targets(pos0, index, domains, iters: int = 60, samples: int = 4000, wi
         phi, lay = lloyd_layouts(p, jnp.asarray(pos0[eps, :n]), pts, n=n, iters=iters)
         out.update(zip(eps, np.asarray(lay), strict=True))
         phis.update(zip(eps, np.asarray(phi).tolist(), strict=True))
-    return (out, phis) if with_phi else out
+    return out, phis
 
 
 def assign(pos0, index, targets, max_agents):
@@ -151,7 +151,7 @@ def main(argv=None):
     pos0 = np.asarray(starts(keys, params))
     tgt = jnp.asarray(assign(pos0, index, targets, env.config.max_agents))
     if args.lloyd:
-        lloyd = lloyd_targets(pos0, index, pr.domains)
+        lloyd, _ = lloyd_targets(pos0, index, pr.domains)
         tgt_lloyd = jnp.asarray(assign(pos0, index, lloyd, env.config.max_agents))
     print(
         f"setup (targets, assignment, compile of the start positions) {time.perf_counter() - t0:.0f} s"
