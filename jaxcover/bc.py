@@ -139,11 +139,12 @@ def sample_batch(
     pos, vel = data.pos[i, j], data.vel[i, j]
     mask = jax.vmap(env.agent_mask)(task)
     obs = jax.vmap(lambda p, v, m, pr: env._observe(p, v, m, pr)[0])(pos, vel, mask, task)
-    ctrl_a = jax.vmap(lambda o, pr: controller_action(o, pr, ctrl))(obs, task)
-    base = ctrl_a
+    controller = jax.vmap(lambda o, pr: controller_action(o, pr, ctrl))
+    label = controller(obs, task) if expert is None else jax.vmap(expert)(obs, task)
     if net is not None and net.residual:
         base = jax.vmap(lambda o, pr: base_action(net, ctrl, o, pr))(obs, task)
-    label = ctrl_a if expert is None else jax.vmap(expert)(obs, task)
+    else:  # the controller's: the label itself unless an expert labels the states
+        base = label if expert is None else controller(obs, task)
     return obs, label, base, data.returns[i, j], task.l_d, j / t
 
 

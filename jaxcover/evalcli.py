@@ -24,7 +24,7 @@ from jaxcover import evaluation as EV
 from jaxcover import parallel
 from jaxcover.controller import ControllerConfig, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig
-from jaxcover.layout import LayoutConfig, PlannedPolicy
+from jaxcover.layout import LayoutConfig, PlannedPolicy, parse_layout_config
 from jaxcover.networks import make_actor_policy
 
 SHIPPED_POLICY = os.path.join(
@@ -381,9 +381,17 @@ def main(argv=None):
     ap.add_argument(
         "--layout-restarts",
         type=int,
-        default=LayoutConfig.restarts,
+        default=None,
         metavar="K",
-        help="--layout: plan K layouts from the start line (fixed offsets) and keep the lowest Phi",
+        help="--layout: plan K layouts from the start line (fixed offsets) and keep the lowest "
+        f"Phi (default {LayoutConfig.restarts}; overrides --layout-config's restarts)",
+    )
+    ap.add_argument(
+        "--layout-config",
+        default="",
+        metavar="NAME=VALUE,...",
+        help="--layout: planner settings (jaxcover.layout.LayoutConfig fields, e.g. "
+        "'grid=64,lloyd_iters=60,descent_steps=2000,restarts=1', session 27's)",
     )
     ap.add_argument(
         "--devices",
@@ -421,6 +429,16 @@ def main(argv=None):
         sys.exit("error: --layout applies to a trained policy or the controller, not the planner")
     if a.layout == "base" and policy_path == "controller":
         sys.exit("error: --layout base needs a residual actor, not --policy controller")
+    lcfg = None
+    if a.layout is not None:
+        try:
+            lcfg = parse_layout_config(a.layout_config)
+            if a.layout_restarts is not None:
+                lcfg = dataclasses.replace(lcfg, restarts=a.layout_restarts)
+        except ValueError as e:
+            sys.exit(f"error: {e}")
+    elif a.layout_config or a.layout_restarts is not None:
+        sys.exit("error: --layout-config and --layout-restarts need --layout switch|base")
     settle = None
     if a.settle is not None:
         if policy_path in ("controller", "planner"):
@@ -464,7 +482,6 @@ def main(argv=None):
                 pols["controller"] = controller
                 fig_pols = {"policy": loaded[0][0], "controller": controller}
         if a.layout is not None:
-            lcfg = LayoutConfig(restarts=a.layout_restarts)
             pols = with_layout(pols, a.layout, lcfg)
             fig_pols = None if fig_pols is None else with_layout(fig_pols, a.layout, lcfg)
         D.load_domains(a.domains)
@@ -503,7 +520,8 @@ def main(argv=None):
         extra["settle"] = list(settle)
     if a.layout is not None:
         extra["layout"] = a.layout
-        extra["layout_restarts"] = a.layout_restarts
+        extra["layout_restarts"] = lcfg.restarts
+        extra["layout_config"] = dataclasses.asdict(lcfg)
     extra["devices"] = parallel.mesh_size(mesh)
     summary = None
     if labels:

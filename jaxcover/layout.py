@@ -21,7 +21,7 @@ from the agents' start positions,
 The result is a :class:`Plan`: the targets, and whether the layout is an l_d-subcover candidate
 (Phi below the success threshold). It is a function of the start configuration and the polygon
 only, so every agent can compute the same plan from its first observation.
-:func:`make_planned_policy` turns it into a policy: where the plan is usable, the residual actor's
+:class:`PlannedPolicy` turns it into a policy: where the plan is usable, the residual actor's
 base (or the whole action) becomes the tracking law toward the agent's target
 (:func:`jaxcover.planner.tracking_action`); elsewhere the wrapped policy acts unchanged.
 ``bench/layout_basins.py`` and ``bench/lloyd_base_probe.py`` measure both steps.
@@ -29,6 +29,7 @@ base (or the whole action) becomes the tracking law toward the agent's target
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import jax
@@ -44,11 +45,14 @@ from jaxcover.planner import assignment, tracking_action
 
 @dataclass(frozen=True)
 class LayoutConfig:
-    grid: int = 64  # lattice points per side for the Voronoi cells
+    # Defaults chosen on seed 1's start lines (bench/layout_speed.py; Table 1's are seed 0):
+    # session 27's 64 / 60 / 2000 with 1 restart planned 64% of the n = 7 episodes usable in
+    # 16 s, these in 12 restarts 97.6% in 17 s.
+    grid: int = 32  # lattice points per side for the Voronoi cells
     jitter: float = 0.05  # fixed offsets (x l_d) that break a collinear start's symmetry
-    restarts: int = 1  # layouts from as many fixed offset draws; the lowest Phi is kept
-    lloyd_iters: int = 60
-    descent_steps: int = 2000
+    restarts: int = 12  # layouts from as many fixed offset draws; the lowest Phi is kept
+    lloyd_iters: int = 30
+    descent_steps: int = 250
     lr: float = 0.05  # Adam's initial step (m), cosine-decayed to 1e-3 of it
     sweeps: int = 10  # assignment swap passes per agent (enough to converge from a start line)
     gain: float = 8.0  # tracking law: k (1/s)
@@ -65,6 +69,28 @@ class LayoutConfig:
             )
         if self.lr <= 0 or self.gain <= 0 or not 0 < self.alpha <= 1:
             raise ValueError(f"layout needs lr > 0, gain > 0 and 0 < alpha <= 1, got {self}")
+
+
+def parse_layout_config(spec: str, base: LayoutConfig | None = None) -> LayoutConfig:
+    """``"grid=64,restarts=1"`` -> :class:`LayoutConfig` (fields not named: ``base``'s, or the
+    defaults). Unknown fields and unreadable values raise ValueError naming them."""
+    cfg = base or LayoutConfig()
+    kinds = {f.name: type(getattr(cfg, f.name)) for f in dataclasses.fields(LayoutConfig)}
+    kw = {}
+    for item in filter(None, (s.strip() for s in spec.split(","))):
+        name, eq, value = (s.strip() for s in item.partition("="))
+        if name not in kinds:
+            raise ValueError(f"unknown layout setting {name!r}: expected one of {sorted(kinds)}")
+        try:
+            if not eq:
+                raise ValueError
+            kw[name] = kinds[name](value)
+        except ValueError:
+            kind = "an int" if kinds[name] is int else "a float"
+            raise ValueError(
+                f"layout setting {name} needs {kind} value (name=value), got {item!r}"
+            ) from None
+    return dataclasses.replace(cfg, **kw)
 
 
 @struct.dataclass
@@ -86,19 +112,32 @@ def lattice(polygon: geometry.Polygon, grid: int):
 
 def lloyd(pos, agent_mask, points, weights, iters: int):
     """``iters`` Lloyd steps: each real agent to the weighted centroid of the points nearest to
-    it among the real agents; padded agents stay."""
+    it among the real agents; padded agents stay.
+
+    One pass over the points per agent (a running nearest-agent minimum; first index on ties,
+    as ``argmin``) instead of a (points, agents) distance matrix: the same cells, and on a CPU
+    2-3x faster, since the matrix and its one-hot owners are memory traffic.
+    """
     big = jnp.asarray(1e30, pos.dtype)
+    points, weights = jnp.asarray(points), jnp.asarray(weights)
+    x, y = points[:, 0], points[:, 1]
+    inside = weights > 0
 
     def body(p, _):
-        d2 = jnp.sum(jnp.square(points[:, None, :] - p[None]), axis=-1)  # (S, A)
-        d2 = jnp.where(agent_mask[None, :], d2, big)
-        owner = jax.nn.one_hot(jnp.argmin(d2, axis=1), p.shape[0]) * weights[:, None]
-        mass = jnp.sum(owner, axis=0)[:, None]
-        centroid = owner.T @ points / jnp.maximum(mass, 1e-9)
-        # an empty cell: the nearest inside point
-        nearest = points[jnp.argmin(jnp.where(weights[:, None] > 0, d2, big), axis=0)]
-        new = jnp.where(mass > 0, centroid, nearest)
-        return jnp.where(agent_mask[:, None], new, p), None
+        best, owner, nearest = jnp.full_like(x, big), jnp.zeros(x.shape, jnp.int32), []
+        for a in range(p.shape[0]):
+            d2 = jnp.where(agent_mask[a], jnp.square(x - p[a, 0]) + jnp.square(y - p[a, 1]), big)
+            closer = d2 < best
+            best, owner = jnp.where(closer, d2, best), jnp.where(closer, a, owner)
+            # for an empty cell: the nearest inside point
+            nearest.append(points[jnp.argmin(jnp.where(inside, d2, big))])
+        new = []
+        for a in range(p.shape[0]):
+            w = jnp.where(owner == a, weights, 0.0)
+            mass = jnp.sum(w)
+            centroid = jnp.stack([w @ x, w @ y]) / jnp.maximum(mass, 1e-9)
+            new.append(jnp.where(mass > 0, centroid, nearest[a]))
+        return jnp.where(agent_mask[:, None], jnp.stack(new), p), None
 
     p, _ = jax.lax.scan(body, pos, None, length=iters)
     return p

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import chex
@@ -46,6 +47,41 @@ def test_plan_of_nine_in_the_square_is_the_grid_and_ignores_padding():
         d = np.linalg.norm(t[:, None, :] - grid[None], axis=-1)
         assert sorted(np.argmin(d, axis=1)) == list(range(9)) and d.min(axis=1).max() < 0.05
     np.testing.assert_allclose(plans[0][0], plans[1][0], atol=1e-5)
+
+
+def test_lloyd_matches_a_numpy_lloyd_on_a_nonconvex_polygon():
+    """layout.lloyd's cells (a running nearest-agent minimum) against a plain NumPy Lloyd (full
+    distance matrix, argmin, weighted centroids, an empty cell to its nearest inside point),
+    on an L-shaped lattice with one generator far outside (an empty cell) and one padded slot."""
+    verts = np.array([[0, 0], [4, 0], [4, 2], [2, 2], [2, 4], [0, 4]], np.float32)
+    u = (np.arange(16, dtype=np.float32) + 0.5) / 16 * 4
+    pts = np.stack(np.meshgrid(u, u), axis=-1).reshape(-1, 2)
+    w = np.array([ref.crossing_number_inside(p, verts) for p in pts], np.float32)
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(0.2, 3.8, (6, 2)).astype(np.float32)
+    pos[4] = [30.0, 30.0]  # owns no inside point: jumps to the nearest one
+    mask = np.array([True] * 5 + [False])
+
+    def np_lloyd(p, iters):
+        p = p.copy()
+        for _ in range(iters):
+            d2 = ((pts[:, None] - p[None]) ** 2).sum(-1)
+            d2[:, ~mask] = np.inf
+            owner = np.argmin(d2, axis=1)
+            new = p.copy()
+            for a in np.flatnonzero(mask):
+                wa = w * (owner == a)
+                if wa.sum() > 0:
+                    new[a] = (wa[:, None] * pts).sum(0) / wa.sum()
+                else:
+                    new[a] = pts[np.argmin(np.where(w > 0, d2[:, a], np.inf))]
+            p = new
+        return p
+
+    for iters in (1, 3):
+        got = layout.lloyd(jnp.asarray(pos), jnp.asarray(mask), pts, w, iters)
+        np.testing.assert_allclose(np.asarray(got), np_lloyd(pos, iters), atol=1e-4)
+    assert np.allclose(np.asarray(got)[5], pos[5])  # the padded slot stays
 
 
 def test_plan_is_unusable_where_no_subcover_exists():
@@ -106,6 +142,21 @@ def test_planned_policy_checks_its_arguments():
         layout.LayoutConfig(restarts=0)
 
 
+def test_parse_layout_config_reads_fields_and_names_bad_ones():
+    cfg = layout.parse_layout_config(" grid=64, lloyd_iters=60,jitter=0.1 ")
+    assert (cfg.grid, cfg.lloyd_iters, cfg.jitter) == (64, 60, 0.1)
+    assert cfg.restarts == layout.LayoutConfig().restarts  # not named: the default
+    assert layout.parse_layout_config("", cfg) == cfg
+    with pytest.raises(ValueError, match="unknown layout setting 'grids'"):
+        layout.parse_layout_config("grids=64")
+    with pytest.raises(ValueError, match="grid needs an int value"):
+        layout.parse_layout_config("grid=6.5")
+    with pytest.raises(ValueError, match="restarts needs an int value"):
+        layout.parse_layout_config("restarts")
+    with pytest.raises(ValueError, match="restarts >= 1"):
+        layout.parse_layout_config("restarts=0")
+
+
 def test_eval_cli_layout_switch_on_the_controller(tmp_path, capsys):
     """eval.py --policy controller --layout switch: a "policy" row (the controller on its Lloyd
     layouts) beside the plain controller; 9 agents in the square are all covered."""
@@ -116,10 +167,15 @@ def test_eval_cli_layout_switch_on_the_controller(tmp_path, capsys):
     data = json.loads(out_json.read_text())
     rows = {r["method"]: r for r in data["rows"]}
     assert set(rows) == {"policy", "controller"} and data["layout"] == "switch"
+    assert data["layout_config"] == dataclasses.asdict(layout.LayoutConfig())
     assert rows["policy"]["success_rate"] == 1.0
     with pytest.raises(SystemExit, match="--layout base needs a residual actor"):
         main(["--policy", "controller", "--layout", "base", "--no-figures"])
     with pytest.raises(SystemExit, match="restarts >= 1"):
         main([*argv, "--layout-restarts", "0"])
+    with pytest.raises(SystemExit, match="unknown layout setting 'grids'"):
+        main([*argv, "--layout-config", "grids=8"])
+    with pytest.raises(SystemExit, match="need --layout"):
+        main(["--layout-restarts", "2", "--no-figures"])
     with pytest.raises(SystemExit, match="not the planner"):
         main(["--policy", "planner", "--layout", "switch", "--no-figures"])
