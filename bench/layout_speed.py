@@ -2,10 +2,11 @@
 
 For each ``--config`` (LayoutConfig fields as ``eval.py --layout-config`` reads them; "" is the
 default) it plans every episode of ``eval.py``'s protocol at each agent count (its start lines for
-``--seed``, the feasible training domains, 1000 episodes per count) in one jit-compiled vmap,
-and prints the planning time (the second call: no compile) and the share of usable plans
-(Phi < 0.15), the share that bounds the hybrid's success. Choose settings on a seed other than
-0 (Table 1's start lines), then evaluate them on seed 0.
+``--seed``, the feasible training domains, 1000 episodes per count) as the evaluation does
+(:func:`jaxcover.layout.plan_batch`), and prints the share of usable plans (Phi < 0.15), the
+share that bounds the hybrid's success, the planning time (the second call: no compile) and the
+mean number of restarts drawn per episode. Choose settings on a seed other than 0 (Table 1's
+start lines), then evaluate them on seed 0.
 
     python bench/layout_speed.py --seed 1 --config "" "restarts=8" "grid=64,lloyd_iters=60,descent_steps=2000,restarts=1"
 """
@@ -23,7 +24,7 @@ from jaxcover import domains as D
 from jaxcover import evalcli, tasks
 from jaxcover import evaluation as EV
 from jaxcover.env import CoverageEnv
-from jaxcover.layout import make_plan, parse_layout_config
+from jaxcover.layout import parse_layout_config, plan_batch
 
 
 def start_states(env_cfg, domain_list, n, episodes, seed):
@@ -57,14 +58,19 @@ def main(argv=None):
     for n in args.agents:
         st, params = start_states(pcfg.env, domain_list, n, args.episodes, args.seed)
         for spec, lc in zip(args.config, cfgs, strict=True):
-            plan = jax.jit(jax.vmap(lambda s, p, lc=lc: make_plan(s.pos, s.agent_mask, p, lc)))
-            jax.block_until_ready(plan(st, params))  # compile
+            jax.block_until_ready(plan_batch(st.pos, st.agent_mask, params, lc))  # compile
             t0 = time.perf_counter()
-            usable = np.asarray(jax.block_until_ready(plan(st, params)).usable)
+            p = jax.block_until_ready(plan_batch(st.pos, st.agent_mask, params, lc))
             dt = time.perf_counter() - t0
+            usable = np.asarray(p.usable)
+            # restarts drawn: up to the kept one ("first"), all of them when none is usable
+            drawn = np.where(usable, np.asarray(p.restart) + 1, lc.restarts)
+            if lc.select == "lowest":
+                drawn = np.full_like(drawn, lc.restarts)
             secs[spec] += dt
-            cells[spec].append(f"{100 * usable.mean():.1f}% / {dt:.1f} s")
+            cells[spec].append(f"{100 * usable.mean():.1f}% / {dt:.1f} s / {drawn.mean():.2f}")
             print(f"n={n} {spec or 'default'}: {cells[spec][-1]}", flush=True)
+    print("usable plans / planning time / restarts drawn per episode:")
     print("| config | " + " | ".join(f"n={n}" for n in args.agents) + " | total plan time |")
     print("|---|" + "---|" * (len(args.agents) + 1))
     for spec in args.config:

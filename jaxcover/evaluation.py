@@ -113,6 +113,8 @@ def make_episode_fn(env: CoverageEnv, policy, mesh=None):
     float32 rounding, several times faster.
     """
     ctrl_cfg = getattr(policy, "controller_config", None)
+    if getattr(policy, "make_plans", None) is not None and mesh is None:
+        return _planned_episode_fn(env, policy)
 
     def one(key, params):
         traj = rollout(env, policy, key, params, record_positions=False)
@@ -150,6 +152,49 @@ def make_episode_fn(env: CoverageEnv, policy, mesh=None):
     if ctrl_cfg is not None:
         run_batched.batch_minor = True
         return run_batched
+    return run
+
+
+def _planned_episode_fn(env: CoverageEnv, policy):
+    """:func:`make_episode_fn` for a :class:`jaxcover.layout.PlannedPolicy`, host-side: the
+    same episodes and results, cheaper. The start states are drawn and planned first
+    (:func:`jaxcover.layout.plan_batch`: only episodes without a usable layout yet draw further
+    restarts); in mode ``switch`` the episodes with a usable plan then run the tracking law
+    alone and only the others run the wrapped policy, instead of every episode computing both
+    under ``vmap``. Each sub-batch is one jit-compiled vmapped scan.
+    """
+
+    @jax.jit
+    def start(keys, params):
+        state = jax.vmap(lambda k, p: env.reset(jax.random.split(k)[0], p)[0])(keys, params)
+        return state, jax.vmap(_bounds)(state.pos, state.agent_mask, params)
+
+    def runner(pol, with_plan):
+        def one(key, params, state, plan):
+            return rollout(env, pol, key, params, start=state, plan=plan if with_plan else None).phi
+
+        return jax.jit(jax.vmap(one))
+
+    if policy.mode == "switch":
+        parts = ((True, runner(policy.track, True)), (False, runner(policy.policy, False)))
+    else:
+        parts = ((None, runner(policy, True)),)
+
+    def run(key, params):
+        n = jax.tree.leaves(params)[0].shape[0]
+        keys = jax.random.split(key, n)
+        state, lb = start(keys, params)
+        plans = policy.make_plans(state, params)
+        usable = np.asarray(plans.usable)
+        phi = np.zeros((n, env.config.max_steps + 1), np.float32)
+        for want, fn in parts:
+            idx = np.arange(n) if want is None else np.flatnonzero(usable == want)
+            if idx.size:
+                take = lambda x, idx=idx: x[idx]
+                sub = jax.tree.map(take, (keys, params, state, plans))
+                phi[idx] = np.asarray(fn(*sub))
+        return phi, lb
+
     return run
 
 

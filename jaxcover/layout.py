@@ -12,9 +12,11 @@ from the agents' start positions,
    inside point);
 2. ``descent_steps`` of Adam on Phi (eqn:energy-total) from there, as in
    :func:`jaxcover.subcover.min_potential` (the local minimum of that basin);
-   (with ``restarts`` > 1, steps 1-2 run from as many fixed offset draws, the first being
-   restarts = 1's, and the layout with the lowest Phi is kept: a small search from the
-   episode's own start, still without any per-pair table);
+   (with ``restarts`` > 1, steps 1-2 run from up to as many fixed offset draws, the first
+   being restarts = 1's: a small search from the episode's own start, still without any
+   per-pair table. ``select="first"`` keeps the first usable layout in draw order and draws no
+   more; ``"lowest"`` draws all and keeps the lowest Phi. Both find a usable layout on exactly
+   the same episodes; "first" costs ~1 draw where the first one is usable);
 3. agents assigned to the layout's points: Lloyd's own pairing (agent i generated point i),
    improved by :func:`jaxcover.planner.assignment`'s pairwise swaps.
 
@@ -30,10 +32,12 @@ base (or the whole action) becomes the tracking law toward the agent's target
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax import struct
 
@@ -54,6 +58,7 @@ class LayoutConfig:
     lloyd_iters: int = 30
     descent_steps: int = 250
     lr: float = 0.05  # Adam's initial step (m), cosine-decayed to 1e-3 of it
+    select: str = "first"  # "first" usable restart in draw order, or the "lowest" Phi of all
     sweeps: int = 10  # assignment swap passes per agent (enough to converge from a start line)
     gain: float = 8.0  # tracking law: k (1/s)
     alpha: float = 0.4  # tracking law: braking margin
@@ -69,6 +74,11 @@ class LayoutConfig:
             )
         if self.lr <= 0 or self.gain <= 0 or not 0 < self.alpha <= 1:
             raise ValueError(f"layout needs lr > 0, gain > 0 and 0 < alpha <= 1, got {self}")
+        if self.select not in SELECT_MODES:
+            raise ValueError(f"layout select must be one of {SELECT_MODES}, got {self.select!r}")
+
+
+SELECT_MODES = ("first", "lowest")
 
 
 def parse_layout_config(spec: str, base: LayoutConfig | None = None) -> LayoutConfig:
@@ -86,7 +96,7 @@ def parse_layout_config(spec: str, base: LayoutConfig | None = None) -> LayoutCo
                 raise ValueError
             kw[name] = kinds[name](value)
         except ValueError:
-            kind = "an int" if kinds[name] is int else "a float"
+            kind = {int: "an int", float: "a float"}.get(kinds[name], "a")
             raise ValueError(
                 f"layout setting {name} needs {kind} value (name=value), got {item!r}"
             ) from None
@@ -98,6 +108,7 @@ class Plan:
     targets: jax.Array  # (A, 2): agent i's target (padded agents: their own position)
     phi: jax.Array  # () Phi of the layout
     usable: jax.Array  # () bool: phi below the success threshold
+    restart: jax.Array | int = 0  # () index of the offset draw kept
 
 
 def lattice(polygon: geometry.Polygon, grid: int):
@@ -160,25 +171,116 @@ def descend(pos, agent_mask, params: EnvParams, steps: int, lr: float):
     return p, phi_fn(p)
 
 
-def make_plan(pos0, agent_mask, params: EnvParams, cfg: LayoutConfig) -> Plan:
-    """The plan from start positions (A, 2) (module docstring)."""
-    points, weights = lattice(params.polygon, cfg.grid)
+def plan_restart(pos0, agent_mask, params: EnvParams, cfg: LayoutConfig, k, lattice_=None):
+    """Restart ``k``'s layout (steps 1-2 of the module docstring): (positions (A, 2), Phi).
 
-    def one(k):
-        # Generators on one line keep Voronoi cells that are strips, and Lloyd keeps them on a
-        # line (the env's start line is nearly one): fixed offsets, the same in every episode.
-        offsets = jax.random.normal(jax.random.PRNGKey(k), pos0.shape, pos0.dtype)
-        start = pos0 + cfg.jitter * params.l_d * offsets
-        lay = lloyd(start, agent_mask, points, weights, cfg.lloyd_iters)
-        return descend(lay, agent_mask, params, cfg.descent_steps, cfg.lr)
+    Generators on one line keep Voronoi cells that are strips, and Lloyd keeps them on a line
+    (the env's start line is nearly one): fixed offsets, draw ``k`` the same in every episode.
+    """
+    points, weights = lattice(params.polygon, cfg.grid) if lattice_ is None else lattice_
+    offsets = jax.random.normal(jax.random.PRNGKey(k), pos0.shape, pos0.dtype)
+    start = pos0 + cfg.jitter * params.l_d * offsets
+    lay = lloyd(start, agent_mask, points, weights, cfg.lloyd_iters)
+    return descend(lay, agent_mask, params, cfg.descent_steps, cfg.lr)
 
-    layouts, phis = jax.lax.map(one, jnp.arange(cfg.restarts))
-    best = jnp.argmin(phis)
-    layout, phi = layouts[best], phis[best]
-    # from Lloyd's own pairing (agent i generated point i), improved by pairwise swaps
+
+def finish_plan(pos0, agent_mask, layout, phi, restart, cfg: LayoutConfig) -> Plan:
+    """Step 3: the chosen layout's points assigned to the agents, from Lloyd's own pairing
+    (agent i generated point i) improved by pairwise swaps."""
     perm = assignment(pos0, layout, agent_mask, cfg.sweeps, perm=jnp.arange(pos0.shape[0]))
     targets = jnp.where(agent_mask[:, None], layout[perm], pos0)
-    return Plan(targets=targets, phi=phi, usable=phi < PHI_THRESHOLD)
+    return Plan(targets=targets, phi=phi, usable=phi < PHI_THRESHOLD, restart=restart)
+
+
+def make_plan(pos0, agent_mask, params: EnvParams, cfg: LayoutConfig) -> Plan:
+    """The plan from start positions (A, 2) (module docstring), for one episode.
+
+    :func:`plan_batch` computes the same plans for a batch without running every episode for
+    as many restarts as the batch's hardest one (``select="first"`` under ``vmap`` would).
+    """
+    lat = lattice(params.polygon, cfg.grid)
+    one = lambda k: plan_restart(pos0, agent_mask, params, cfg, k, lat)
+    if cfg.select == "lowest":
+        layouts, phis = jax.lax.map(one, jnp.arange(cfg.restarts))
+        best = jnp.argmin(phis)
+        layout, phi = layouts[best], phis[best]
+    else:  # restarts in draw order until one is usable; if none is, the lowest Phi
+
+        def body(carry):
+            k, kept, lay_kept, phi_kept = carry
+            lay, phi = one(k)
+            better = phi < phi_kept
+            keep = lambda new, old: jnp.where(better, new, old)
+            return k + 1, keep(k, kept), keep(lay, lay_kept), keep(phi, phi_kept)
+
+        cond = lambda c: (c[0] < cfg.restarts) & (c[3] >= PHI_THRESHOLD)
+        k0 = jnp.zeros((), jnp.int32)
+        init = (k0, k0, pos0, jnp.asarray(jnp.inf, pos0.dtype))
+        _, best, layout, phi = jax.lax.while_loop(cond, body, init)
+    return finish_plan(pos0, agent_mask, layout, phi, best, cfg)
+
+
+@functools.lru_cache(maxsize=8)
+def _batch_fns(cfg: LayoutConfig):
+    """jit-compiled (restarts on gathered lanes, finish over the batch) for one config."""
+
+    def lanes(pos0, agent_mask, params, episode, k):
+        take = lambda x: x[episode]
+        pick = lambda p, m, prm, kk: plan_restart(p, m, prm, cfg, kk)
+        return jax.vmap(pick)(take(pos0), take(agent_mask), jax.tree.map(take, params), k)
+
+    finish = jax.vmap(lambda p, m, lay, phi, k: finish_plan(p, m, lay, phi, k, cfg))
+    return jax.jit(lanes), jax.jit(finish)
+
+
+def plan_batch(pos0, agent_mask, params: EnvParams, cfg: LayoutConfig, chunk: int = 256) -> Plan:
+    """``vmap(make_plan)`` over a batch of episodes (leading axes), computed host-side in
+    fixed-size chunks of (episode, restart) lanes: only the episodes still without a usable
+    layout draw further restarts. While fewer than ``chunk`` episodes remain, each takes several
+    of its next draws at once (lanes that would idle otherwise; draws after its first usable
+    one are discarded). The result does not depend on ``chunk``: every draw is a pure function
+    of the episode and its index. One compile per batch shape and config.
+    """
+    if chunk < 1:
+        raise ValueError(f"plan_batch needs chunk >= 1, got {chunk}")
+    lanes_fn, finish_fn = _batch_fns(cfg)
+    n, r = pos0.shape[0], cfg.restarts
+    phis = np.full((n, r), np.inf, np.float32)
+    layouts = np.zeros((n, r, *pos0.shape[1:]), np.float32)
+    drawn = np.zeros(n, np.int64)  # restarts drawn so far per episode
+    done = np.zeros(n, bool)
+    while not done.all():
+        todo = np.flatnonzero(~done)
+        m = r if cfg.select == "lowest" else max(1, chunk // todo.size)
+        ep, kk = [], []
+        for e in todo:
+            ks = np.arange(drawn[e], min(r, drawn[e] + m))
+            ep.append(np.full(ks.size, e)), kk.append(ks)
+            drawn[e] += ks.size
+        ep, kk = np.concatenate(ep), np.concatenate(kk)
+        for i in range(0, ep.size, chunk):
+            e, k = ep[i : i + chunk], kk[i : i + chunk]
+            pad = chunk - e.size  # the last chunk: repeat its first lane
+            lay, phi = lanes_fn(
+                pos0,
+                agent_mask,
+                params,
+                np.pad(e, (0, pad), mode="edge"),
+                np.pad(k, (0, pad), mode="edge").astype(np.int32),
+            )
+            layouts[e, k] = np.asarray(lay)[: e.size]
+            phis[e, k] = np.asarray(phi)[: e.size]
+        done = drawn >= r
+        if cfg.select == "first":
+            done |= (phis < PHI_THRESHOLD).any(axis=1)
+    usable = phis < PHI_THRESHOLD
+    # "first": the first usable draw, else the lowest Phi (all drawn); argmin: first on ties
+    best = np.where(usable.any(axis=1), np.argmax(usable, axis=1), np.argmin(phis, axis=1))
+    if cfg.select == "lowest":
+        best = np.argmin(phis, axis=1)
+    rows = np.arange(n)
+    best = best.astype(np.int32)
+    return finish_fn(pos0, agent_mask, layouts[rows, best], phis[rows, best], best)
 
 
 PLAN_MODES = ("switch", "base")
@@ -206,6 +308,15 @@ class PlannedPolicy:
 
     def init_plan(self, state, params: EnvParams) -> Plan:
         return make_plan(state.pos, state.agent_mask, params, self.cfg)
+
+    def make_plans(self, states, params: EnvParams, chunk: int = 256) -> Plan:
+        """``init_plan`` over a batch of start states (:func:`plan_batch`: the same plans)."""
+        return plan_batch(states.pos, states.agent_mask, params, self.cfg, chunk)
+
+    def track(self, key, obs, params: EnvParams, plan: Plan):
+        """The tracking law alone, as a planned policy: ``switch``'s action where the plan is
+        usable (so an evaluation can run those episodes without the wrapped policy)."""
+        return jnp.where(obs.agent_mask[:, None], self.tracking(obs, params, plan), 0.0)
 
     def tracking(self, obs, params: EnvParams, plan: Plan):
         p, v = obs.own[:, 0:2], obs.own[:, 2:4]

@@ -36,11 +36,14 @@ def rollout(
     params: EnvParams,
     record_positions=False,
     start: EnvState | None = None,
+    plan=None,
 ):
     """Run one full episode of ``env.config.max_steps`` steps; returns a :class:`Trajectory`.
 
     ``start`` (e.g. from ``env.reset_to``) replaces the random start line of ``env.reset``; the
-    policy's keys are the same either way. ``Trajectory.final_state`` is the state at the end.
+    policy's keys are the same either way. ``plan``, if given, is passed to the policy as made
+    beforehand (e.g. by :func:`jaxcover.layout.plan_batch`) instead of its ``init_plan``.
+    ``Trajectory.final_state`` is the state at the end.
     """
     k_reset, k_run = jax.random.split(key)
     if start is None:
@@ -50,7 +53,9 @@ def rollout(
     phi0 = env.potential(state, params)
     # a policy that plans once per episode (jaxcover.layout.PlannedPolicy) plans here
     init_plan = getattr(policy, "init_plan", None)
-    act = policy if init_plan is None else partial(policy, plan=init_plan(state, params))
+    if plan is None and init_plan is not None:
+        plan = init_plan(state, params)
+    act = policy if plan is None else partial(policy, plan=plan)
 
     def body(carry, k):
         state, obs = carry

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import reference_numpy as ref
 
-from jaxcover import domains, layout
+from jaxcover import domains, layout, tasks
 from jaxcover.controller import ControllerConfig, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig, make_params
 from jaxcover.evalcli import main
@@ -93,7 +93,7 @@ def test_plan_is_unusable_where_no_subcover_exists():
 
 
 def test_restarts_keep_the_lowest_layout():
-    """restarts = 4 plans from four offset draws (the first is restarts = 1's) and keeps the lowest
+    """select="lowest", restarts = 4 plans from four offset draws (the first is restarts = 1's) and keeps the lowest
     Phi: never above the single plan, and lower on some heptagon/7 start lines (where a single
     layout often puts all seven agents on the ring)."""
     hep = domains.heptagon()
@@ -105,12 +105,108 @@ def test_restarts_keep_the_lowest_layout():
     mask = jnp.ones(7, bool)
 
     def phis(restarts):
-        cfg = layout.LayoutConfig(restarts=restarts)
+        cfg = layout.LayoutConfig(restarts=restarts, select="lowest")
         return np.asarray(jax.vmap(lambda p: layout.make_plan(p, mask, params, cfg).phi)(pos))
 
     one, four = phis(1), phis(4)
     assert np.all(four <= one + 1e-6), (one, four)
     assert np.any(four < one - 1e-2), (one, four)
+
+
+# a small planner (cheap to compile) whose plans are usable on some start lines and not others
+SMALL = layout.LayoutConfig(grid=16, lloyd_iters=8, descent_steps=40, restarts=4)
+
+
+def _starts(n=7, episodes=12, max_steps=300):
+    """eval-like start lines at n over the heptagon and two training polygons."""
+    env = CoverageEnv(EnvConfig(max_agents=n, max_steps=max_steps))
+    doms = [domains.heptagon(), *domains.load_domains("train")[-2:]]
+    params = tasks.params_for(env.config, [(doms[i % 3], n) for i in range(episodes)])
+    keys = jax.random.split(jax.random.PRNGKey(5), episodes)
+    state = jax.vmap(lambda k, p: env.reset(jax.random.split(k)[0], p)[0])(keys, params)
+    return env, keys, params, state
+
+
+@pytest.mark.parametrize("select", ["first", "lowest"])
+def test_plan_batch_equals_make_plan_per_episode(select):
+    """layout.plan_batch (host-side chunks of (episode, restart) lanes) makes the plans that
+    vmap(make_plan) makes, whatever the chunk: tiny chunks pad and draw ahead several restarts
+    per episode, a large one does not."""
+    cfg = dataclasses.replace(SMALL, select=select)
+    _, _, params, st = _starts()
+    want = jax.jit(jax.vmap(lambda s, p: layout.make_plan(s.pos, s.agent_mask, p, cfg)))(st, params)
+    assert 0 < float(np.mean(want.usable)) < 1  # both kinds of episode
+    use = np.asarray(want.usable)
+    for chunk in (5, 64):
+        got = layout.plan_batch(st.pos, st.agent_mask, params, cfg, chunk=chunk)
+        np.testing.assert_array_equal(np.asarray(got.usable), use)
+        # the same draws; batch shapes round differently, which Lloyd amplifies most in the
+        # layouts that are no subcover (unusable: their targets are never followed)
+        gphi, wphi = np.asarray(got.phi), np.asarray(want.phi)
+        np.testing.assert_allclose(gphi[use], wphi[use], atol=1e-4)
+        np.testing.assert_allclose(gphi[~use], wphi[~use], rtol=1e-2)
+        np.testing.assert_allclose(
+            np.asarray(got.targets)[use], np.asarray(want.targets)[use], atol=1e-3
+        )
+    with pytest.raises(ValueError, match="chunk >= 1"):
+        layout.plan_batch(st.pos, st.agent_mask, params, cfg, chunk=0)
+
+
+def test_first_usable_restart_is_kept_and_usability_does_not_depend_on_select():
+    """select="first" keeps the first restart in draw order whose Phi is below 0.15 (each draw
+    recomputed alone by plan_restart), or the lowest Phi if none is; "lowest" is usable on the
+    same episodes, never at a higher Phi."""
+    _, _, params, st = _starts()
+    per = np.stack(
+        [
+            np.asarray(
+                jax.vmap(lambda s, p, k=k: layout.plan_restart(s.pos, s.agent_mask, p, SMALL, k))(
+                    st, params
+                )[1]
+            )
+            for k in range(SMALL.restarts)
+        ],
+        axis=1,
+    )
+    ok = per < 0.15
+    want = np.where(ok.any(1), per[np.arange(len(per)), np.argmax(ok, 1)], per.min(1))
+    first = layout.plan_batch(st.pos, st.agent_mask, params, SMALL)
+    low = layout.plan_batch(
+        st.pos, st.agent_mask, params, dataclasses.replace(SMALL, select="lowest")
+    )
+    fphi, use = np.asarray(first.phi), ok.any(1)
+    np.testing.assert_allclose(fphi[use], want[use], atol=1e-4)
+    np.testing.assert_allclose(fphi[~use], want[~use], rtol=1e-2)  # rounding, as above
+    np.testing.assert_array_equal(np.asarray(first.usable), ok.any(1))
+    np.testing.assert_array_equal(np.asarray(first.restart)[use], np.argmax(ok, 1)[use])
+    np.testing.assert_array_equal(np.asarray(low.restart)[use], np.argmin(per, 1)[use])
+    np.testing.assert_array_equal(np.asarray(low.usable), ok.any(1))
+    assert np.all(np.asarray(low.phi) <= np.asarray(first.phi) + 1e-6)
+    assert np.any(ok.sum(1) > 1) and np.any(np.argmax(ok, 1)[ok.any(1)] > 0)  # a real choice
+
+
+@pytest.mark.parametrize("mode", ["switch", "base"])
+def test_planned_episode_fn_equals_the_vmapped_rollout(mode):
+    """evaluation's host-side path for a planned policy (plans first; in 'switch' the tracking
+    law alone where the plan is usable and the wrapped policy elsewhere) gives the Phi curves
+    of rollout() vmapped over the same keys, where every episode plans and runs both."""
+    from jaxcover import evaluation as EV
+    from jaxcover.networks import NetworkConfig, init_networks, make_actor_policy
+
+    env, keys, params, _ = _starts(max_steps=25)
+    net = NetworkConfig(lstm_hidden=8, lstm_embed=8, actor_hidden=(8,), residual=True)
+    pa, _ = init_networks(net, jax.random.PRNGKey(0), 7)
+    actor = make_actor_policy(net, pa, True, ControllerConfig())
+    if mode == "switch":
+        pol = layout.PlannedPolicy("switch", SMALL, policy=actor)
+    else:
+        pol = layout.PlannedPolicy("base", SMALL, actor=actor)
+    key = jax.random.PRNGKey(5)  # _starts' keys are split(key)
+    phi, lb = EV.make_episode_fn(env, pol)(key, params)
+    want = jax.jit(jax.vmap(lambda k, p: rollout(env, pol, k, p).phi))(keys, params)
+    chex.assert_shape(phi, (12, 26))
+    chex.assert_shape(lb, (12, 2))
+    np.testing.assert_allclose(phi, np.asarray(want), rtol=1e-4, atol=1e-4)
 
 
 def test_planned_controller_tracks_its_layout_in_a_rollout():
@@ -155,6 +251,9 @@ def test_parse_layout_config_reads_fields_and_names_bad_ones():
         layout.parse_layout_config("restarts")
     with pytest.raises(ValueError, match="restarts >= 1"):
         layout.parse_layout_config("restarts=0")
+    assert layout.parse_layout_config("select=lowest").select == "lowest"
+    with pytest.raises(ValueError, match="select must be one of"):
+        layout.parse_layout_config("select=best")
 
 
 def test_eval_cli_layout_switch_on_the_controller(tmp_path, capsys):
