@@ -1,12 +1,16 @@
 """Wall-clock of the default evaluation (episodes x agent counts x methods), split by method.
 
     python bench/eval_throughput.py [--policy PATH] [--episodes 1000] [--agents 5,6,7,8,9]
-                                    [--baseline]
+                                    [--baseline] [--layout switch|base]
 
 Prints a Markdown table: per method and agent count, compile+run seconds and episodes/s, for the
 default evaluation path (each agent count with exactly n agent slots, the controller on the
 batch-minor kernel). ``--baseline`` also times, in the same run, the plain path (every count
 padded to max_agents, the controller through the vmapped env) and prints the ratio.
+``--layout`` times ``eval.py --layout``'s hybrid instead of the policy (default planner
+settings); its ``--baseline`` is session 28's evaluation of it: the same trimmed path with the
+plans made inside the jitted, vmapped rollout (so in switch every episode computes both the
+tracking law and the actor), the lowest Phi of 12 restarts (session 28's defaults).
 """
 
 from __future__ import annotations
@@ -23,11 +27,22 @@ from jaxcover import evaluation as EV
 from jaxcover.controller import make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig
 from jaxcover.evalcli import SHIPPED_POLICY, feasibility_table, load_policy_for_eval
+from jaxcover.layout import PLAN_MODES, LayoutConfig
 
 
 def _untagged(policy):
     """The same policy without the controller tag, so evaluation takes the vmapped-env path."""
     return lambda key, obs, params: policy(key, obs, params)
+
+
+class _PlanInJit:
+    """A PlannedPolicy without ``make_plans``: evaluation plans inside the vmapped rollout."""
+
+    def __init__(self, planned):
+        self.planned, self.init_plan = planned, planned.init_plan
+
+    def __call__(self, key, obs, params, plan):
+        return self.planned(key, obs, params, plan)
 
 
 def main():
@@ -36,6 +51,7 @@ def main():
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--agents", type=evalcli._agents, default=(5, 6, 7, 8, 9))
     ap.add_argument("--baseline", action="store_true", help="also time the plain path")
+    ap.add_argument("--layout", choices=PLAN_MODES, help="time eval.py --layout MODE's hybrid")
     a = ap.parse_args()
     agents = list(a.agents)
     if a.policy:
@@ -46,6 +62,9 @@ def main():
         )
     else:
         env_cfg, pols = EnvConfig(), {"controller": make_controller_policy()}
+    base_pols = pols
+    if a.layout:
+        pols = evalcli.with_layout(pols, a.layout, LayoutConfig())
     env = CoverageEnv(env_cfg)
     doms = D.train_domains()
     feas = feasibility_table(doms, agents)
@@ -56,8 +75,16 @@ def main():
     print("|---|---|---|---|---|")
     for label, fast in variants:
         t_all = time.perf_counter()
-        # baseline: hide the controller tag (vmapped-env path), one padded program per method
-        run_pols = pols if fast else {m: _untagged(p) for m, p in pols.items()}
+        # baseline: hide the controller tag (vmapped-env path), one padded program per method;
+        # with --layout, the hybrid's plans inside the jitted rollout (trimmed as the default)
+        run_pols = pols
+        if not fast and a.layout:
+            old = LayoutConfig(restarts=12, select="lowest")
+            run_pols = evalcli.with_layout(base_pols, a.layout, old)
+            run_pols = {m: p if m == "controller" else _PlanInJit(p) for m, p in run_pols.items()}
+            fast = True
+        elif not fast:
+            run_pols = {m: _untagged(p) for m, p in pols.items()}
         fns = {m: EV.make_episode_fn(env, p) for m, p in run_pols.items()}
         for n in agents:
             keep, _ = EV.feasible_domains(doms, n, feas)

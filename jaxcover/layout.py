@@ -51,14 +51,19 @@ from jaxcover.planner import assignment, tracking_action
 class LayoutConfig:
     # Defaults chosen on seed 1's start lines (bench/layout_speed.py; Table 1's are seed 0):
     # session 27's 64 / 60 / 2000 with 1 restart planned 64% of the n = 7 episodes usable in
-    # 16 s, these in 12 restarts 97.6% in 17 s.
+    # 16 s; these with 12 restarts 97.6% in 26 s (select "lowest") or 6.2 s ("first"), and with
+    # up to 48 ("first") 100.0% in 7.3 s, 2.5 restarts drawn per episode.
     grid: int = 32  # lattice points per side for the Voronoi cells
     jitter: float = 0.05  # fixed offsets (x l_d) that break a collinear start's symmetry
-    restarts: int = 12  # layouts from as many fixed offset draws; the lowest Phi is kept
+    restarts: int = 48  # at most this many fixed offset draws (see select)
     lloyd_iters: int = 30
     descent_steps: int = 250
     lr: float = 0.05  # Adam's initial step (m), cosine-decayed to 1e-3 of it
     select: str = "first"  # "first" usable restart in draw order, or the "lowest" Phi of all
+    # A layout is usable below Phi = 0.15 - margin. Tracking holds the targets to a few cm,
+    # which raised Phi by ~0.003 on square/8 (a 0.1499 plan ended at 0.153: 1 of Table 1's 1000
+    # episodes), but 0.01 made train_random107/5 (min Phi 0.1447) unusable: 50% at n = 5.
+    margin: float = 0.0
     sweeps: int = 10  # assignment swap passes per agent (enough to converge from a start line)
     gain: float = 8.0  # tracking law: k (1/s)
     alpha: float = 0.4  # tracking law: braking margin
@@ -66,16 +71,22 @@ class LayoutConfig:
     def __post_init__(self):
         if (
             min(self.grid, self.lloyd_iters, self.restarts) < 1
-            or min(self.descent_steps, self.sweeps, self.jitter) < 0
+            or min(self.descent_steps, self.sweeps, self.jitter, self.margin) < 0
         ):
             raise ValueError(
-                "layout needs grid, lloyd_iters, restarts >= 1 and descent_steps, sweeps, jitter >= 0, "
+                "layout needs grid, lloyd_iters, restarts >= 1 and descent_steps, sweeps, jitter, "
+                "margin >= 0, "
                 f"got {self}"
             )
         if self.lr <= 0 or self.gain <= 0 or not 0 < self.alpha <= 1:
             raise ValueError(f"layout needs lr > 0, gain > 0 and 0 < alpha <= 1, got {self}")
         if self.select not in SELECT_MODES:
             raise ValueError(f"layout select must be one of {SELECT_MODES}, got {self.select!r}")
+
+    @property
+    def usable_below(self) -> float:
+        """A layout with Phi below this is usable (the success threshold less the margin)."""
+        return PHI_THRESHOLD - self.margin
 
 
 SELECT_MODES = ("first", "lowest")
@@ -107,7 +118,7 @@ def parse_layout_config(spec: str, base: LayoutConfig | None = None) -> LayoutCo
 class Plan:
     targets: jax.Array  # (A, 2): agent i's target (padded agents: their own position)
     phi: jax.Array  # () Phi of the layout
-    usable: jax.Array  # () bool: phi below the success threshold
+    usable: jax.Array  # () bool: phi below the success threshold less the margin
     restart: jax.Array | int = 0  # () index of the offset draw kept
 
 
@@ -189,7 +200,7 @@ def finish_plan(pos0, agent_mask, layout, phi, restart, cfg: LayoutConfig) -> Pl
     (agent i generated point i) improved by pairwise swaps."""
     perm = assignment(pos0, layout, agent_mask, cfg.sweeps, perm=jnp.arange(pos0.shape[0]))
     targets = jnp.where(agent_mask[:, None], layout[perm], pos0)
-    return Plan(targets=targets, phi=phi, usable=phi < PHI_THRESHOLD, restart=restart)
+    return Plan(targets=targets, phi=phi, usable=phi < cfg.usable_below, restart=restart)
 
 
 def make_plan(pos0, agent_mask, params: EnvParams, cfg: LayoutConfig) -> Plan:
@@ -213,7 +224,7 @@ def make_plan(pos0, agent_mask, params: EnvParams, cfg: LayoutConfig) -> Plan:
             keep = lambda new, old: jnp.where(better, new, old)
             return k + 1, keep(k, kept), keep(lay, lay_kept), keep(phi, phi_kept)
 
-        cond = lambda c: (c[0] < cfg.restarts) & (c[3] >= PHI_THRESHOLD)
+        cond = lambda c: (c[0] < cfg.restarts) & (c[3] >= cfg.usable_below)
         k0 = jnp.zeros((), jnp.int32)
         init = (k0, k0, pos0, jnp.asarray(jnp.inf, pos0.dtype))
         _, best, layout, phi = jax.lax.while_loop(cond, body, init)
@@ -272,8 +283,8 @@ def plan_batch(pos0, agent_mask, params: EnvParams, cfg: LayoutConfig, chunk: in
             phis[e, k] = np.asarray(phi)[: e.size]
         done = drawn >= r
         if cfg.select == "first":
-            done |= (phis < PHI_THRESHOLD).any(axis=1)
-    usable = phis < PHI_THRESHOLD
+            done |= (phis < cfg.usable_below).any(axis=1)
+    usable = phis < cfg.usable_below
     # "first": the first usable draw, else the lowest Phi (all drawn); argmin: first on ties
     best = np.where(usable.any(axis=1), np.argmax(usable, axis=1), np.argmin(phis, axis=1))
     if cfg.select == "lowest":

@@ -153,9 +153,9 @@ def test_plan_batch_equals_make_plan_per_episode(select):
 
 
 def test_first_usable_restart_is_kept_and_usability_does_not_depend_on_select():
-    """select="first" keeps the first restart in draw order whose Phi is below 0.15 (each draw
-    recomputed alone by plan_restart), or the lowest Phi if none is; "lowest" is usable on the
-    same episodes, never at a higher Phi."""
+    """select="first" keeps the first restart in draw order whose Phi is below 0.15 less the
+    margin (each draw recomputed alone by plan_restart), or the lowest Phi if none is; "lowest"
+    is usable on the same episodes, never at a higher Phi."""
     _, _, params, st = _starts()
     per = np.stack(
         [
@@ -168,7 +168,7 @@ def test_first_usable_restart_is_kept_and_usability_does_not_depend_on_select():
         ],
         axis=1,
     )
-    ok = per < 0.15
+    ok = per < 0.15 - SMALL.margin
     want = np.where(ok.any(1), per[np.arange(len(per)), np.argmax(ok, 1)], per.min(1))
     first = layout.plan_batch(st.pos, st.agent_mask, params, SMALL)
     low = layout.plan_batch(
@@ -183,6 +183,21 @@ def test_first_usable_restart_is_kept_and_usability_does_not_depend_on_select():
     np.testing.assert_array_equal(np.asarray(low.usable), ok.any(1))
     assert np.all(np.asarray(low.phi) <= np.asarray(first.phi) + 1e-6)
     assert np.any(ok.sum(1) > 1) and np.any(np.argmax(ok, 1)[ok.any(1)] > 0)  # a real choice
+
+
+def test_a_margin_makes_usability_stricter():
+    """LayoutConfig.margin: a plan is usable below 0.15 - margin; with a wide margin fewer
+    episodes are, each of them below the stricter level (more restarts drawn for the rest)."""
+    _, _, params, st = _starts()
+    plain = layout.plan_batch(st.pos, st.agent_mask, params, SMALL)
+    strict_cfg = dataclasses.replace(SMALL, margin=0.125)
+    strict = layout.plan_batch(st.pos, st.agent_mask, params, strict_cfg)
+    u0, u1 = np.asarray(plain.usable), np.asarray(strict.usable)
+    assert strict_cfg.usable_below == pytest.approx(0.025)
+    assert np.all(u1 <= u0) and u1.sum() < u0.sum()
+    assert np.all(np.asarray(strict.phi)[u1] < 0.025)
+    with pytest.raises(ValueError, match="margin >= 0"):
+        layout.LayoutConfig(margin=-0.01)
 
 
 @pytest.mark.parametrize("mode", ["switch", "base"])
