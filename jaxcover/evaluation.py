@@ -110,7 +110,9 @@ def make_episode_fn(env: CoverageEnv, policy, mesh=None):
     and the results gathered (replicated), so that every host can read them. The classical
     controller (a policy from :func:`jaxcover.controller.make_controller_policy`) runs on the
     batch-minor kernel :mod:`jaxcover.batched`: same episodes, same noise draws, equal to
-    float32 rounding, several times faster.
+    float32 rounding, several times faster. A planned policy (:class:`jaxcover.layout.
+    PlannedPolicy`) without a mesh is planned first and run by sub-batches
+    (:func:`_planned_episode_fn`; the same Phi curves to float32 rounding).
     """
     ctrl_cfg = getattr(policy, "controller_config", None)
     if getattr(policy, "make_plans", None) is not None and mesh is None:

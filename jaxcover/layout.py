@@ -263,15 +263,14 @@ def plan_batch(pos0, agent_mask, params: EnvParams, cfg: LayoutConfig, chunk: in
     while not done.all():
         todo = np.flatnonzero(~done)
         m = r if cfg.select == "lowest" else max(1, chunk // todo.size)
-        ep, kk = [], []
-        for e in todo:
-            ks = np.arange(drawn[e], min(r, drawn[e] + m))
-            ep.append(np.full(ks.size, e)), kk.append(ks)
-            drawn[e] += ks.size
-        ep, kk = np.concatenate(ep), np.concatenate(kk)
+        count = np.minimum(r, drawn[todo] + m) - drawn[todo]  # draws this round, per episode
+        ep = np.repeat(todo, count)
+        first = np.repeat(np.cumsum(count) - count, count)  # each episode's first lane
+        kk = np.repeat(drawn[todo], count) + np.arange(ep.size) - first
+        drawn[todo] += count
         for i in range(0, ep.size, chunk):
             e, k = ep[i : i + chunk], kk[i : i + chunk]
-            pad = chunk - e.size  # the last chunk: repeat its first lane
+            pad = chunk - e.size  # the last chunk: repeat its last lane
             lay, phi = lanes_fn(
                 pos0,
                 agent_mask,
@@ -284,13 +283,11 @@ def plan_batch(pos0, agent_mask, params: EnvParams, cfg: LayoutConfig, chunk: in
         done = drawn >= r
         if cfg.select == "first":
             done |= (phis < cfg.usable_below).any(axis=1)
-    usable = phis < cfg.usable_below
-    # "first": the first usable draw, else the lowest Phi (all drawn); argmin: first on ties
-    best = np.where(usable.any(axis=1), np.argmax(usable, axis=1), np.argmin(phis, axis=1))
-    if cfg.select == "lowest":
-        best = np.argmin(phis, axis=1)
-    rows = np.arange(n)
-    best = best.astype(np.int32)
+    best = np.argmin(phis, axis=1)  # first index on ties, as make_plan
+    if cfg.select == "first":  # the first usable draw, else the lowest Phi (all were drawn)
+        usable = phis < cfg.usable_below
+        best = np.where(usable.any(axis=1), np.argmax(usable, axis=1), best)
+    rows, best = np.arange(n), best.astype(np.int32)
     return finish_fn(pos0, agent_mask, layouts[rows, best], phis[rows, best], best)
 
 
