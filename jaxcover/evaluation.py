@@ -35,6 +35,8 @@ class EpisodeResults:
     final_phi: np.ndarray  # (N,)
     domain_index: np.ndarray  # (N,)
     strict_lower_bound: np.ndarray  # (N,) what success implies (strict)
+    plan_usable: np.ndarray | None = None  # (N,) a planned policy's plan was usable
+    plan_draws: np.ndarray | None = None  # (N,) layout restarts it drew
 
 
 def min_time_rest_to_rest(dist, a_max, v_max):
@@ -188,6 +190,10 @@ def _planned_episode_fn(env: CoverageEnv, policy):
         state, lb = start(keys, params)
         plans = policy.make_plans(state, params)
         usable = np.asarray(plans.usable)
+        draws = np.asarray(plans.restart) + 1  # "first": up to the kept one (all if unusable)
+        if policy.cfg.select == "lowest":
+            draws = np.full(n, policy.cfg.restarts)
+        draws = np.where(usable, draws, policy.cfg.restarts)
         phi = np.zeros((n, env.config.max_steps + 1), np.float32)
         for want, fn in parts:
             idx = np.arange(n) if want is None else np.flatnonzero(usable == want)
@@ -195,8 +201,9 @@ def _planned_episode_fn(env: CoverageEnv, policy):
                 take = lambda x, idx=idx: x[idx]
                 sub = jax.tree.map(take, (keys, params, state, plans))
                 phi[idx] = np.asarray(fn(*sub))
-        return phi, lb
+        return phi, lb, {"plan_usable": usable, "plan_draws": draws}
 
+    run.plan_stats = True  # run_episodes: a third output, the plans' statistics
     return run
 
 
@@ -208,9 +215,10 @@ def run_episodes(env, episode_fn, key, domain_list, n_agents, episodes) -> Episo
     """``episodes`` episodes at ``n_agents``, domain i % len(domain_list) for episode i."""
     idx = np.arange(episodes) % len(domain_list)
     params = tasks.params_for(env.config, [(domain_list[i], n_agents) for i in idx])
-    phi, lb = episode_fn(key, params)
+    phi, lb, *stats = episode_fn(key, params)
     succ, t = metrics.success_and_time(phi, env.config.dt)
     return EpisodeResults(
+        **(stats[0] if stats else {}),
         success=np.asarray(succ),
         time=np.asarray(t),
         lower_bound=np.asarray(lb[:, 0]),
@@ -234,6 +242,9 @@ def summarize_episodes(method: str, n_agents: int, res: EpisodeResults) -> dict:
             float(np.mean(res.time[ok] / np.maximum(b, 1e-6))) if ok.any() else float("nan")
         )
     row["final_phi_median"] = float(np.median(res.final_phi))
+    if res.plan_usable is not None:  # a planned policy (jaxcover.layout)
+        row["plan_usable_rate"] = float(np.mean(res.plan_usable))
+        row["plan_draws_mean"] = float(np.mean(res.plan_draws))
     return row
 
 
@@ -250,6 +261,8 @@ def per_domain_summary(domain_list, res: EpisodeResults) -> dict:
             if ok.any()
             else float("nan"),
         }
+        if res.plan_usable is not None and sel.any():
+            out[d.name]["plan_usable_rate"] = float(np.mean(res.plan_usable[sel]))
     return out
 
 
@@ -387,6 +400,21 @@ def format_table(rows) -> str:
     return "\n".join(lines)
 
 
+def format_plan_line(rows) -> str:
+    """One line per planned method (rows with ``plan_usable_rate``): per agent count the share
+    of episodes whose layout was usable (the rest ran the wrapped policy) and the restarts drawn
+    per episode; "" if no row is planned."""
+    lines = []
+    for m in dict.fromkeys(r["method"] for r in rows if "plan_usable_rate" in r):
+        cells = [
+            f"n={r['agents']} {100 * r['plan_usable_rate']:.1f}% ({r['plan_draws_mean']:.2f})"
+            for r in rows
+            if r["method"] == m and "plan_usable_rate" in r
+        ]
+        lines.append(f"{m}: usable plans (restarts drawn per episode): " + ", ".join(cells))
+    return "\n".join(lines)
+
+
 def format_domain_table(rows) -> str:
     """Markdown: success rate / mean convergence time per (n, domain), methods side by side,
     with the pair's estimated minimum Phi (success needs a layout with Phi < 0.15) if known."""
@@ -444,13 +472,16 @@ def write_results(rows, excluded, out_json=None, out_dir=None, extra=None):
         os.makedirs(out_dir, exist_ok=True)
         with open(os.path.join(out_dir, "table.md"), "w") as f:
             f.write(format_table(rows) + "\n")
+            if plans := format_plan_line(rows):
+                f.write("\n" + plans + "\n")
             if any("per_domain" in r for r in rows):
                 f.write("\nPer domain (success / mean convergence time):\n\n")
                 f.write(format_domain_table(rows) + "\n")
         with open(os.path.join(out_dir, "results.json"), "w") as f:
             json.dump(payload, f, indent=1, allow_nan=False)
-        keys = [k for k in rows[0] if not isinstance(rows[0][k], dict)] if rows else []
+        # columns: every row's scalar fields (a planned method's rows carry plan_* as well)
+        keys = list(dict.fromkeys(k for r in rows for k in r if not isinstance(r[k], dict)))
         with open(os.path.join(out_dir, "results.csv"), "w") as f:
             f.write(",".join(keys) + "\n")
             for r in rows:
-                f.write(",".join(str(r[k]) for k in keys) + "\n")
+                f.write(",".join(str(r.get(k, "nan")) for k in keys) + "\n")

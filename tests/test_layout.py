@@ -217,10 +217,18 @@ def test_planned_episode_fn_equals_the_vmapped_rollout(mode):
     else:
         pol = layout.PlannedPolicy("base", SMALL, actor=actor)
     key = jax.random.PRNGKey(5)  # _starts' keys are split(key)
-    phi, lb = EV.make_episode_fn(env, pol)(key, params)
+    phi, lb, stats = EV.make_episode_fn(env, pol)(key, params)
     want = jax.jit(jax.vmap(lambda k, p: rollout(env, pol, k, p).phi))(keys, params)
     chex.assert_shape(phi, (12, 26))
     chex.assert_shape(lb, (12, 2))
+    # the plans' statistics: usable where vmap(init_plan) is, restarts drawn up to the kept one
+    st = jax.vmap(lambda k, p: env.reset(jax.random.split(k)[0], p)[0])(keys, params)
+    plans = jax.vmap(pol.init_plan)(st, params)
+    use = np.asarray(plans.usable)
+    assert 0 < use.mean() < 1
+    np.testing.assert_array_equal(stats["plan_usable"], use)
+    draws = np.where(use, np.asarray(plans.restart) + 1, SMALL.restarts)
+    np.testing.assert_array_equal(stats["plan_draws"], draws)
     np.testing.assert_allclose(phi, np.asarray(want), rtol=1e-4, atol=1e-4)
 
 
@@ -283,6 +291,18 @@ def test_eval_cli_layout_switch_on_the_controller(tmp_path, capsys):
     assert set(rows) == {"policy", "controller"} and data["layout"] == "switch"
     assert data["layout_config"] == dataclasses.asdict(layout.LayoutConfig())
     assert rows["policy"]["success_rate"] == 1.0
+    # every start line's layout is the 3x3 grid: usable, the tracking law ran every episode
+    assert rows["policy"]["plan_usable_rate"] == 1.0 and rows["policy"]["plan_draws_mean"] >= 1
+    assert rows["policy"]["per_domain"]["square"]["plan_usable_rate"] == 1.0
+    assert "plan_usable_rate" not in rows["controller"]
+    assert (
+        "policy: usable plans (restarts drawn per episode): n=9 100.0%" in capsys.readouterr().out
+    )
+    table = (tmp_path / "o" / "table.md").read_text()
+    assert "policy: usable plans (restarts drawn per episode): n=9 100.0%" in table
+    header, *lines = (tmp_path / "o" / "results.csv").read_text().splitlines()
+    col = header.split(",").index("plan_usable_rate")
+    assert [ln.split(",")[col] for ln in lines] == ["1.0", "nan"]
     with pytest.raises(SystemExit, match="--layout base needs a residual actor"):
         main(["--policy", "controller", "--layout", "base", "--no-figures"])
     with pytest.raises(SystemExit, match="restarts >= 1"):
