@@ -113,12 +113,13 @@ def make_episode_fn(env: CoverageEnv, policy, mesh=None):
     controller (a policy from :func:`jaxcover.controller.make_controller_policy`) runs on the
     batch-minor kernel :mod:`jaxcover.batched`: same episodes, same noise draws, equal to
     float32 rounding, several times faster. A planned policy (:class:`jaxcover.layout.
-    PlannedPolicy`) without a mesh is planned first and run by sub-batches
-    (:func:`_planned_episode_fn`; the same Phi curves to float32 rounding).
+    PlannedPolicy`) in a single process is planned first and run by sub-batches
+    (:func:`_planned_episode_fn`; the same Phi curves to float32 rounding; the function then
+    returns the plans' statistics as a third output).
     """
     ctrl_cfg = getattr(policy, "controller_config", None)
-    if getattr(policy, "make_plans", None) is not None and mesh is None:
-        return _planned_episode_fn(env, policy)
+    if getattr(policy, "make_plans", None) is not None and jax.process_count() == 1:
+        return _planned_episode_fn(env, policy, mesh)
 
     def one(key, params):
         traj = rollout(env, policy, key, params, record_positions=False)
@@ -159,25 +160,30 @@ def make_episode_fn(env: CoverageEnv, policy, mesh=None):
     return run
 
 
-def _planned_episode_fn(env: CoverageEnv, policy):
+def _planned_episode_fn(env: CoverageEnv, policy, mesh=None):
     """:func:`make_episode_fn` for a :class:`jaxcover.layout.PlannedPolicy`, host-side: the
     same episodes and results, cheaper. The start states are drawn and planned first
     (:func:`jaxcover.layout.plan_batch`: only episodes without a usable layout yet draw further
     restarts); in mode ``switch`` the episodes with a usable plan then run the tracking law
     alone and only the others run the wrapped policy, instead of every episode computing both
-    under ``vmap``. Each sub-batch is one jit-compiled vmapped scan.
+    under ``vmap``. Each sub-batch is one jit-compiled vmapped scan, split over ``mesh``'s
+    devices if given (one process: the host indexes the gathered results). Returns (Phi curves,
+    bounds, the plans' statistics).
     """
+    shard = lambda tree: parallel.shard_batch(tree, mesh)
+    gather = lambda tree: parallel.replicate_constraint(tree, mesh)
 
     @jax.jit
     def start(keys, params):
+        keys, params = shard((keys, params))
         state = jax.vmap(lambda k, p: env.reset(jax.random.split(k)[0], p)[0])(keys, params)
-        return state, jax.vmap(_bounds)(state.pos, state.agent_mask, params)
+        return gather((state, jax.vmap(_bounds)(state.pos, state.agent_mask, params)))
 
     def runner(pol, with_plan):
         def one(key, params, state, plan):
             return rollout(env, pol, key, params, start=state, plan=plan if with_plan else None).phi
 
-        return jax.jit(jax.vmap(one))
+        return jax.jit(lambda *batch: gather(jax.vmap(one)(*shard(batch))))
 
     if policy.mode == "switch":
         parts = ((True, runner(policy.track, True)), (False, runner(policy.policy, False)))
@@ -188,7 +194,7 @@ def _planned_episode_fn(env: CoverageEnv, policy):
         n = jax.tree.leaves(params)[0].shape[0]
         keys = jax.random.split(key, n)
         state, lb = start(keys, params)
-        plans = policy.make_plans(state, params)
+        plans = policy.make_plans(state, params, mesh=mesh)
         usable = np.asarray(plans.usable)
         draws = np.asarray(plans.restart) + 1  # "first": up to the kept one (all if unusable)
         if policy.cfg.select == "lowest":
@@ -198,9 +204,11 @@ def _planned_episode_fn(env: CoverageEnv, policy):
         for want, fn in parts:
             idx = np.arange(n) if want is None else np.flatnonzero(usable == want)
             if idx.size:
-                take = lambda x, idx=idx: x[idx]
+                # a sub-batch padded (its last episode repeated) to a multiple of the devices
+                rows = np.pad(idx, (0, -idx.size % parallel.mesh_size(mesh)), mode="edge")
+                take = lambda x, rows=rows: x[rows]
                 sub = jax.tree.map(take, (keys, params, state, plans))
-                phi[idx] = np.asarray(fn(*sub))
+                phi[idx] = np.asarray(fn(*sub))[: idx.size]
         return phi, lb, {"plan_usable": usable, "plan_draws": draws}
 
     run.plan_stats = True  # run_episodes: a third output, the plans' statistics

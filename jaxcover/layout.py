@@ -41,7 +41,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from jaxcover import geometry
+from jaxcover import geometry, parallel
 from jaxcover.env import EnvParams, total_potential
 from jaxcover.metrics import PHI_THRESHOLD
 from jaxcover.planner import assignment, tracking_action
@@ -232,29 +232,38 @@ def make_plan(pos0, agent_mask, params: EnvParams, cfg: LayoutConfig) -> Plan:
 
 
 @functools.lru_cache(maxsize=8)
-def _batch_fns(cfg: LayoutConfig):
-    """jit-compiled (restarts on gathered lanes, finish over the batch) for one config."""
+def _batch_fns(cfg: LayoutConfig, mesh=None):
+    """jit-compiled (restarts on gathered lanes, finish over the batch) for one config, the
+    lanes split over ``mesh``'s devices if given."""
+    shard = lambda tree: parallel.shard_batch(tree, mesh)
+    gather = lambda tree: parallel.replicate_constraint(tree, mesh)
 
     def lanes(pos0, agent_mask, params, episode, k):
         take = lambda x: x[episode]
         pick = lambda p, m, prm, kk: plan_restart(p, m, prm, cfg, kk)
-        return jax.vmap(pick)(take(pos0), take(agent_mask), jax.tree.map(take, params), k)
+        batch = shard((take(pos0), take(agent_mask), jax.tree.map(take, params), k))
+        return gather(jax.vmap(pick)(*batch))
 
     finish = jax.vmap(lambda p, m, lay, phi, k: finish_plan(p, m, lay, phi, k, cfg))
-    return jax.jit(lanes), jax.jit(finish)
+    return jax.jit(lanes), jax.jit(lambda *batch: gather(finish(*shard(batch))))
 
 
-def plan_batch(pos0, agent_mask, params: EnvParams, cfg: LayoutConfig, chunk: int = 256) -> Plan:
+def plan_batch(
+    pos0, agent_mask, params: EnvParams, cfg: LayoutConfig, chunk: int = 256, mesh=None
+) -> Plan:
     """``vmap(make_plan)`` over a batch of episodes (leading axes), computed host-side in
     fixed-size chunks of (episode, restart) lanes: only the episodes still without a usable
     layout draw further restarts. While fewer than ``chunk`` episodes remain, each takes several
     of its next draws at once (lanes that would idle otherwise; draws after its first usable
     one are discarded). The result does not depend on ``chunk``: every draw is a pure function
-    of the episode and its index. One compile per batch shape and config.
+    of the episode and its index. One compile per batch shape and config. ``mesh``
+    (:func:`jaxcover.parallel.make_mesh`, one process) splits each chunk over its devices.
     """
     if chunk < 1:
         raise ValueError(f"plan_batch needs chunk >= 1, got {chunk}")
-    lanes_fn, finish_fn = _batch_fns(cfg)
+    devices = parallel.mesh_size(mesh)
+    chunk += -chunk % devices  # lanes split evenly over the devices
+    lanes_fn, finish_fn = _batch_fns(cfg, mesh)
     n, r = pos0.shape[0], cfg.restarts
     phis = np.full((n, r), np.inf, np.float32)
     layouts = np.zeros((n, r, *pos0.shape[1:]), np.float32)
@@ -287,8 +296,12 @@ def plan_batch(pos0, agent_mask, params: EnvParams, cfg: LayoutConfig, chunk: in
     if cfg.select == "first":  # the first usable draw, else the lowest Phi (all were drawn)
         usable = phis < cfg.usable_below
         best = np.where(usable.any(axis=1), np.argmax(usable, axis=1), best)
-    rows, best = np.arange(n), best.astype(np.int32)
-    return finish_fn(pos0, agent_mask, layouts[rows, best], phis[rows, best], best)
+    # padded (the last episode repeated) to a multiple of the devices
+    rows = np.pad(np.arange(n), (0, -n % devices), mode="edge")
+    best = best[rows].astype(np.int32)
+    take = lambda x: x[rows]
+    plans = finish_fn(take(pos0), take(agent_mask), layouts[rows, best], phis[rows, best], best)
+    return jax.tree.map(lambda x: x[:n], plans)
 
 
 PLAN_MODES = ("switch", "base")
@@ -317,9 +330,9 @@ class PlannedPolicy:
     def init_plan(self, state, params: EnvParams) -> Plan:
         return make_plan(state.pos, state.agent_mask, params, self.cfg)
 
-    def make_plans(self, states, params: EnvParams, chunk: int = 256) -> Plan:
+    def make_plans(self, states, params: EnvParams, chunk: int = 256, mesh=None) -> Plan:
         """``init_plan`` over a batch of start states (:func:`plan_batch`: the same plans)."""
-        return plan_batch(states.pos, states.agent_mask, params, self.cfg, chunk)
+        return plan_batch(states.pos, states.agent_mask, params, self.cfg, chunk, mesh)
 
     def track(self, key, obs, params: EnvParams, plan: Plan):
         """The tracking law alone, as a planned policy: ``switch``'s action where the plan is

@@ -28,6 +28,7 @@ from jaxcover import evaluation as EV
 from jaxcover import parallel, ppo, tasks
 from jaxcover.config import load_config
 from jaxcover.controller import make_controller_policy
+from jaxcover.layout import LayoutConfig, PlannedPolicy
 from jaxcover.networks import Critic, make_actor_policy
 
 MODE = sys.argv[1]
@@ -169,6 +170,9 @@ def part_eval(out):
     pa = jax.jit(tr.init_bc_free)(jax.random.PRNGKey(0)).actor_params
     actor = make_actor_policy(cfg.network, pa, ctrl_cfg=cfg.controller)
     pols = {"policy": actor, "controller": make_controller_policy(cfg.controller)}
+    # the hybrid (jaxcover.layout): planned host-side, sub-batches split over the devices
+    small = LayoutConfig(grid=16, lloyd_iters=8, descent_steps=40, restarts=4)
+    pols["planned"] = PlannedPolicy("switch", small, policy=actor)
     doms = [tasks.parse_spec("square:3")[0], tasks.parse_spec("pentagon:3")[0]]
     p10 = tasks.params_for(tr.env.config, [(doms[i % 2], 4) for i in range(10)])
     phis, rows = {}, {}

@@ -152,6 +152,9 @@ def test_evaluation_identical_on_1_2_4_devices(workers):
     r = _result(workers, "eval")
     ref = r["rows_1"]
     assert any(row["successes"] > 0 for row in ref)  # the controller covers within 30 s
+    for d in (1, 2, 4):  # the hybrid took the host-side planned path on every mesh
+        planned = [row for row in r[f"rows_{d}"] if row["method"] == "planned"]
+        assert len(planned) == 1 and 0 < planned[0]["plan_usable_rate"] <= 1, planned
     for d in (2, 4):
         # Rounding differences between per-device batch sizes stay at ~3e-7 of the curves' scale
         # over the first 20 s; later, an unconverged 4-agent episode amplifies them (measured
