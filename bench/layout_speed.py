@@ -25,6 +25,7 @@ from jaxcover import evalcli, tasks
 from jaxcover import evaluation as EV
 from jaxcover.env import CoverageEnv
 from jaxcover.layout import parse_layout_config, plan_batch
+from jaxcover.rollout import start_state
 
 
 def start_states(env_cfg, domain_list, n, episodes, seed):
@@ -34,7 +35,7 @@ def start_states(env_cfg, domain_list, n, episodes, seed):
     env = EV.trimmed_env(CoverageEnv(env_cfg), n)
     keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), n), episodes)
     params = tasks.params_for(env.config, [(keep[i % len(keep)], n) for i in range(episodes)])
-    reset = jax.jit(jax.vmap(lambda k, p: env.reset(jax.random.split(k)[0], p)[0]))
+    reset = jax.jit(jax.vmap(lambda k, p: start_state(env, k, p)))
     return reset(keys, params), params
 
 

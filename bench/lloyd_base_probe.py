@@ -40,7 +40,7 @@ from jaxcover.env import CoverageEnv
 from jaxcover.layout import LayoutConfig, Plan, PlannedPolicy
 from jaxcover.metrics import PHI_THRESHOLD, success_and_time
 from jaxcover.networks import make_actor_policy, make_base_policy
-from jaxcover.rollout import rollout
+from jaxcover.rollout import rollout, start_state
 
 
 def make_runner(env, net, ctrl_cfg, actor_params, layout_cfg):
@@ -97,9 +97,7 @@ def main(argv=None):
     env = CoverageEnv(cfg.env)
     params = tasks.params_for(cfg.env, [(pr.domains[di], n) for _, n, di in pr.index])
     params = params.replace(a_max=pr.params.a_max, v_max=pr.params.v_max)
-    pos0 = np.asarray(
-        jax.jit(jax.vmap(lambda k, p: env.reset(jax.random.split(k)[0], p)[0].pos))(pr.keys, params)
-    )
+    pos0 = np.asarray(jax.jit(jax.vmap(lambda k, p: start_state(env, k, p).pos))(pr.keys, params))
     layouts, phis = lloyd_targets(pos0, pr.index, pr.domains)
     tgt = jnp.asarray(assign(pos0, pr.index, layouts, env.config.max_agents))
     use = jnp.asarray([phis[e] < PHI_THRESHOLD for e in range(len(pr.index))])

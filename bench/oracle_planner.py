@@ -46,6 +46,7 @@ from jaxcover.env import CoverageEnv
 from jaxcover.evaluation import travel_lower_bound
 from jaxcover.metrics import success_and_time
 from jaxcover.planner import tracking_action
+from jaxcover.rollout import start_state
 
 
 def targets_for(domains, by_n, counts, seed):
@@ -87,7 +88,7 @@ def make_runner(env: CoverageEnv):
 
     @jax.jit
     def starts(keys, params):
-        return jax.vmap(lambda k, p: env.reset(jax.random.split(k)[0], p)[0].pos)(keys, params)
+        return jax.vmap(lambda k, p: start_state(env, k, p).pos)(keys, params)
 
     return run, starts
 

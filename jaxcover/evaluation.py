@@ -24,7 +24,7 @@ import numpy as np
 from jaxcover import batched, geometry, metrics, parallel, tasks
 from jaxcover.domains import Domain
 from jaxcover.env import CoverageEnv, EnvParams
-from jaxcover.rollout import rollout
+from jaxcover.rollout import rollout, start_state
 
 
 @dataclass
@@ -123,7 +123,7 @@ def make_episode_fn(env: CoverageEnv, policy, mesh=None):
 
     def one(key, params):
         traj = rollout(env, policy, key, params, record_positions=False)
-        pos0 = env.reset(jax.random.split(key)[0], params)[0].pos
+        pos0 = start_state(env, key, params).pos
         return traj.phi, _bounds(pos0, env.agent_mask(params), params)
 
     def start(key, params):
@@ -176,7 +176,7 @@ def _planned_episode_fn(env: CoverageEnv, policy, mesh=None):
     @jax.jit
     def start(keys, params):
         keys, params = shard((keys, params))
-        state = jax.vmap(lambda k, p: env.reset(jax.random.split(k)[0], p)[0])(keys, params)
+        state = jax.vmap(lambda k, p: start_state(env, k, p))(keys, params)
         return gather((state, jax.vmap(_bounds)(state.pos, state.agent_mask, params)))
 
     def runner(pol, with_plan):

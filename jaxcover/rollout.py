@@ -29,6 +29,12 @@ class Trajectory:
     final_state: EnvState | None = None  # the state after the last step
 
 
+def start_state(env: CoverageEnv, key, params: EnvParams) -> EnvState:
+    """The start state that :func:`rollout` with ``key`` runs from (``env.reset`` with the first
+    half of ``key``): for planning or bounding episodes outside the rollout."""
+    return env.reset(jax.random.split(key)[0], params)[0]
+
+
 def rollout(
     env: CoverageEnv,
     policy: Policy,

@@ -16,7 +16,7 @@ from jaxcover import domains, layout, tasks
 from jaxcover.controller import ControllerConfig, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig, make_params
 from jaxcover.evalcli import main
-from jaxcover.rollout import rollout
+from jaxcover.rollout import rollout, start_state
 
 CFG = layout.LayoutConfig()
 
@@ -123,7 +123,7 @@ def _starts(n=7, episodes=12, max_steps=300):
     doms = [domains.heptagon(), *domains.load_domains("train")[-2:]]
     params = tasks.params_for(env.config, [(doms[i % 3], n) for i in range(episodes)])
     keys = jax.random.split(jax.random.PRNGKey(5), episodes)
-    state = jax.vmap(lambda k, p: env.reset(jax.random.split(k)[0], p)[0])(keys, params)
+    state = jax.vmap(lambda k, p: start_state(env, k, p))(keys, params)
     return env, keys, params, state
 
 
@@ -222,7 +222,7 @@ def test_planned_episode_fn_equals_the_vmapped_rollout(mode):
     chex.assert_shape(phi, (12, 26))
     chex.assert_shape(lb, (12, 2))
     # the plans' statistics: usable where vmap(init_plan) is, restarts drawn up to the kept one
-    st = jax.vmap(lambda k, p: env.reset(jax.random.split(k)[0], p)[0])(keys, params)
+    st = jax.vmap(lambda k, p: start_state(env, k, p))(keys, params)
     plans = jax.vmap(pol.init_plan)(st, params)
     use = np.asarray(plans.usable)
     assert 0 < use.mean() < 1
