@@ -67,15 +67,18 @@ class LayoutConfig:
     sweeps: int = 10  # assignment swap passes per agent (enough to converge from a start line)
     gain: float = 8.0  # tracking law: k (1/s)
     alpha: float = 0.4  # tracking law: braking margin
+    # tracking law: v_ref <= settle |e| near the target (1/s; 0: the sqrt profile alone, which
+    # chatters by ~4 mm at dt = 0.1 s and failed near-threshold layouts; session 29)
+    settle: float = 6.0
 
     def __post_init__(self):
         if (
             min(self.grid, self.lloyd_iters, self.restarts) < 1
-            or min(self.descent_steps, self.sweeps, self.jitter, self.margin) < 0
+            or min(self.descent_steps, self.sweeps, self.jitter, self.margin, self.settle) < 0
         ):
             raise ValueError(
                 "layout needs grid, lloyd_iters, restarts >= 1 and descent_steps, sweeps, jitter, "
-                "margin >= 0, "
+                "margin, settle >= 0, "
                 f"got {self}"
             )
         if self.lr <= 0 or self.gain <= 0 or not 0 < self.alpha <= 1:
@@ -341,8 +344,9 @@ class PlannedPolicy:
 
     def tracking(self, obs, params: EnvParams, plan: Plan):
         p, v = obs.own[:, 0:2], obs.own[:, 2:4]
+        c = self.cfg
         a, _ = tracking_action(
-            plan.targets - p, v, params.v_max, params.a_max, self.cfg.gain, self.cfg.alpha
+            plan.targets - p, v, params.v_max, params.a_max, c.gain, c.alpha, c.settle
         )
         return a
 

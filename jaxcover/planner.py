@@ -135,12 +135,18 @@ def assignment(pos, targets, mask, sweeps: int = 3, perm=None):
     return perm
 
 
-def tracking_action(e, vel, v_max, a_max, gain, alpha):
+def tracking_action(e, vel, v_max, a_max, gain, alpha, settle: float = 0.0):
     """Near-bang-bang rest-to-rest tracking of offsets e = target - p (A, 2):
     a = sat_amax(k (v_ref - v)), v_ref = e/|e| min(v_max, sqrt(2 alpha a_max |e|)).
+
+    With ``settle`` = s > 0 also v_ref <= s |e|: near the target the sqrt profile's infinite
+    slope makes a sampled loop (dt = 0.1 s) chatter around it by a few mm; the linear profile
+    there settles exponentially at rate s (with k = 8, s = 6: damping 0.58).
     Returns (accelerations (A, 2), distances |e| (A, 1))."""
     dist = jnp.sqrt(jnp.sum(e * e, axis=-1, keepdims=True) + 1e-12)
     speed = jnp.minimum(v_max, jnp.sqrt(2.0 * alpha * a_max * dist))
+    if settle > 0:
+        speed = jnp.minimum(speed, settle * dist)
     return clip_norm(gain * (e / dist * speed - vel), a_max), dist
 
 

@@ -196,7 +196,7 @@ def test_a_margin_makes_usability_stricter():
     assert strict_cfg.usable_below == pytest.approx(0.025)
     assert np.all(u1 <= u0) and u1.sum() < u0.sum()
     assert np.all(np.asarray(strict.phi)[u1] < 0.025)
-    with pytest.raises(ValueError, match="margin >= 0"):
+    with pytest.raises(ValueError, match="margin, settle >= 0"):
         layout.LayoutConfig(margin=-0.01)
 
 
@@ -245,8 +245,37 @@ def test_planned_controller_tracks_its_layout_in_a_rollout():
     grid = ref.square_grid(sq.vertices)
     end = np.asarray(tr.final_state.pos)
     assert np.linalg.norm(end[:, None] - grid[None], axis=-1).min(axis=1).max() < 0.05
-    # near rest: the tracking law's sqrt braking profile chatters by a few cm/s at dt = 0.1 s
-    assert float(jnp.abs(tr.final_state.vel).max()) < 0.1
+    # at rest: the settle profile (LayoutConfig.settle) ends the sqrt profile's chatter
+    assert float(jnp.abs(tr.final_state.vel).max()) < 1e-3
+
+
+def test_settle_profile_removes_the_tracking_chatter():
+    """planner.tracking_action on the env's sampled double integrator (dt = 0.1 s, a_max = v_max
+    = 2): the sqrt braking profile alone ends in a limit cycle of millimetres around the
+    target; with LayoutConfig's settle profile the agent comes to rest on it, no later."""
+    from jaxcover.planner import tracking_action
+
+    env = CoverageEnv(EnvConfig(max_agents=2))
+    params = make_params(env.config, domains.square().polygon(), 2)
+    mask = jnp.ones(2, bool)
+    target = jnp.array([[5.0, 0.3], [-3.0, -1.0]])
+
+    def run(settle):
+        def body(pv, _):
+            p, v = pv
+            a, _ = tracking_action(target - p, v, 2.0, 2.0, CFG.gain, CFG.alpha, settle)
+            p, v = env.dynamics(p, v, a, mask, params)
+            return (p, v), jnp.linalg.norm(target - p, axis=-1)
+
+        (_, v), err = jax.lax.scan(body, (jnp.zeros((2, 2)), jnp.zeros((2, 2))), None, 300)
+        err = np.asarray(err)
+        return err[-100:].max(), float(jnp.abs(v).max()), int(np.argmax(err.max(1) < 0.01))
+
+    chatter, v0, t0 = run(0.0)
+    still, v1, t1 = run(CFG.settle)
+    assert CFG.settle > 0 and chatter > 1e-3 and v0 > 1e-2, (chatter, v0)
+    assert still < 1e-5 and v1 < 1e-5, (still, v1)
+    assert t1 <= t0 + 1, (t0, t1)  # within 1 cm no more than a step later
 
 
 def test_planned_policy_checks_its_arguments():
