@@ -21,12 +21,15 @@ from the agents' start positions,
    improved by :func:`jaxcover.planner.assignment`'s pairwise swaps.
 
 The result is a :class:`Plan`: the targets, and whether the layout is an l_d-subcover candidate
-(Phi below the success threshold). It is a function of the start configuration and the polygon
-only, so every agent can compute the same plan from its first observation.
+(Phi below the success threshold less ``margin``). It is a function of the start configuration
+and the polygon only, so every agent can compute the same plan from its first observation.
 :class:`PlannedPolicy` turns it into a policy: where the plan is usable, the residual actor's
 base (or the whole action) becomes the tracking law toward the agent's target
-(:func:`jaxcover.planner.tracking_action`); elsewhere the wrapped policy acts unchanged.
-``bench/layout_basins.py`` and ``bench/lloyd_base_probe.py`` measure both steps.
+(:func:`jaxcover.planner.tracking_action`, with a linear ``settle`` profile at the end so that
+the sampled loop comes to rest on the target); elsewhere the wrapped policy acts unchanged.
+:func:`plan_batch` plans a batch of episodes host-side, drawing restarts only where needed.
+``bench/layout_basins.py`` and ``bench/lloyd_base_probe.py`` measure both steps,
+``bench/layout_speed.py`` the planner's cost and usable share per setting.
 """
 
 from __future__ import annotations
