@@ -24,7 +24,7 @@ from jaxcover import domains as D
 from jaxcover import evalcli, tasks
 from jaxcover import evaluation as EV
 from jaxcover.env import CoverageEnv
-from jaxcover.layout import parse_layout_config, plan_batch
+from jaxcover.layout import parse_layout_config, plan_batch, restarts_drawn
 from jaxcover.rollout import start_state
 
 
@@ -63,11 +63,7 @@ def main(argv=None):
             t0 = time.perf_counter()
             p = jax.block_until_ready(plan_batch(st.pos, st.agent_mask, params, lc))
             dt = time.perf_counter() - t0
-            usable = np.asarray(p.usable)
-            # restarts drawn: up to the kept one ("first"), all of them when none is usable
-            drawn = np.where(usable, np.asarray(p.restart) + 1, lc.restarts)
-            if lc.select == "lowest":
-                drawn = np.full_like(drawn, lc.restarts)
+            usable, drawn = np.asarray(p.usable), restarts_drawn(p, lc)
             secs[spec] += dt
             cells[spec].append(f"{100 * usable.mean():.1f}% / {dt:.1f} s / {drawn.mean():.2f}")
             print(f"n={n} {spec or 'default'}: {cells[spec][-1]}", flush=True)

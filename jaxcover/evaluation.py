@@ -24,6 +24,7 @@ import numpy as np
 from jaxcover import batched, geometry, metrics, parallel, tasks
 from jaxcover.domains import Domain
 from jaxcover.env import CoverageEnv, EnvParams
+from jaxcover.layout import restarts_drawn
 from jaxcover.rollout import rollout, start_state
 
 
@@ -195,11 +196,7 @@ def _planned_episode_fn(env: CoverageEnv, policy, mesh=None):
         keys = jax.random.split(key, n)
         state, lb = start(keys, params)
         plans = policy.make_plans(state, params, mesh=mesh)
-        usable = np.asarray(plans.usable)
-        draws = np.asarray(plans.restart) + 1  # "first": up to the kept one (all if unusable)
-        if policy.cfg.select == "lowest":
-            draws = np.full(n, policy.cfg.restarts)
-        draws = np.where(usable, draws, policy.cfg.restarts)
+        usable, draws = np.asarray(plans.usable), restarts_drawn(plans, policy.cfg)
         phi = np.zeros((n, env.config.max_steps + 1), np.float32)
         for want, fn in parts:
             idx = np.arange(n) if want is None else np.flatnonzero(usable == want)
@@ -211,7 +208,6 @@ def _planned_episode_fn(env: CoverageEnv, policy, mesh=None):
                 phi[idx] = np.asarray(fn(*sub))[: idx.size]
         return phi, lb, {"plan_usable": usable, "plan_draws": draws}
 
-    run.plan_stats = True  # run_episodes: a third output, the plans' statistics
     return run
 
 
@@ -223,7 +219,7 @@ def run_episodes(env, episode_fn, key, domain_list, n_agents, episodes) -> Episo
     """``episodes`` episodes at ``n_agents``, domain i % len(domain_list) for episode i."""
     idx = np.arange(episodes) % len(domain_list)
     params = tasks.params_for(env.config, [(domain_list[i], n_agents) for i in idx])
-    phi, lb, *stats = episode_fn(key, params)
+    phi, lb, *stats = episode_fn(key, params)  # a planned policy's: its plans' statistics
     succ, t = metrics.success_and_time(phi, env.config.dt)
     return EpisodeResults(
         **(stats[0] if stats else {}),

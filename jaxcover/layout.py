@@ -310,6 +310,16 @@ def plan_batch(
     return jax.tree.map(lambda x: x[:n], plans)
 
 
+def restarts_drawn(plans: Plan, cfg: LayoutConfig) -> np.ndarray:
+    """Per episode, the restarts a plan took: "first" up to the kept one (all of them where none
+    was usable), "lowest" always all. Draws ahead that :func:`plan_batch` discards are free
+    lanes, not counted."""
+    usable, kept = np.asarray(plans.usable), np.asarray(plans.restart)
+    if cfg.select == "lowest":
+        return np.full(usable.shape, cfg.restarts)
+    return np.where(usable, kept + 1, cfg.restarts)
+
+
 PLAN_MODES = ("switch", "base")
 
 
