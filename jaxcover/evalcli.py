@@ -383,15 +383,17 @@ def main(argv=None):
         type=int,
         default=None,
         metavar="K",
-        help="--layout: plan K layouts from the start line (fixed offsets) and keep the lowest "
-        f"Phi (default {LayoutConfig.restarts}; overrides --layout-config's restarts)",
+        help="--layout: plan up to K layouts from the start line (fixed offsets; the first "
+        "usable one is kept, or with select=lowest the lowest Phi of all K; default "
+        f"{LayoutConfig.restarts}; overrides --layout-config's restarts)",
     )
     ap.add_argument(
         "--layout-config",
         default="",
         metavar="NAME=VALUE,...",
         help="--layout: planner settings (jaxcover.layout.LayoutConfig fields, e.g. "
-        "'grid=64,lloyd_iters=60,descent_steps=2000,restarts=1', session 27's)",
+        "'restarts=12,select=lowest,settle=0', session 28's; "
+        "'grid=64,lloyd_iters=60,descent_steps=2000,restarts=1,select=lowest,settle=0', 27's)",
     )
     ap.add_argument(
         "--devices",
