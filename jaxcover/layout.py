@@ -63,9 +63,9 @@ class LayoutConfig:
     descent_steps: int = 250
     lr: float = 0.05  # Adam's initial step (m), cosine-decayed to 1e-3 of it
     select: str = "first"  # "first" usable restart in draw order, or the "lowest" Phi of all
-    # A layout is usable below Phi = 0.15 - margin. Tracking holds the targets to a few cm,
-    # which raised Phi by ~0.003 on square/8 (a 0.1499 plan ended at 0.153: 1 of Table 1's 1000
-    # episodes), but 0.01 made train_random107/5 (min Phi 0.1447) unusable: 50% at n = 5.
+    # A layout is usable below Phi = 0.15 - margin. 0 since the settle profile below ended the
+    # tracking chatter that failed near-threshold plans; 0.01 made train_random107/5 (min Phi
+    # 0.1447) unusable: 50% at n = 5 on seed 1.
     margin: float = 0.0
     sweeps: int = 10  # assignment swap passes per agent (enough to converge from a start line)
     gain: float = 8.0  # tracking law: k (1/s)
