@@ -40,7 +40,7 @@ from jaxcover.controller import ControllerConfig, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig
 from jaxcover.metrics import PHI_THRESHOLD, success_and_time
 from jaxcover.rollout import batched_rollout
-from jaxcover.subcover import DEFAULT_LR, DEFAULT_STEPS, sample_inside
+from jaxcover.subcover import DEFAULT_LR, DEFAULT_STEPS, descend, sample_inside
 
 
 def lloyd(pos0, samples, iters: int):
@@ -51,8 +51,9 @@ def lloyd(pos0, samples, iters: int):
 
 
 def _descend(params, pos, n):
-    """(Phi, positions) after the subcover search's descent (:func:`jaxcover.layout.descend`)."""
-    p, phi = layout.descend(pos, jnp.ones((n,), bool), params, DEFAULT_STEPS, DEFAULT_LR)
+    """(Phi, positions) at the end of the subcover search's descent (:func:`jaxcover.subcover.
+    descend`; its final point, not the best seen)."""
+    p, phi = descend(pos, jnp.ones((n,), bool), params, DEFAULT_STEPS, DEFAULT_LR)
     return phi, p
 
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from jaxcover import checkpoint as ckpt
 from jaxcover import domains as D
-from jaxcover import evalcli, tasks
+from jaxcover import evalcli
 from jaxcover import evaluation as EV
 from jaxcover.env import CoverageEnv
 from jaxcover.layout import parse_layout_config, plan_batch, restarts_drawn
@@ -33,8 +33,8 @@ def start_states(env_cfg, domain_list, n, episodes, seed):
     feas = evalcli.feasibility_table(domain_list, [n])
     keep, _ = EV.feasible_domains(domain_list, n, feas)
     env = EV.trimmed_env(CoverageEnv(env_cfg), n)
-    keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), n), episodes)
-    params = tasks.params_for(env.config, [(keep[i % len(keep)], n) for i in range(episodes)])
+    keys = jax.random.split(EV.count_key(jax.random.PRNGKey(seed), n), episodes)
+    params = EV.episode_params(env.config, keep, n, episodes)
     reset = jax.jit(jax.vmap(lambda k, p: start_state(env, k, p)))
     return reset(keys, params), params
 

@@ -48,7 +48,7 @@ def main(argv=None):
         keep, _ = EV.feasible_domains(dl, n, feas)
         if not keep:
             continue
-        key = jax.random.fold_in(jax.random.PRNGKey(0), n)
+        key = EV.count_key(jax.random.PRNGKey(0), n)
         r = EV.run_episodes(env, fn, key, keep, n, a.episodes)
         ok = r.success
         if not ok.any():

@@ -215,10 +215,22 @@ def _is_controller(episode_fn) -> bool:
     return getattr(episode_fn, "batch_minor", False)
 
 
+def count_key(key, n_agents: int):
+    """The key of :func:`evaluate`'s episodes at ``n_agents``, the same for every method (an
+    episode function splits it into one key per episode)."""
+    return jax.random.fold_in(key, n_agents)
+
+
+def episode_params(config, domain_list, n_agents: int, episodes: int):
+    """The batched task of :func:`run_episodes`: episode i on domain i % len(domain_list)."""
+    idx = np.arange(episodes) % len(domain_list)
+    return tasks.params_for(config, [(domain_list[i], n_agents) for i in idx])
+
+
 def run_episodes(env, episode_fn, key, domain_list, n_agents, episodes) -> EpisodeResults:
     """``episodes`` episodes at ``n_agents``, domain i % len(domain_list) for episode i."""
     idx = np.arange(episodes) % len(domain_list)
-    params = tasks.params_for(env.config, [(domain_list[i], n_agents) for i in idx])
+    params = episode_params(env.config, domain_list, n_agents, episodes)
     phi, lb, *stats = episode_fn(key, params)  # a planned policy's: its plans' statistics
     succ, t = metrics.success_and_time(phi, env.config.dt)
     return EpisodeResults(
@@ -346,7 +358,7 @@ def evaluate(
         excluded += [{"domain": d.name, "agents": n} for d in drop]
         if not keep:
             continue
-        k = jax.random.fold_in(key, n)
+        k = count_key(key, n)
         results = {}
         for method, fn in fns.items():
             env_n = env

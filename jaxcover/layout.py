@@ -41,13 +41,13 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 from flax import struct
 
 from jaxcover import geometry, parallel
-from jaxcover.env import EnvParams, total_potential
+from jaxcover.env import EnvParams
 from jaxcover.metrics import PHI_THRESHOLD
 from jaxcover.planner import assignment, tracking_action
+from jaxcover.subcover import descend
 
 
 @dataclass(frozen=True)
@@ -169,23 +169,6 @@ def lloyd(pos, agent_mask, points, weights, iters: int):
 
     p, _ = jax.lax.scan(body, pos, None, length=iters)
     return p
-
-
-def descend(pos, agent_mask, params: EnvParams, steps: int, lr: float):
-    """``steps`` of Adam on Phi (cosine-decaying step): (positions, Phi)."""
-    phi_fn = lambda p: total_potential(p, agent_mask, params)
-    if steps == 0:
-        return pos, phi_fn(pos)
-    opt = optax.adam(optax.cosine_decay_schedule(lr, steps, alpha=1e-3))
-
-    def body(carry, _):
-        p, s = carry
-        u, s = opt.update(jax.grad(phi_fn)(p), s, p)
-        return (optax.apply_updates(p, u), s), None
-
-    (p, _), _ = jax.lax.scan(body, (pos, opt.init(pos)), None, length=steps)
-    p = jnp.where(agent_mask[:, None], p, pos)
-    return p, phi_fn(p)
 
 
 def plan_restart(pos0, agent_mask, params: EnvParams, cfg: LayoutConfig, k, lattice_=None):

@@ -69,32 +69,44 @@ def sample_inside(polygon: Polygon, key, shape, candidates: int = 64) -> jax.Arr
     return jnp.where(ok[..., None], chosen, centroid)
 
 
-@partial(jax.jit, static_argnames=("n_agents", "starts", "steps", "lr"))
-def _descend(params: EnvParams, key, n_agents: int, starts: int, steps: int, lr: float):
-    """Multi-start Adam descent of Phi; returns (best Phi per start, best positions per start)."""
-    mask = jnp.ones((n_agents,), bool)
-    phi_fn = lambda p: total_potential(p, mask, params)
+def descend(pos, agent_mask, params: EnvParams, steps: int, lr: float, keep_best: bool = False):
+    """``steps`` of Adam on Phi (eqn:energy-total) from ``pos`` (A, 2), the step cosine-decayed
+    from ``lr`` to 1e-3 of it; padded agents stay. Returns (positions, Phi): the final ones, or
+    with ``keep_best`` those of the lowest Phi seen along the descent (:func:`min_potential`'s
+    search; the planner of :mod:`jaxcover.layout` takes the final ones)."""
+    phi_fn = lambda p: total_potential(p, agent_mask, params)
+    if steps == 0:
+        return pos, phi_fn(pos)
     value_and_grad = jax.value_and_grad(phi_fn)
     opt = optax.adam(optax.cosine_decay_schedule(lr, steps, alpha=1e-3))
 
-    def one(pos0):
-        def body(carry, _):
-            pos, state, best, best_pos = carry
-            phi, g = value_and_grad(pos)
-            better = phi < best
-            best = jnp.where(better, phi, best)
-            best_pos = jnp.where(better, pos, best_pos)
-            upd, state = opt.update(g, state, pos)
-            return (optax.apply_updates(pos, upd), state, best, best_pos), None
+    def body(carry, _):
+        p, state, *best = carry
+        phi, g = value_and_grad(p)
+        if keep_best:  # best = [lowest Phi so far, its positions]
+            better = phi < best[0]
+            best = [jnp.where(better, phi, best[0]), jnp.where(better, p, best[1])]
+        upd, state = opt.update(g, state, p)
+        return (optax.apply_updates(p, upd), state, *best), None
 
-        init = (pos0, opt.init(pos0), jnp.asarray(jnp.inf, pos0.dtype), pos0)
-        (pos, _, best, best_pos), _ = jax.lax.scan(body, init, None, length=steps)
-        phi = phi_fn(pos)
-        better = phi < best
-        return jnp.where(better, phi, best), jnp.where(better, pos, best_pos)
+    init = (pos, opt.init(pos)) + ((jnp.asarray(jnp.inf, pos.dtype), pos) if keep_best else ())
+    (p, _, *best), _ = jax.lax.scan(body, init, None, length=steps)
+    p = jnp.where(agent_mask[:, None], p, pos)
+    phi = phi_fn(p)
+    if keep_best:
+        better = phi < best[0]
+        return jnp.where(better, p, best[1]), jnp.where(better, phi, best[0])
+    return p, phi
 
+
+@partial(jax.jit, static_argnames=("n_agents", "starts", "steps", "lr"))
+def _descend(params: EnvParams, key, n_agents: int, starts: int, steps: int, lr: float):
+    """:func:`descend` from ``starts`` uniform draws inside the polygon, each keeping its best:
+    (Phi per start, positions per start)."""
+    mask = jnp.ones((n_agents,), bool)
     pos0 = sample_inside(params.polygon, key, (starts, n_agents))
-    return jax.vmap(one)(pos0)
+    pos, phi = jax.vmap(lambda p: descend(p, mask, params, steps, lr, keep_best=True))(pos0)
+    return phi, pos
 
 
 def min_potential(
