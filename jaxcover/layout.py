@@ -244,8 +244,12 @@ def plan_batch(
     fixed-size chunks of (episode, restart) lanes: only the episodes still without a usable
     layout draw further restarts. While fewer than ``chunk`` episodes remain, each takes several
     of its next draws at once (lanes that would idle otherwise; draws after its first usable
-    one are discarded). The result does not depend on ``chunk``: every draw is a pure function
-    of the episode and its index. One compile per batch shape and config. ``mesh``
+    one are discarded). Every draw is a pure function of the episode and its index, so
+    ``chunk`` changes the plans only by float rounding: on a multi-threaded CPU device batch
+    shapes round differently (on Table 1's 1000 n = 7 start lines, chunks of 256 and 512 kept
+    the same usable plans and restarts, but 31 assignments differed: a flat Phi = 0 layout moved
+    by ~1 mm sends the swap search to another local optimum of nearly the same cost). One
+    compile per batch shape and config. ``mesh``
     (:func:`jaxcover.parallel.make_mesh`, one process) splits each chunk over its devices.
     """
     if chunk < 1:
