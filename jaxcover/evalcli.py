@@ -531,6 +531,8 @@ def main(argv=None):
         extra.update(policies=dict(zip(labels, paths, strict=True)), across_policies=summary)
     EV.write_results(rows, excluded, out_json=a.json, out_dir=a.out, extra=extra)
     print(EV.format_table(rows))
+    if claims := EV.format_claim_lines(rows):
+        print(claims)
     if plans := EV.format_plan_line(rows):
         print(plans)
     across = os.path.join(a.out, "across_policies.md")

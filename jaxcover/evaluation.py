@@ -376,11 +376,29 @@ def evaluate(
             rows.append(row)
             results[method] = (res, row)
         if "controller" in results:
-            ref = results["controller"][0]
+            ref, ref_row = results["controller"]
             none = dataclasses.replace(ref, success=np.zeros_like(ref.success))  # NaN, 0 episodes
             for method, (res, row) in results.items():
                 row.update(paired_times(res, none if method == "controller" else ref))
+                if method != "controller":
+                    row.update(versus_controller(row, ref_row))
     return rows, excluded
+
+
+PAPER_TIME_RATIO = 0.8  # the paper's claim: at least 20% faster than the controller
+
+
+def versus_controller(row: dict, controller_row: dict) -> dict:
+    """The paper's comparison on the same episodes: ``time_ratio`` (this method's mean
+    convergence time over the controller's; NaN where either has no success) and
+    ``meets_paper_claim`` (at least the controller's success rate, at most 0.8x its time; None
+    where the success is at least the controller's but there is no ratio to compare)."""
+    t, tc = row["convergence_time_mean"], controller_row["convergence_time_mean"]
+    ratio = t / tc if np.isfinite(t) and np.isfinite(tc) else float("nan")
+    claim = meets_bar(row, controller_row, min_success=0.0, time_ratio=PAPER_TIME_RATIO)
+    if row["success_rate"] >= controller_row["success_rate"] and not np.isfinite(ratio):
+        claim = None
+    return {"time_ratio": ratio, "meets_paper_claim": claim}
 
 
 def meets_bar(policy_row: dict, controller_row: dict, min_success=0.9, time_ratio=0.8) -> bool:
@@ -412,6 +430,34 @@ def format_table(rows) -> str:
             f"| {r['lower_bound_mean']:.2f} | {r['lower_bound_ratio']:.2f} "
             f"| {r['strict_lower_bound_mean']:.2f} | {r['strict_lower_bound_ratio']:.2f} "
             f"| {paired} |"
+        )
+    return "\n".join(lines)
+
+
+_CLAIM = {True: "yes", False: "no", None: "n/a"}
+
+
+def format_claim_lines(rows) -> str:
+    """Per method compared with the controller (rows with ``meets_paper_claim``), one line: per
+    agent count whether it meets the paper's claim, its success rate against the controller's
+    and its time ratio; "" without a controller row."""
+    ctrl = {r["agents"]: r for r in rows if r["method"] == "controller"}
+    lines = []
+    for m in dict.fromkeys(r["method"] for r in rows if "meets_paper_claim" in r):
+        cells = []
+        for r in rows:
+            if r["method"] != m or "meets_paper_claim" not in r:
+                continue
+            c = ctrl[r["agents"]]
+            ratio = r["time_ratio"]
+            cells.append(
+                f"n={r['agents']} {_CLAIM[r['meets_paper_claim']]} "
+                f"({100 * r['success_rate']:.1f}% vs {100 * c['success_rate']:.1f}%, "
+                + (f"{ratio:.2f}x)" if np.isfinite(ratio) else "no time ratio)")
+            )
+        lines.append(
+            f"{m} vs controller (at least its success, at most {PAPER_TIME_RATIO}x its mean "
+            "time): " + ", ".join(cells)
         )
     return "\n".join(lines)
 
@@ -488,6 +534,8 @@ def write_results(rows, excluded, out_json=None, out_dir=None, extra=None):
         os.makedirs(out_dir, exist_ok=True)
         with open(os.path.join(out_dir, "table.md"), "w") as f:
             f.write(format_table(rows) + "\n")
+            if claims := format_claim_lines(rows):
+                f.write("\n" + claims + "\n")
             if plans := format_plan_line(rows):
                 f.write("\n" + plans + "\n")
             if any("per_domain" in r for r in rows):

@@ -364,6 +364,15 @@ def test_eval_cli_planner_expert(tmp_path):
         ratio = rows["planner"]["paired_time_mean"] / rows["planner"]["paired_ref_time_mean"]
         assert rows["planner"]["paired_time_ratio"] == pytest.approx(ratio)
     assert rows["controller"]["paired_episodes"] == 0
+    # the paper's comparison, per row and in table.md
+    p, c = rows["planner"], rows["controller"]
+    if c["convergence_time_mean"] is not None:
+        ratio = p["convergence_time_mean"] / c["convergence_time_mean"]
+        assert p["time_ratio"] == pytest.approx(ratio)
+        assert p["meets_paper_claim"] == (ratio <= 0.8)  # the planner solves all four
+    assert "time_ratio" not in c and "meets_paper_claim" not in c
+    table = (tmp_path / "o" / "table.md").read_text()
+    assert "planner vs controller (at least its success, at most 0.8x its mean time): n=8 " in table
     # with figures, the planner also gets targets for the figures' episodes (square/9, ...)
     from jaxcover.env import EnvConfig
     from jaxcover.evalcli import planner_pairs
@@ -513,6 +522,35 @@ def test_meets_bar():
     weak = {"success_rate": 0.4, "convergence_time_mean": 20.0}
     assert EV.meets_bar(row(0.5, 10.0), weak, min_success=0.5, time_ratio=0.5)
     assert not EV.meets_bar(row(0.5, 10.1), weak, min_success=0.5, time_ratio=0.5)
+
+
+def test_versus_controller_and_claim_lines():
+    """The paper's claim per count (at least the controller's success, at most 0.8x its mean
+    time), from rows with the means only; no ratio without successes on either side."""
+    nan = float("nan")
+
+    def row(m, n, s, t):
+        return {"method": m, "agents": n, "success_rate": s, "convergence_time_mean": t}
+
+    ctrl = [row("controller", 5, 0.441, 11.0), row("controller", 7, 0.684, 14.0)]
+    ctrl.append(row("controller", 9, 0.0, nan))
+    pol = [row("policy", 5, 0.5, 9.35), row("policy", 7, 0.466, 10.0), row("policy", 9, 1.0, 9.0)]
+    for p, c in zip(pol, ctrl, strict=True):
+        p.update(EV.versus_controller(p, c))
+    assert pol[0]["time_ratio"] == pytest.approx(0.85) and not pol[0]["meets_paper_claim"]
+    assert not pol[1]["meets_paper_claim"]  # fast but less successful
+    assert np.isnan(pol[2]["time_ratio"]) and pol[2]["meets_paper_claim"] is None  # no times
+    zero = EV.versus_controller(row("policy", 7, 0.0, nan), ctrl[1])
+    assert np.isnan(zero["time_ratio"]) and zero["meets_paper_claim"] is False
+    pol[0].update(EV.versus_controller(row("policy", 5, 0.5, 8.8), ctrl[0]))
+    assert pol[0]["meets_paper_claim"]  # 0.8x exactly is allowed
+    line = EV.format_claim_lines(pol + ctrl)
+    assert line == (
+        "policy vs controller (at least its success, at most 0.8x its mean time): "
+        "n=5 yes (50.0% vs 44.1%, 0.80x), n=7 no (46.6% vs 68.4%, 0.71x), "
+        "n=9 n/a (100.0% vs 0.0%, no time ratio)"
+    )
+    assert EV.format_claim_lines(ctrl) == ""
 
 
 def test_policy_labels_never_take_a_baseline_name():
