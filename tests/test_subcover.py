@@ -143,3 +143,30 @@ def test_shipped_table_covers_builtin_domains(tmp_path, monkeypatch):
     out = subcover.load_or_compute_table([tri], [4], str(tmp_path / "c.json"))
     assert called and out[("tri", 4)].min_phi == 0.0
     assert "tri|" in (tmp_path / "c.json").read_text()
+
+
+def test_descend_final_and_best_points_and_padding():
+    """subcover.descend: the final point (the layout planner's) or the lowest Phi seen along
+    the same descent (the search's); Phi is the env's at the returned positions; padded agents
+    stay where they are; 0 steps return the start."""
+    import jax.numpy as jnp
+
+    from jaxcover.env import EnvConfig, make_params, total_potential
+
+    params = make_params(EnvConfig(max_agents=6), domains.pentagon().polygon(), 5)
+    mask = jnp.arange(6) < 5
+    pos0 = jax.random.uniform(jax.random.PRNGKey(3), (6, 2), minval=-2.0, maxval=2.0)
+    # a large step (10 m, 10 steps): Adam overshoots, so the final point is not the best seen
+    run = jax.jit(
+        lambda p, best: subcover.descend(p, mask, params, 10, 10.0, keep_best=best),
+        static_argnums=1,
+    )
+    (p_fin, phi_fin), (p_best, phi_best) = run(pos0, False), run(pos0, True)
+    phi_start = float(total_potential(pos0, mask, params))
+    for p, phi in ((p_fin, phi_fin), (p_best, phi_best)):
+        assert float(phi) == float(total_potential(p, mask, params))
+        np.testing.assert_array_equal(np.asarray(p)[5], np.asarray(pos0)[5])  # padded agent
+    assert float(phi_best) < float(phi_fin) and float(phi_best) < phi_start
+    p0, phi0 = subcover.descend(pos0, mask, params, 0, 1.0)
+    np.testing.assert_array_equal(np.asarray(p0), np.asarray(pos0))
+    assert float(phi0) == phi_start
