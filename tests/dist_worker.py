@@ -8,7 +8,7 @@ PART ``ppo`` (PPO on 1, 2, 4 devices; also writes the 1-device actor to OUT.json
 (BC pre-training on 1 and 4 devices, vmapped learning-rate sweep) or ``eval`` (evaluation on 1,
 2, 4 devices) writes the largest differences to OUT.json; ``seeds`` (train.py with --seeds 2 on
 1 and 2 devices; run it with device_count=2) likewise. ``multihost``: one process of a
-2-process run; writes its copy of the trained actor to OUT.npz.
+2-process run; writes its copy of the trained actor and its hybrid evaluation row to OUT.npz.
 """
 
 from __future__ import annotations
@@ -171,9 +171,7 @@ def part_eval(out):
     actor = make_actor_policy(cfg.network, pa, ctrl_cfg=cfg.controller)
     pols = {"policy": actor, "controller": make_controller_policy(cfg.controller)}
     # the hybrid (jaxcover.layout): planned host-side, sub-batches split over the devices
-    small = LayoutConfig(grid=16, lloyd_iters=8, descent_steps=40, restarts=4)
-    pols["planned"] = PlannedPolicy("switch", small, policy=actor)
-    doms = [tasks.parse_spec("square:3")[0], tasks.parse_spec("pentagon:3")[0]]
+    _, pols["planned"], doms = _planned_eval_setting()
     p10 = tasks.params_for(tr.env.config, [(doms[i % 2], 4) for i in range(10)])
     phis, rows = {}, {}
     for d in (1, 2, 4):
@@ -224,8 +222,21 @@ def part_eval(out):
     return res
 
 
+def _planned_eval_setting():
+    """part_eval's hybrid: its initial actor as the fallback, its tasks (10 episodes, 4 agents)."""
+    cfg = load_config(None, PPO_ONLY + ["env.max_steps=300"])
+    tr = ppo.make_train(cfg)
+    pa = jax.jit(tr.init_bc_free)(jax.random.PRNGKey(0)).actor_params
+    actor = make_actor_policy(cfg.network, pa, ctrl_cfg=cfg.controller)
+    small = LayoutConfig(grid=16, lloyd_iters=8, descent_steps=40, restarts=4)
+    doms = [tasks.parse_spec("square:3")[0], tasks.parse_spec("pentagon:3")[0]]
+    return tr.env, PlannedPolicy("switch", small, policy=actor), doms
+
+
 def multihost(out):
-    """One process of a 2-process run (2 devices each): PPO iterations over all 4 devices."""
+    """One process of a 2-process run (2 devices each): PPO iterations over all 4 devices, then
+    part_eval's hybrid evaluated with its episodes split over all 4 (the in-jit planned path,
+    which several processes take)."""
     cfg = load_config(None, PPO_ONLY)
     mesh = parallel.make_mesh()
     logged = []
@@ -233,7 +244,17 @@ def multihost(out):
     rs = jax.jit(tr.init_bc_free)(parallel.replicate(jax.random.PRNGKey(0), mesh))
     rs, _ = jax.jit(tr.run, static_argnums=1)(rs, 2)
     actor = parallel.to_host(rs.actor_params)
-    save_flat(out, actor, logged=logged, devices=[jax.device_count(), jax.local_device_count()])
+    env, planned, doms = _planned_eval_setting()
+    fn = EV.make_episode_fn(env, planned, mesh)
+    ep = EV.run_episodes(env, fn, jax.random.PRNGKey(3), doms, 4, 10)
+    row = EV.summarize_episodes("planned", 4, ep)
+    save_flat(
+        out,
+        actor,
+        logged=logged,
+        devices=[jax.device_count(), jax.local_device_count()],
+        planned_row=json.dumps(row),
+    )
 
 
 if __name__ == "__main__":

@@ -179,13 +179,20 @@ def test_evaluation_identical_on_1_2_4_devices(workers):
 
 
 def test_two_processes_match_one_device(workers):
-    """jax.distributed over 2 local processes x 2 devices == one device (gloo collectives)."""
+    """jax.distributed over 2 local processes x 2 devices == one device (gloo collectives):
+    PPO's parameters, and the hybrid's evaluation rows."""
     _result(workers, "ppo")  # waits for the 1-device reference
     procs, _ = workers
     ref_params = dict(np.load(procs["ppo"][1] + ".npz"))
     outs = [_result(workers, f"multihost{i}") for i in range(2)]
     for o in outs:
         assert list(o.pop("__devices")) == [4, 2]
+    # the hybrid over both processes (in-jit planning) == part_eval's on one device (host-side)
+    want = next(r for r in _result(workers, "eval")["rows_1"] if r["method"] == "planned")
+    for o in outs:
+        got = json.loads(str(o.pop("__planned_row")))
+        for k in EXACT | {"episodes", "successes"}:
+            assert got[k] == want[k] or (got[k] != got[k] and want[k] != want[k]), (k, got, want)
     assert list(outs[0].pop("__logged")) == [1, 2]  # metrics are logged once, on process 0
     assert list(outs[1].pop("__logged")) == []
     for k, v in ref_params.items():
