@@ -127,6 +127,20 @@ def _starts(n=7, episodes=12, max_steps=300):
     return env, keys, params, state
 
 
+def _assert_same_assigned_layouts(got, want, pos0, use, atol=1e-3):
+    """Usable plans' targets equal to ``atol``; or, where rounding sent the swap search to
+    another local optimum (plan_batch's docstring), the same layout points in another order at
+    nearly the same assignment cost (sum of |p - t|^4)."""
+    g, w, p = (np.asarray(x)[use] for x in (got.targets, want.targets, pos0))
+    for gi, wi, pi in zip(g, w, p, strict=True):
+        if np.allclose(gi, wi, atol=atol):
+            continue
+        d = np.linalg.norm(gi[:, None] - wi[None], axis=-1)
+        assert np.all(d.min(axis=1) < atol) and len(set(d.argmin(axis=1))) == len(gi), d
+        cost = lambda t, pi=pi: np.sum(np.sum((t - pi) ** 2, axis=-1) ** 2)
+        np.testing.assert_allclose(cost(gi), cost(wi), rtol=1e-3)
+
+
 @pytest.mark.parametrize("select", ["first", "lowest"])
 def test_plan_batch_equals_make_plan_per_episode(select):
     """layout.plan_batch (host-side chunks of (episode, restart) lanes) makes the plans that
@@ -145,9 +159,7 @@ def test_plan_batch_equals_make_plan_per_episode(select):
         gphi, wphi = np.asarray(got.phi), np.asarray(want.phi)
         np.testing.assert_allclose(gphi[use], wphi[use], atol=1e-4)
         np.testing.assert_allclose(gphi[~use], wphi[~use], rtol=1e-2)
-        np.testing.assert_allclose(
-            np.asarray(got.targets)[use], np.asarray(want.targets)[use], atol=1e-3
-        )
+        _assert_same_assigned_layouts(got, want, st.pos, use)
     with pytest.raises(ValueError, match="chunk >= 1"):
         layout.plan_batch(st.pos, st.agent_mask, params, cfg, chunk=0)
 
