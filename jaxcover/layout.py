@@ -234,7 +234,12 @@ def _batch_fns(cfg: LayoutConfig, mesh=None):
         return gather(jax.vmap(pick)(*batch))
 
     finish = jax.vmap(lambda p, m, lay, phi, k: finish_plan(p, m, lay, phi, k, cfg))
-    return jax.jit(lanes), jax.jit(lambda *batch: gather(finish(*shard(batch))))
+    whole = jax.vmap(lambda p, m, prm: make_plan(p, m, prm, cfg))
+    return (
+        jax.jit(lanes),
+        jax.jit(lambda *batch: gather(finish(*shard(batch)))),
+        jax.jit(lambda *batch: gather(whole(*shard(batch)))),
+    )
 
 
 def plan_batch(
@@ -249,22 +254,29 @@ def plan_batch(
     shapes round differently (on Table 1's 1000 n = 7 start lines, chunks of 256 and 512 kept
     the same usable plans and restarts, but 31 assignments differed: a flat Phi = 0 layout moved
     by ~1 mm sends the swap search to another local optimum of nearly the same cost). One
-    compile per batch shape and config. ``mesh``
+    compile per batch shape and config. With ``select="lowest"`` every episode draws every
+    restart, so the batch is one vmapped :func:`make_plan` instead (``chunk`` unused). ``mesh``
     (:func:`jaxcover.parallel.make_mesh`, one process) splits each chunk over its devices.
     """
     if chunk < 1:
         raise ValueError(f"plan_batch needs chunk >= 1, got {chunk}")
     devices = parallel.mesh_size(mesh)
     chunk += -chunk % devices  # lanes split evenly over the devices
-    lanes_fn, finish_fn = _batch_fns(cfg, mesh)
+    lanes_fn, finish_fn, whole_fn = _batch_fns(cfg, mesh)
     n, r = pos0.shape[0], cfg.restarts
+    # padded (the last episode repeated) to a multiple of the devices
+    rows = np.pad(np.arange(n), (0, -n % devices), mode="edge")
+    take = lambda x: x[rows]
+    if cfg.select == "lowest":  # every episode draws every restart: one vmapped program
+        plans = whole_fn(take(pos0), take(agent_mask), jax.tree.map(take, params))
+        return jax.tree.map(lambda x: x[:n], plans)
     phis = np.full((n, r), np.inf, np.float32)
     layouts = np.zeros((n, r, *pos0.shape[1:]), np.float32)
     drawn = np.zeros(n, np.int64)  # restarts drawn so far per episode
     done = np.zeros(n, bool)
     while not done.all():
         todo = np.flatnonzero(~done)
-        m = r if cfg.select == "lowest" else max(1, chunk // todo.size)
+        m = max(1, chunk // todo.size)
         count = np.minimum(r, drawn[todo] + m) - drawn[todo]  # draws this round, per episode
         ep = np.repeat(todo, count)
         first = np.repeat(np.cumsum(count) - count, count)  # each episode's first lane
@@ -282,17 +294,11 @@ def plan_batch(
             )
             layouts[e, k] = np.asarray(lay)[: e.size]
             phis[e, k] = np.asarray(phi)[: e.size]
-        done = drawn >= r
-        if cfg.select == "first":
-            done |= (phis < cfg.usable_below).any(axis=1)
-    best = np.argmin(phis, axis=1)  # first index on ties, as make_plan
-    if cfg.select == "first":  # the first usable draw, else the lowest Phi (all were drawn)
-        usable = phis < cfg.usable_below
-        best = np.where(usable.any(axis=1), np.argmax(usable, axis=1), best)
-    # padded (the last episode repeated) to a multiple of the devices
-    rows = np.pad(np.arange(n), (0, -n % devices), mode="edge")
+        done = (drawn >= r) | (phis < cfg.usable_below).any(axis=1)
+    # the first usable draw, else the lowest Phi (all were drawn; first index on ties)
+    usable = phis < cfg.usable_below
+    best = np.where(usable.any(axis=1), np.argmax(usable, axis=1), np.argmin(phis, axis=1))
     best = best[rows].astype(np.int32)
-    take = lambda x: x[rows]
     plans = finish_fn(take(pos0), take(agent_mask), layouts[rows, best], phis[rows, best], best)
     return jax.tree.map(lambda x: x[:n], plans)
 

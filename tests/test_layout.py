@@ -193,7 +193,10 @@ def test_first_usable_restart_is_kept_and_usability_does_not_depend_on_select():
     np.testing.assert_array_equal(np.asarray(first.restart)[use], np.argmax(ok, 1)[use])
     np.testing.assert_array_equal(np.asarray(low.restart)[use], np.argmin(per, 1)[use])
     np.testing.assert_array_equal(np.asarray(low.usable), ok.any(1))
-    assert np.all(np.asarray(low.phi) <= np.asarray(first.phi) + 1e-6)
+    # "lowest" plans in one vmapped make_plan, "first" in lanes: other rounding (as above)
+    lphi = np.asarray(low.phi)
+    assert np.all(lphi[use] <= fphi[use] + 1e-4)
+    np.testing.assert_allclose(lphi[~use], fphi[~use], rtol=1e-2)  # both: the lowest of all
     assert np.any(ok.sum(1) > 1) and np.any(np.argmax(ok, 1)[ok.any(1)] > 0)  # a real choice
 
 
