@@ -154,6 +154,22 @@ def test_make_all_figures_respects_max_agents(tmp_path):
         check_image(p)
 
 
+def test_make_all_figures_with_a_planned_policy(tmp_path):
+    """eval.py --layout's figures: the planned policy plans inside each recorded rollout."""
+    from jaxcover.layout import LayoutConfig, PlannedPolicy
+
+    ctrl = make_controller_policy()
+    small = LayoutConfig(grid=16, lloyd_iters=8, descent_steps=40, restarts=2)
+    pols = {"controller": ctrl, "policy": PlannedPolicy("switch", small, policy=ctrl)}
+    env_cfg = EnvConfig(max_agents=6, max_steps=20)
+    written = plots.make_all_figures(
+        str(tmp_path), env_cfg, ControllerConfig(), pols=pols, domain_spec="square", gif=False
+    )
+    assert set(written) == {"fig1", "fig8"}
+    for p in written.values():
+        check_image(p)
+
+
 def test_fig_dagger_progress(tmp_path):
     rows = [  # two seeds, one with no successful rollout (NaN time)
         {
