@@ -114,12 +114,12 @@ def make_episode_fn(env: CoverageEnv, policy, mesh=None):
     controller (a policy from :func:`jaxcover.controller.make_controller_policy`) runs on the
     batch-minor kernel :mod:`jaxcover.batched`: same episodes, same noise draws, equal to
     float32 rounding, several times faster. A planned policy (:class:`jaxcover.layout.
-    PlannedPolicy`) in a single process is planned first and run by sub-batches
+    PlannedPolicy`) is planned first and run by sub-batches
     (:func:`_planned_episode_fn`; the same Phi curves to float32 rounding; the function then
     returns the plans' statistics as a third output).
     """
     ctrl_cfg = getattr(policy, "controller_config", None)
-    if getattr(policy, "make_plans", None) is not None and jax.process_count() == 1:
+    if getattr(policy, "make_plans", None) is not None:
         return _planned_episode_fn(env, policy, mesh)
 
     def one(key, params):
@@ -168,7 +168,8 @@ def _planned_episode_fn(env: CoverageEnv, policy, mesh=None):
     restarts); in mode ``switch`` the episodes with a usable plan then run the tracking law
     alone and only the others run the wrapped policy, instead of every episode computing both
     under ``vmap``. Each sub-batch is one jit-compiled vmapped scan, split over ``mesh``'s
-    devices if given (one process: the host indexes the gathered results). Returns (Phi curves,
+    devices if given (the host indexes the gathered results; with several processes every
+    process does the same, on the same values). Returns (Phi curves,
     bounds, the plans' statistics).
     """
     shard = lambda tree: parallel.shard_batch(tree, mesh)
@@ -191,10 +192,12 @@ def _planned_episode_fn(env: CoverageEnv, policy, mesh=None):
     else:
         parts = ((None, runner(policy, True)),)
 
+    put, get = parallel.host_io(mesh)  # host-side indexing, also with several processes
+
     def run(key, params):
         n = jax.tree.leaves(params)[0].shape[0]
-        keys = jax.random.split(key, n)
-        state, lb = start(keys, params)
+        keys, params = get((jax.random.split(key, n), params))
+        state, lb = get(start(*put((keys, params))))
         plans = policy.make_plans(state, params, mesh=mesh)
         usable, draws = np.asarray(plans.usable), restarts_drawn(plans, policy.cfg)
         phi = np.zeros((n, env.config.max_steps + 1), np.float32)
@@ -205,7 +208,7 @@ def _planned_episode_fn(env: CoverageEnv, policy, mesh=None):
                 rows = np.pad(idx, (0, -idx.size % parallel.mesh_size(mesh)), mode="edge")
                 take = lambda x, rows=rows: x[rows]
                 sub = jax.tree.map(take, (keys, params, state, plans))
-                phi[idx] = np.asarray(fn(*sub))[: idx.size]
+                phi[idx] = get(fn(*put(sub)))[: idx.size]
         return phi, lb, {"plan_usable": usable, "plan_draws": draws}
 
     return run

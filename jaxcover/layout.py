@@ -256,20 +256,24 @@ def plan_batch(
     by ~1 mm sends the swap search to another local optimum of nearly the same cost). One
     compile per batch shape and config. With ``select="lowest"`` every episode draws every
     restart, so the batch is one vmapped :func:`make_plan` instead (``chunk`` unused). ``mesh``
-    (:func:`jaxcover.parallel.make_mesh`, one process) splits each chunk over its devices.
+    (:func:`jaxcover.parallel.make_mesh`; several processes too) splits each chunk over its
+    devices. Returns the plans as host (NumPy) arrays.
     """
     if chunk < 1:
         raise ValueError(f"plan_batch needs chunk >= 1, got {chunk}")
     devices = parallel.mesh_size(mesh)
     chunk += -chunk % devices  # lanes split evenly over the devices
     lanes_fn, finish_fn, whole_fn = _batch_fns(cfg, mesh)
+    # host values in, host values out (several processes: every process has the same ones)
+    put, get = parallel.host_io(mesh)
+    pos0, agent_mask, params = get((pos0, agent_mask, params))
     n, r = pos0.shape[0], cfg.restarts
     # padded (the last episode repeated) to a multiple of the devices
     rows = np.pad(np.arange(n), (0, -n % devices), mode="edge")
     take = lambda x: x[rows]
     if cfg.select == "lowest":  # every episode draws every restart: one vmapped program
-        plans = whole_fn(take(pos0), take(agent_mask), jax.tree.map(take, params))
-        return jax.tree.map(lambda x: x[:n], plans)
+        plans = whole_fn(*put((take(pos0), take(agent_mask), jax.tree.map(take, params))))
+        return jax.tree.map(lambda x: x[:n], get(plans))
     phis = np.full((n, r), np.inf, np.float32)
     layouts = np.zeros((n, r, *pos0.shape[1:]), np.float32)
     drawn = np.zeros(n, np.int64)  # restarts drawn so far per episode
@@ -285,22 +289,18 @@ def plan_batch(
         for i in range(0, ep.size, chunk):
             e, k = ep[i : i + chunk], kk[i : i + chunk]
             pad = chunk - e.size  # the last chunk: repeat its last lane
-            lay, phi = lanes_fn(
-                pos0,
-                agent_mask,
-                params,
-                np.pad(e, (0, pad), mode="edge"),
-                np.pad(k, (0, pad), mode="edge").astype(np.int32),
-            )
-            layouts[e, k] = np.asarray(lay)[: e.size]
-            phis[e, k] = np.asarray(phi)[: e.size]
+            ee = np.pad(e, (0, pad), mode="edge")
+            kk_ = np.pad(k, (0, pad), mode="edge").astype(np.int32)
+            lay, phi = get(lanes_fn(*put((pos0, agent_mask, params, ee, kk_))))
+            layouts[e, k] = lay[: e.size]
+            phis[e, k] = phi[: e.size]
         done = (drawn >= r) | (phis < cfg.usable_below).any(axis=1)
     # the first usable draw, else the lowest Phi (all were drawn; first index on ties)
     usable = phis < cfg.usable_below
     best = np.where(usable.any(axis=1), np.argmax(usable, axis=1), np.argmin(phis, axis=1))
     best = best[rows].astype(np.int32)
-    plans = finish_fn(take(pos0), take(agent_mask), layouts[rows, best], phis[rows, best], best)
-    return jax.tree.map(lambda x: x[:n], plans)
+    batch = (take(pos0), take(agent_mask), layouts[rows, best], phis[rows, best], best)
+    return jax.tree.map(lambda x: x[:n], get(finish_fn(*put(batch))))
 
 
 def restarts_drawn(plans: Plan, cfg: LayoutConfig) -> np.ndarray:

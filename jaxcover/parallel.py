@@ -189,6 +189,16 @@ def to_host(tree):
     return jax.tree.map(get, tree)
 
 
+def host_io(mesh: Mesh | None):
+    """``(put, get)`` for host-side loops around jitted calls on ``mesh``: ``get`` turns the
+    outputs into NumPy (:func:`to_host`) and ``put`` the host inputs into arrays the mesh's
+    program takes: replicated over all processes' devices (:func:`replicate`) where there are
+    several processes, unchanged in one (jit places them itself)."""
+    if jax.process_count() > 1:
+        return (lambda tree: replicate(tree, mesh)), to_host
+    return (lambda tree: tree), to_host
+
+
 def check_divisible(n: int, mesh: Mesh | None, what: str) -> None:
     d = mesh_size(mesh)
     if n % d:

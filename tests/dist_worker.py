@@ -235,8 +235,8 @@ def _planned_eval_setting():
 
 def multihost(out):
     """One process of a 2-process run (2 devices each): PPO iterations over all 4 devices, then
-    part_eval's hybrid evaluated with its episodes split over all 4 (the in-jit planned path,
-    which several processes take)."""
+    part_eval's hybrid evaluated with its episodes split over all 4 (planned host-side by every
+    process on the same values)."""
     cfg = load_config(None, PPO_ONLY)
     mesh = parallel.make_mesh()
     logged = []

@@ -187,10 +187,12 @@ def test_two_processes_match_one_device(workers):
     outs = [_result(workers, f"multihost{i}") for i in range(2)]
     for o in outs:
         assert list(o.pop("__devices")) == [4, 2]
-    # the hybrid over both processes (in-jit planning) == part_eval's on one device (host-side)
+    # the hybrid planned host-side over both processes == part_eval's on one device
     want = next(r for r in _result(workers, "eval")["rows_1"] if r["method"] == "planned")
     for o in outs:
         got = json.loads(str(o.pop("__planned_row")))
+        assert got["plan_usable_rate"] == want["plan_usable_rate"]  # host-side statistics
+        assert got["plan_draws_mean"] == want["plan_draws_mean"]
         for k in EXACT | {"episodes", "successes"}:
             assert got[k] == want[k] or (got[k] != got[k] and want[k] != want[k]), (k, got, want)
     assert list(outs[0].pop("__logged")) == [1, 2]  # metrics are logged once, on process 0
