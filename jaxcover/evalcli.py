@@ -530,11 +530,7 @@ def main(argv=None):
         summary = summarize_across_seeds(rows, labels)
         extra.update(policies=dict(zip(labels, paths, strict=True)), across_policies=summary)
     EV.write_results(rows, excluded, out_json=a.json, out_dir=a.out, extra=extra)
-    print(EV.format_table(rows))
-    if claims := EV.format_claim_lines(rows):
-        print(claims)
-    if plans := EV.format_plan_line(rows):
-        print(plans)
+    print("\n".join(EV.format_summary(rows)))
     across = os.path.join(a.out, "across_policies.md")
     if summary is None and os.path.exists(across):
         os.remove(across)  # an earlier multi-policy run's, not these results'

@@ -440,44 +440,56 @@ def format_table(rows) -> str:
 _CLAIM = {True: "yes", False: "no", None: "n/a"}
 
 
+def _lines_per_method(rows, field: str, head, cell) -> str:
+    """One line per method whose rows carry ``field``: ``head(method)`` then ``cell(row)`` per
+    agent count, comma-separated; "" if no row carries it."""
+    lines = []
+    for m in dict.fromkeys(r["method"] for r in rows if field in r):
+        cells = [cell(r) for r in rows if r["method"] == m and field in r]
+        lines.append(head(m) + ", ".join(cells))
+    return "\n".join(lines)
+
+
 def format_claim_lines(rows) -> str:
     """Per method compared with the controller (rows with ``meets_paper_claim``), one line: per
     agent count whether it meets the paper's claim, its success rate against the controller's
     and its time ratio; "" without a controller row."""
     ctrl = {r["agents"]: r for r in rows if r["method"] == "controller"}
-    lines = []
-    for m in dict.fromkeys(r["method"] for r in rows if "meets_paper_claim" in r):
-        cells = []
-        for r in rows:
-            if r["method"] != m or "meets_paper_claim" not in r:
-                continue
-            c = ctrl[r["agents"]]
-            ratio = r["time_ratio"]
-            cells.append(
-                f"n={r['agents']} {_CLAIM[r['meets_paper_claim']]} "
-                f"({100 * r['success_rate']:.1f}% vs {100 * c['success_rate']:.1f}%, "
-                + (f"{ratio:.2f}x)" if np.isfinite(ratio) else "no time ratio)")
-            )
-        lines.append(
-            f"{m} vs controller (at least its success, at most {PAPER_TIME_RATIO}x its mean "
-            "time): " + ", ".join(cells)
+
+    def cell(r):
+        ratio = r["time_ratio"]
+        return (
+            f"n={r['agents']} {_CLAIM[r['meets_paper_claim']]} "
+            f"({100 * r['success_rate']:.1f}% vs {100 * ctrl[r['agents']]['success_rate']:.1f}%, "
+            + (f"{ratio:.2f}x)" if np.isfinite(ratio) else "no time ratio)")
         )
-    return "\n".join(lines)
+
+    head = lambda m: (
+        f"{m} vs controller (at least its success, at most {PAPER_TIME_RATIO}x its mean time): "
+    )
+    return _lines_per_method(rows, "meets_paper_claim", head, cell)
 
 
 def format_plan_line(rows) -> str:
     """One line per planned method (rows with ``plan_usable_rate``): per agent count the share
     of episodes whose layout was usable (the rest ran the wrapped policy) and the restarts drawn
     per episode; "" if no row is planned."""
-    lines = []
-    for m in dict.fromkeys(r["method"] for r in rows if "plan_usable_rate" in r):
-        cells = [
+    return _lines_per_method(
+        rows,
+        "plan_usable_rate",
+        lambda m: f"{m}: usable plans (restarts drawn per episode): ",
+        lambda r: (
             f"n={r['agents']} {100 * r['plan_usable_rate']:.1f}% ({r['plan_draws_mean']:.2f})"
-            for r in rows
-            if r["method"] == m and "plan_usable_rate" in r
-        ]
-        lines.append(f"{m}: usable plans (restarts drawn per episode): " + ", ".join(cells))
-    return "\n".join(lines)
+        ),
+    )
+
+
+def format_summary(rows) -> list[str]:
+    """The table, then the claim and plan lines where there are any: what eval.py prints and
+    ``table.md`` starts with."""
+    return [format_table(rows)] + [
+        x for x in (format_claim_lines(rows), format_plan_line(rows)) if x
+    ]
 
 
 def format_domain_table(rows) -> str:
@@ -536,11 +548,7 @@ def write_results(rows, excluded, out_json=None, out_dir=None, extra=None):
     if out_dir:
         os.makedirs(out_dir, exist_ok=True)
         with open(os.path.join(out_dir, "table.md"), "w") as f:
-            f.write(format_table(rows) + "\n")
-            if claims := format_claim_lines(rows):
-                f.write("\n" + claims + "\n")
-            if plans := format_plan_line(rows):
-                f.write("\n" + plans + "\n")
+            f.write("\n\n".join(format_summary(rows)) + "\n")
             if any("per_domain" in r for r in rows):
                 f.write("\nPer domain (success / mean convergence time):\n\n")
                 f.write(format_domain_table(rows) + "\n")

@@ -274,6 +274,7 @@ def plan_batch(
     if cfg.select == "lowest":  # every episode draws every restart: one vmapped program
         plans = whole_fn(*put((take(pos0), take(agent_mask), jax.tree.map(take, params))))
         return jax.tree.map(lambda x: x[:n], get(plans))
+    batch_in = put((pos0, agent_mask, params))  # the same for every chunk
     phis = np.full((n, r), np.inf, np.float32)
     layouts = np.zeros((n, r, *pos0.shape[1:]), np.float32)
     drawn = np.zeros(n, np.int64)  # restarts drawn so far per episode
@@ -291,7 +292,7 @@ def plan_batch(
             pad = chunk - e.size  # the last chunk: repeat its last lane
             ee = np.pad(e, (0, pad), mode="edge")
             kk_ = np.pad(k, (0, pad), mode="edge").astype(np.int32)
-            lay, phi = get(lanes_fn(*put((pos0, agent_mask, params, ee, kk_))))
+            lay, phi = get(lanes_fn(*batch_in, *put((ee, kk_))))
             layouts[e, k] = lay[: e.size]
             phis[e, k] = phi[: e.size]
         done = (drawn >= r) | (phis < cfg.usable_below).any(axis=1)

@@ -165,13 +165,10 @@ def part_seeds(out):
 def part_eval(out):
     """Evaluation (actor and controller) with the episodes split over 1, 2 and 4 devices."""
     res = {}
-    cfg = load_config(None, PPO_ONLY + ["env.max_steps=300"])  # 30 s: the controller succeeds
-    tr = ppo.make_train(cfg)
-    pa = jax.jit(tr.init_bc_free)(jax.random.PRNGKey(0)).actor_params
-    actor = make_actor_policy(cfg.network, pa, ctrl_cfg=cfg.controller)
+    cfg, tr, actor, planned, doms = _eval_setting()
     pols = {"policy": actor, "controller": make_controller_policy(cfg.controller)}
     # the hybrid (jaxcover.layout): planned host-side, sub-batches split over the devices
-    _, pols["planned"], doms = _planned_eval_setting()
+    pols["planned"] = planned
     p10 = tasks.params_for(tr.env.config, [(doms[i % 2], 4) for i in range(10)])
     phis, rows = {}, {}
     for d in (1, 2, 4):
@@ -222,15 +219,16 @@ def part_eval(out):
     return res
 
 
-def _planned_eval_setting():
-    """part_eval's hybrid: its initial actor as the fallback, its tasks (10 episodes, 4 agents)."""
-    cfg = load_config(None, PPO_ONLY + ["env.max_steps=300"])
+def _eval_setting():
+    """part_eval's setting: (config, trainer, its initial actor, the hybrid with that actor as
+    the fallback, the tasks' domains)."""
+    cfg = load_config(None, PPO_ONLY + ["env.max_steps=300"])  # 30 s: the controller succeeds
     tr = ppo.make_train(cfg)
     pa = jax.jit(tr.init_bc_free)(jax.random.PRNGKey(0)).actor_params
     actor = make_actor_policy(cfg.network, pa, ctrl_cfg=cfg.controller)
     small = LayoutConfig(grid=16, lloyd_iters=8, descent_steps=40, restarts=4)
     doms = [tasks.parse_spec("square:3")[0], tasks.parse_spec("pentagon:3")[0]]
-    return tr.env, PlannedPolicy("switch", small, policy=actor), doms
+    return cfg, tr, actor, PlannedPolicy("switch", small, policy=actor), doms
 
 
 def multihost(out):
@@ -244,9 +242,9 @@ def multihost(out):
     rs = jax.jit(tr.init_bc_free)(parallel.replicate(jax.random.PRNGKey(0), mesh))
     rs, _ = jax.jit(tr.run, static_argnums=1)(rs, 2)
     actor = parallel.to_host(rs.actor_params)
-    env, planned, doms = _planned_eval_setting()
-    fn = EV.make_episode_fn(env, planned, mesh)
-    ep = EV.run_episodes(env, fn, jax.random.PRNGKey(3), doms, 4, 10)
+    _, tr_eval, _, planned, doms = _eval_setting()
+    fn = EV.make_episode_fn(tr_eval.env, planned, mesh)
+    ep = EV.run_episodes(tr_eval.env, fn, jax.random.PRNGKey(3), doms, 4, 10)
     row = EV.summarize_episodes("planned", 4, ep)
     save_flat(
         out,
