@@ -209,7 +209,12 @@ def load_domains(spec: str) -> list[Domain]:
         except (OSError, json.JSONDecodeError) as e:
             raise ValueError(f"cannot read domains file {spec!r}: {e}") from None
         if not isinstance(data, list) or not data:
-            raise ValueError(f"domains file {spec!r} must hold a non-empty JSON list of polygons")
+            kinds = {dict: "an object", str: "a string", bool: "a boolean", type(None): "null"}
+            got = "an empty list" if data == [] else kinds.get(type(data), "a number")
+            raise ValueError(
+                f"domains file {spec!r} must hold a non-empty JSON list of polygons, got {got}; "
+                'e.g. [[[0, 0], [2, 0], [0, 2]], {"name": "L", "vertices": [[0, 0], ...]}]'
+            )
         out = []
         for k, item in enumerate(data):
             name, verts = f"user{k}", item

@@ -336,8 +336,15 @@ def main(argv=None):
         "(default: the shipped policy, or the controller if none is shipped). "
         "Several policies: per-policy rows plus mean and spread across them",
     )
-    ap.add_argument("--episodes", type=int, default=1000)
-    ap.add_argument("--agents", type=_agents, default=(5, 6, 7, 8, 9))
+    ap.add_argument(
+        "--episodes", type=int, default=1000, help="episodes per agent count (default: 1000)"
+    )
+    ap.add_argument(
+        "--agents",
+        type=_agents,
+        default=(5, 6, 7, 8, 9),
+        help="comma-separated agent counts (default: 5,6,7,8,9)",
+    )
     ap.add_argument(
         "--domains",
         default="train",
@@ -348,11 +355,16 @@ def main(argv=None):
         "--out", default="eval_out", help="directory for table.md, results.{json,csv}, figures"
     )
     ap.add_argument("--json", default=None, help="also write the rows to this JSON file")
-    ap.add_argument("--no-figures", action="store_true")
+    ap.add_argument("--no-figures", action="store_true", help="write the tables only")
     ap.add_argument(
         "--no-feasibility", action="store_true", help="evaluate on all domains at every n"
     )
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seed of the episodes' start lines, the same for every method",
+    )
     ap.add_argument(
         "--gate",
         type=float,

@@ -133,16 +133,7 @@ def make_episode_fn(env: CoverageEnv, policy, mesh=None):
         lb = _bounds(state.pos, state.agent_mask, params)
         return state, obs, k_run, env.potential(state, params), lb
 
-    @jax.jit
-    def run(key, params):
-        n = jax.tree.leaves(params)[0].shape[0]
-        keys, params = parallel.shard_batch((jax.random.split(key, n), params), mesh)
-        return parallel.replicate_constraint(jax.vmap(one)(keys, params), mesh)
-
-    @jax.jit
-    def run_batched(key, params):
-        n = jax.tree.leaves(params)[0].shape[0]
-        keys, params = parallel.shard_batch((jax.random.split(key, n), params), mesh)
+    def controller_batch(keys, params):  # the batch-minor kernel over the whole batch
         state, obs, k_run, phi0, lb = jax.vmap(start)(keys, params)
         _, phi = batched.controller_rollout(
             env.config,
@@ -152,12 +143,17 @@ def make_episode_fn(env: CoverageEnv, policy, mesh=None):
             key=k_run,
             bobs=batched.from_env_obs(obs),
         )
-        out = jnp.concatenate([phi0[:, None], phi.T], axis=1), lb
-        return parallel.replicate_constraint(out, mesh)
+        return jnp.concatenate([phi0[:, None], phi.T], axis=1), lb
 
-    if ctrl_cfg is not None:
-        run_batched.batch_minor = True
-        return run_batched
+    def episodes(batch_fn):  # one key per episode, the batch split over the mesh
+        split = parallel.split_gathered(batch_fn, mesh)
+        n = lambda params: jax.tree.leaves(params)[0].shape[0]
+        return jax.jit(lambda key, params: split(jax.random.split(key, n(params)), params))
+
+    if ctrl_cfg is None:
+        return episodes(jax.vmap(one))
+    run = episodes(controller_batch)
+    run.batch_minor = True
     return run
 
 
@@ -172,20 +168,18 @@ def _planned_episode_fn(env: CoverageEnv, policy, mesh=None):
     process does the same, on the same values). Returns (Phi curves,
     bounds, the plans' statistics).
     """
-    shard = lambda tree: parallel.shard_batch(tree, mesh)
-    gather = lambda tree: parallel.replicate_constraint(tree, mesh)
 
-    @jax.jit
-    def start(keys, params):
-        keys, params = shard((keys, params))
+    def starts(keys, params):
         state = jax.vmap(lambda k, p: start_state(env, k, p))(keys, params)
-        return gather((state, jax.vmap(_bounds)(state.pos, state.agent_mask, params)))
+        return state, jax.vmap(_bounds)(state.pos, state.agent_mask, params)
+
+    start = jax.jit(parallel.split_gathered(starts, mesh))
 
     def runner(pol, with_plan):
         def one(key, params, state, plan):
             return rollout(env, pol, key, params, start=state, plan=plan if with_plan else None).phi
 
-        return jax.jit(lambda *batch: gather(jax.vmap(one)(*shard(batch))))
+        return jax.jit(parallel.split_gathered(jax.vmap(one), mesh))
 
     if policy.mode == "switch":
         parts = ((True, runner(policy.track, True)), (False, runner(policy.policy, False)))
@@ -224,15 +218,19 @@ def count_key(key, n_agents: int):
     return jax.random.fold_in(key, n_agents)
 
 
+def episode_domains(domain_list, episodes: int) -> np.ndarray:
+    """Each episode's index into ``domain_list``: episode i on domain i % len(domain_list)."""
+    return np.arange(episodes) % len(domain_list)
+
+
 def episode_params(config, domain_list, n_agents: int, episodes: int):
-    """The batched task of :func:`run_episodes`: episode i on domain i % len(domain_list)."""
-    idx = np.arange(episodes) % len(domain_list)
+    """The batched task of :func:`run_episodes` (domains by :func:`episode_domains`)."""
+    idx = episode_domains(domain_list, episodes)
     return tasks.params_for(config, [(domain_list[i], n_agents) for i in idx])
 
 
 def run_episodes(env, episode_fn, key, domain_list, n_agents, episodes) -> EpisodeResults:
     """``episodes`` episodes at ``n_agents``, domain i % len(domain_list) for episode i."""
-    idx = np.arange(episodes) % len(domain_list)
     params = episode_params(env.config, domain_list, n_agents, episodes)
     phi, lb, *stats = episode_fn(key, params)  # a planned policy's: its plans' statistics
     succ, t = metrics.success_and_time(phi, env.config.dt)
@@ -242,7 +240,7 @@ def run_episodes(env, episode_fn, key, domain_list, n_agents, episodes) -> Episo
         time=np.asarray(t),
         lower_bound=np.asarray(lb[:, 0]),
         final_phi=np.asarray(phi[:, -1]),
-        domain_index=idx,
+        domain_index=episode_domains(domain_list, episodes),
         strict_lower_bound=np.asarray(lb[:, 1]),
     )
 

@@ -224,21 +224,17 @@ def make_plan(pos0, agent_mask, params: EnvParams, cfg: LayoutConfig) -> Plan:
 def _batch_fns(cfg: LayoutConfig, mesh=None):
     """jit-compiled (restarts on gathered lanes, finish over the batch) for one config, the
     lanes split over ``mesh``'s devices if given."""
-    shard = lambda tree: parallel.shard_batch(tree, mesh)
-    gather = lambda tree: parallel.replicate_constraint(tree, mesh)
+    split = lambda fn: parallel.split_gathered(jax.vmap(fn), mesh)
+    picks = split(lambda p, m, prm, k: plan_restart(p, m, prm, cfg, k))
 
     def lanes(pos0, agent_mask, params, episode, k):
         take = lambda x: x[episode]
-        pick = lambda p, m, prm, kk: plan_restart(p, m, prm, cfg, kk)
-        batch = shard((take(pos0), take(agent_mask), jax.tree.map(take, params), k))
-        return gather(jax.vmap(pick)(*batch))
+        return picks(take(pos0), take(agent_mask), jax.tree.map(take, params), k)
 
-    finish = jax.vmap(lambda p, m, lay, phi, k: finish_plan(p, m, lay, phi, k, cfg))
-    whole = jax.vmap(lambda p, m, prm: make_plan(p, m, prm, cfg))
     return (
         jax.jit(lanes),
-        jax.jit(lambda *batch: gather(finish(*shard(batch)))),
-        jax.jit(lambda *batch: gather(whole(*shard(batch)))),
+        jax.jit(split(lambda p, m, lay, phi, k: finish_plan(p, m, lay, phi, k, cfg))),
+        jax.jit(split(lambda p, m, prm: make_plan(p, m, prm, cfg))),
     )
 
 

@@ -154,6 +154,12 @@ def replicate_constraint(tree, mesh: Mesh | None):
     return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, sh), tree)
 
 
+def split_gathered(fn, mesh: Mesh | None):
+    """``fn`` over batched arguments, for use inside jit: the arguments split over ``mesh``'s
+    devices along their leading axis, the outputs gathered (replicated on every device)."""
+    return lambda *batch: replicate_constraint(fn(*shard_batch(batch, mesh)), mesh)
+
+
 def replicate(tree, mesh: Mesh | None):
     """Host values (the same on every process) -> arrays replicated over the mesh.
 

@@ -324,6 +324,10 @@ def test_repeated_domains_are_kept_once_and_clashing_names_refused(tmp_path):
     )
     with pytest.raises(ValueError, match="two different polygons are named 'a'"):
         D.load_domains(str(f))
+    for data, got in (({"domains": [sq]}, "an object"), ([], "an empty list"), (3, "a number")):
+        f.write_text(json.dumps(data))
+        with pytest.raises(ValueError, match=f"non-empty JSON list of polygons, got {got}"):
+            D.load_domains(str(f))
 
 
 def test_random_pool_specs_and_trajectory_spread():

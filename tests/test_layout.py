@@ -143,12 +143,15 @@ def _assert_same_assigned_layouts(got, want, pos0, use, atol=1e-3):
 
 @pytest.mark.parametrize("select", ["first", "lowest"])
 def test_plan_batch_equals_make_plan_per_episode(select):
-    """layout.plan_batch (host-side chunks of (episode, restart) lanes) makes the plans that
-    vmap(make_plan) makes, whatever the chunk: tiny chunks pad and draw ahead several restarts
-    per episode, a large one does not."""
+    """layout.plan_batch (host-side chunks of (episode, restart) lanes for "first", one vmapped
+    program for "lowest") makes the plans that make_plan makes for one episode at a time,
+    whatever the chunk: tiny chunks pad and draw ahead several restarts per episode, a large one
+    does not."""
     cfg = dataclasses.replace(SMALL, select=select)
     _, _, params, st = _starts()
-    want = jax.jit(jax.vmap(lambda s, p: layout.make_plan(s.pos, s.agent_mask, p, cfg)))(st, params)
+    one = jax.jit(lambda s, p: layout.make_plan(s.pos, s.agent_mask, p, cfg))
+    per = [one(*jax.tree.map(lambda x, i=i: x[i], (st, params))) for i in range(len(st.pos))]
+    want = jax.tree.map(lambda *xs: np.stack(xs), *per)
     assert 0 < float(np.mean(want.usable)) < 1  # both kinds of episode
     use = np.asarray(want.usable)
     for chunk in (5, 64):
