@@ -22,6 +22,7 @@ from jaxcover import checkpoint as ckpt
 from jaxcover import domains as D
 from jaxcover import evaluation as EV
 from jaxcover import parallel
+from jaxcover import robustness as R
 from jaxcover.controller import ControllerConfig, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig
 from jaxcover.layout import LayoutConfig, PlannedPolicy, parse_layout_config
@@ -408,6 +409,15 @@ def main(argv=None):
         "'grid=64,lloyd_iters=60,descent_steps=2000,restarts=1,select=lowest,settle=0', 27's)",
     )
     ap.add_argument(
+        "--noise",
+        default="",
+        metavar="pos=S,vel=S,act=S",
+        help="run every method (the controller too) under white Gaussian noise "
+        "(jaxcover.robustness): stds of the measured positions (m) and velocities (m/s) that "
+        "the observation is computed from, and of a disturbance on the commanded "
+        "acceleration (m/s^2); e.g. 'pos=0.1,act=0.5'. The environment and Phi stay exact",
+    )
+    ap.add_argument(
         "--devices",
         type=int,
         default=None,
@@ -453,6 +463,12 @@ def main(argv=None):
             sys.exit(f"error: {e}")
     elif a.layout_config or a.layout_restarts is not None:
         sys.exit("error: --layout-config and --layout-restarts need --layout switch|base")
+    try:
+        noise = R.parse_noise(a.noise)
+    except ValueError as e:
+        sys.exit(f"error: --{e}")
+    if noise and a.layout is not None:
+        sys.exit("error: --noise does not combine with --layout (a plan would see the exact start)")
     settle = None
     if a.settle is not None:
         if policy_path in ("controller", "planner"):
@@ -498,6 +514,9 @@ def main(argv=None):
         if a.layout is not None:
             pols = with_layout(pols, a.layout, lcfg)
             fig_pols = None if fig_pols is None else with_layout(fig_pols, a.layout, lcfg)
+        if noise:
+            noisy = lambda d: R.noisy_policies(CoverageEnv(env_cfg), d, noise)
+            pols, fig_pols = noisy(pols), (None if fig_pols is None else noisy(fig_pols))
         D.load_domains(a.domains)
     except ValueError as e:
         sys.exit(f"error: {e}")
@@ -536,13 +555,16 @@ def main(argv=None):
         extra["layout"] = a.layout
         extra["layout_restarts"] = lcfg.restarts
         extra["layout_config"] = dataclasses.asdict(lcfg)
+    if noise:
+        extra["noise"] = dataclasses.asdict(noise)
     extra["devices"] = parallel.mesh_size(mesh)
     summary = None
     if labels:
         summary = summarize_across_seeds(rows, labels)
         extra.update(policies=dict(zip(labels, paths, strict=True)), across_policies=summary)
-    EV.write_results(rows, excluded, out_json=a.json, out_dir=a.out, extra=extra)
-    print("\n".join(EV.format_summary(rows)))
+    notes = [f"Every method under {noise.describe()} (jaxcover.robustness)."] if noise else []
+    EV.write_results(rows, excluded, out_json=a.json, out_dir=a.out, extra=extra, notes=notes)
+    print("\n".join(notes + EV.format_summary(rows)))
     across = os.path.join(a.out, "across_policies.md")
     if summary is None and os.path.exists(across):
         os.remove(across)  # an earlier multi-policy run's, not these results'

@@ -533,9 +533,10 @@ def _json_ready(x):
     return x
 
 
-def write_results(rows, excluded, out_json=None, out_dir=None, extra=None):
+def write_results(rows, excluded, out_json=None, out_dir=None, extra=None, notes=()):
     """``results.json`` / ``--json`` (rows, excluded pairs, extra; NaN written as null),
-    ``table.md`` and ``results.csv`` (NaN written as nan)."""
+    ``table.md`` (``notes``, lines of text, above the table) and ``results.csv`` (NaN written
+    as nan)."""
     payload = _json_ready({"rows": rows, "excluded": excluded, **(extra or {})})
     if out_json:
         d = os.path.dirname(out_json)
@@ -546,7 +547,7 @@ def write_results(rows, excluded, out_json=None, out_dir=None, extra=None):
     if out_dir:
         os.makedirs(out_dir, exist_ok=True)
         with open(os.path.join(out_dir, "table.md"), "w") as f:
-            f.write("\n\n".join(format_summary(rows)) + "\n")
+            f.write("\n\n".join([*notes, *format_summary(rows)]) + "\n")
             if any("per_domain" in r for r in rows):
                 f.write("\nPer domain (success / mean convergence time):\n\n")
                 f.write(format_domain_table(rows) + "\n")

@@ -1,0 +1,123 @@
+"""Success and convergence time under sensor and actuation noise (beyond the paper).
+
+Every method runs Table 1's episodes (the same start lines per agent count as ``eval.py``, the
+feasible pairs of ``--domains``) at several noise levels (:mod:`jaxcover.robustness`: stds of the
+measured positions and velocities the observation is computed from, and of a disturbance on the
+commanded acceleration). The levels are one vmapped axis of one compiled program per method
+and agent count (the stds are traced), so a sweep costs one compile per cell, not one per level:
+
+    python bench/noise_robustness.py [--episodes 200] [--agents 5,6,7,8,9] [--policy PATH]
+        [--levels pos=0.01 pos=0.03 act=0.3 ...] [--domains train]
+
+Prints two Markdown tables, per level, for the policy and the controller at each count and
+their mean over the counts: the paper's success / mean convergence time (below 0.15 before 30 s
+and staying below), and how often and how soon Phi first dips below 0.15 at all (under noise a
+run can reach a subcover and be shaken out of it again).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxcover import domains, metrics
+from jaxcover import evaluation as EV
+from jaxcover import robustness as R
+from jaxcover.controller import make_controller_policy
+from jaxcover.env import CoverageEnv
+from jaxcover.evalcli import SHIPPED_POLICY, _agents, feasibility_table, load_policy_for_eval
+from jaxcover.rollout import rollout
+
+LEVELS = (
+    "pos=0",
+    "pos=0.01",
+    "pos=0.03",
+    "pos=0.1",
+    "vel=0.05",
+    "vel=0.2",
+    "act=0.1",
+    "act=0.3",
+    "act=1",
+    "pos=0.03,vel=0.05,act=0.3",
+)
+
+
+def level_runner(env: CoverageEnv, policy):
+    """jit: (stds (L, 3), keys (E,), params (E,)) -> Phi curves (L, E, T+1)."""
+
+    def one(std, key, params):
+        pol = R.with_noise(env, policy, std[0], std[1], std[2])
+        return rollout(env, pol, key, params).phi
+
+    over_episodes = jax.vmap(one, in_axes=(None, 0, 0))
+    return jax.jit(jax.vmap(over_episodes, in_axes=(0, None, None)))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=200)
+    ap.add_argument("--agents", type=_agents, default=(5, 6, 7, 8, 9))
+    ap.add_argument("--policy", default=SHIPPED_POLICY)
+    ap.add_argument("--domains", default="train")
+    ap.add_argument("--levels", nargs="+", default=list(LEVELS), metavar="pos=S,vel=S,act=S")
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    levels = [R.parse_noise(s) for s in a.levels]
+    stds = jnp.asarray([dataclasses.astuple(lv) for lv in levels], jnp.float32)
+    policy, cfg = load_policy_for_eval(a.policy)
+    methods = {"policy": policy, "controller": make_controller_policy(cfg.controller)}
+    env = CoverageEnv(cfg.env)
+    dl = domains.load_domains(a.domains)
+    feas = feasibility_table(dl, a.agents)
+    t0 = time.perf_counter()
+    cells = {}  # (method, n) -> [(success rate, mean time) per level]
+    for n in a.agents:
+        keep, _ = EV.feasible_domains(dl, n, feas)
+        if not keep:
+            continue
+        env_n = EV.trimmed_env(env, n)
+        params = EV.episode_params(env_n.config, keep, n, a.episodes)
+        keys = jax.random.split(EV.count_key(jax.random.PRNGKey(a.seed), n), a.episodes)
+        for m, pol in methods.items():
+            phi = np.asarray(level_runner(env_n, pol)(stds, keys, params))
+            out = []
+            for curves in phi:
+                s = metrics.summarize(*metrics.success_and_time(curves, env.config.dt))
+                below = curves[:, :-1] < metrics.PHI_THRESHOLD  # before the last sample
+                first = np.argmax(below, axis=1) * env.config.dt
+                reached = below.any(axis=1)
+                t = float(np.mean(first[reached])) if reached.any() else float("nan")
+                out.append((s["success_rate"], s["convergence_time_mean"], reached.mean(), t))
+            cells[m, n] = out
+    wall = time.perf_counter() - t0
+    counts = sorted({n for _, n in cells})
+    head = [f"n={n} {m}" for n in counts for m in methods] + [f"mean {m}" for m in methods]
+    print(
+        f"# {a.episodes} episodes per count, domains {a.domains}, policy {os.path.relpath(a.policy)}"
+    )
+    fmt = lambda s, t: f"{100 * s:.1f}% / " + ("-" if np.isnan(t) else f"{t:.2f}")
+    for title, j in (
+        ("success / mean convergence time (s), the paper's metric", 0),
+        ("first below 0.15 before 30 s: share / mean first time (s)", 2),
+    ):
+        print(f"\n{title}\n")
+        print("| noise (pos m, vel m/s, act m/s^2) | " + " | ".join(head) + " |")
+        print("|---" * (len(head) + 1) + "|")
+        for i, lv in enumerate(levels):
+            row = [fmt(*cells[m, n][i][j : j + 2]) for n in counts for m in methods]
+            for m in methods:
+                s = np.mean([cells[m, n][i][j] for n in counts])
+                t = [cells[m, n][i][j + 1] for n in counts]
+                row.append(fmt(s, np.nan if np.all(np.isnan(t)) else np.nanmean(t)))
+            print(f"| {lv.pos:g}, {lv.vel:g}, {lv.act:g} | " + " | ".join(row) + " |")
+    print(f"\n({wall:.0f} s with compiles)")
+
+
+if __name__ == "__main__":
+    main()

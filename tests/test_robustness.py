@@ -1,0 +1,124 @@
+"""Sensor and actuation noise (jaxcover.robustness): exact when off, consistent when on."""
+
+import json
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxcover import domains, tasks
+from jaxcover import robustness as R
+from jaxcover.controller import make_controller_policy
+from jaxcover.env import CoverageEnv, EnvConfig
+from jaxcover.evalcli import main
+from jaxcover.rollout import rollout
+
+ENV = CoverageEnv(EnvConfig(max_agents=7, max_steps=60))
+
+
+def _task(n=5, episodes=3):
+    doms = [domains.square(), domains.pentagon()]
+    return tasks.params_for(ENV.config, [(doms[i % 2], n) for i in range(episodes)])
+
+
+def _phi(policy, params, seed=0):
+    keys = jax.random.split(jax.random.PRNGKey(seed), jax.tree.leaves(params)[0].shape[0])
+    return jax.jit(jax.vmap(lambda k, p: rollout(ENV, policy, k, p).phi))(keys, params)
+
+
+def test_zero_noise_is_the_unwrapped_policy_and_noise_changes_the_closed_loop():
+    ctrl = make_controller_policy()
+    params = _task()
+    exact = _phi(ctrl, params)
+    # the observation is recomputed in another compiled expression: equal to float32 rounding
+    np.testing.assert_allclose(_phi(R.with_noise(ENV, ctrl), params), exact, rtol=1e-5, atol=1e-5)
+    for noise in (dict(pos=0.1), dict(vel=0.1), dict(act=0.5)):
+        got = _phi(R.with_noise(ENV, ctrl, **noise), params)
+        assert np.all(np.isfinite(got)) and not np.allclose(got, exact), noise
+        np.testing.assert_array_equal(got[:, 0], exact[:, 0])  # Phi is of the true state
+
+
+def test_the_observation_is_recomputed_from_the_same_measured_positions():
+    """Every feature comes from one noisy draw of the positions: the others' relative
+    positions are differences of the measured own positions, and the boundary features are
+    those of the measured positions; padded agents stay zero."""
+    params = jax.tree.map(lambda x: x[1], _task(n=5))
+    state, obs = ENV.reset(jax.random.PRNGKey(3), params)
+    got = R.measured_observation(ENV, obs, params, jax.random.PRNGKey(4), 0.3, 0.2)
+    mask = np.asarray(obs.agent_mask)
+    p, v = np.asarray(got.own[:, 0:2]), np.asarray(got.own[:, 2:4])
+    err = (p - np.asarray(state.pos))[mask]
+    assert 0 < np.abs(err).max() < 5 * 0.3 and np.abs(v[mask]).max() > 0  # at rest: v is noise
+    np.testing.assert_array_equal(np.asarray(got.own)[~mask], 0.0)
+    for i in np.flatnonzero(mask):
+        want = sorted((p[i] - p[j] for j in np.flatnonzero(mask) if j != i), key=np.linalg.norm)
+        others = np.asarray(got.others[i])[np.asarray(got.others_mask[i])]
+        np.testing.assert_allclose(sorted(others, key=np.linalg.norm), want, atol=1e-5)
+    exact = ENV.observe(state.replace(pos=jnp.asarray(np.where(mask[:, None], p, 0.0))), params)
+    chex.assert_trees_all_close(got.own[:, 4:], exact.own[:, 4:], atol=1e-6)  # d, |d|, I(p)
+
+
+def test_actuation_noise_has_its_std_and_skips_padded_agents():
+    params = jax.tree.map(lambda x: x[0], _task(n=5))
+    _, obs = ENV.reset(jax.random.PRNGKey(0), params)
+    still = lambda key, obs, params: jnp.zeros_like(obs.own[:, 0:2])
+    pol = R.with_noise(ENV, still, act=0.7)
+    a = np.stack(
+        [np.asarray(pol(k, obs, params)) for k in jax.random.split(jax.random.PRNGKey(1), 400)]
+    )
+    mask = np.asarray(obs.agent_mask)
+    assert np.all(a[:, ~mask] == 0.0)
+    assert np.std(a[:, mask]) == pytest.approx(0.7, rel=0.05)
+    assert abs(np.mean(a[:, mask])) < 0.05
+
+
+def test_traced_stds_give_the_float_stds_episodes():
+    """The bench's premise: one program vmapped over the stds runs each level's episodes."""
+    ctrl = make_controller_policy()
+    params = _task(episodes=2)
+    key = jax.random.PRNGKey(2)
+    levels = jnp.asarray([[0.0, 0.0, 0.0], [0.05, 0.1, 0.3]])
+
+    def one(std, k, p):
+        return rollout(ENV, R.with_noise(ENV, ctrl, std[0], std[1], std[2]), k, p).phi
+
+    keys = jax.random.split(key, 2)
+    swept = jax.jit(jax.vmap(jax.vmap(one, (None, 0, 0)), (0, None, None)))(levels, keys, params)
+    for lv, got in zip(levels.tolist(), swept, strict=True):
+        np.testing.assert_allclose(got, _phi(R.with_noise(ENV, ctrl, *lv), params, 2), atol=1e-5)
+
+
+def test_parse_noise_and_its_errors():
+    assert R.parse_noise("") == R.NoiseConfig() and not R.parse_noise("pos=0")
+    assert R.parse_noise(" pos=0.1, act=2 ") == R.NoiseConfig(pos=0.1, act=2.0)
+    for spec, msg in (
+        ("pos", "NAME=VALUE"),
+        ("jitter=1", "NAME=VALUE"),
+        ("pos=a", "pos must be a number"),
+        ("pos=1,pos=2", "pos given twice"),
+        ("act=-1", "finite std >= 0"),
+        ("vel=inf", "finite std >= 0"),
+    ):
+        with pytest.raises(ValueError, match=msg):
+            R.parse_noise(spec)
+
+
+def test_eval_cli_noise(tmp_path, capsys):
+    out = tmp_path / "out"
+    args = ["--policy", "controller", "--episodes", "4", "--agents", "6", "--domains", "pentagon"]
+    main(args + ["--no-figures", "--noise", "pos=0.05,act=0.2", "--out", str(out)])
+    data = json.loads((out / "results.json").read_text())
+    assert data["noise"] == {"pos": 0.05, "vel": 0.0, "act": 0.2}
+    table = (out / "table.md").read_text()
+    assert table.startswith("Every method under sensor noise 0.05 m (positions)")
+    assert "| 6 | controller | 4 |" in table
+    for bad, msg in (
+        (["--noise", "pos=x"], "--noise: pos must be a number"),
+        (["--noise", "pos=0.1", "--layout", "switch"], "--noise does not combine with --layout"),
+    ):
+        with pytest.raises(SystemExit) as e:
+            main(args + ["--no-figures", "--out", str(tmp_path / "bad"), *bad])
+        assert msg in str(e.value)
+    assert not (tmp_path / "bad").exists()
