@@ -415,7 +415,8 @@ def main(argv=None):
         help="run every method (the controller too) under white Gaussian noise "
         "(jaxcover.robustness): stds of the measured positions (m) and velocities (m/s) that "
         "the observation is computed from, and of a disturbance on the commanded "
-        "acceleration (m/s^2); e.g. 'pos=0.1,act=0.5'. The environment and Phi stay exact",
+        "acceleration (m/s^2); e.g. 'pos=0.1,act=0.5'. The environment and Phi stay exact; "
+        "with --layout the plan is made from the exact start line",
     )
     ap.add_argument(
         "--devices",
@@ -467,8 +468,6 @@ def main(argv=None):
         noise = R.parse_noise(a.noise)
     except ValueError as e:
         sys.exit(f"error: --{e}")
-    if noise and a.layout is not None:
-        sys.exit("error: --noise does not combine with --layout (a plan would see the exact start)")
     settle = None
     if a.settle is not None:
         if policy_path in ("controller", "planner"):

@@ -12,7 +12,9 @@ On vehicles both are estimates. :func:`with_noise` wraps any policy ``policy(key
   a_max (eqn:dynamics).
 
 The environment itself (dynamics, Phi, the success test) stays exact, so the paper's metrics
-measure what the noise does to the closed loop. ``python eval.py --noise pos=0.1,act=0.5`` runs
+measure what the noise does to the closed loop. A planned policy (``eval.py --layout``,
+:class:`jaxcover.layout.PlannedPolicy`) makes its plan from the exact start line (vehicles at
+rest where they were placed) and then tracks it, and falls back, from measured states. ``python eval.py --noise pos=0.1,act=0.5`` runs
 Table 1's protocol with every method wrapped; ``bench/noise_robustness.py`` sweeps the levels.
 """
 
@@ -86,18 +88,39 @@ def with_noise(env: CoverageEnv, policy, pos=0.0, vel=0.0, act=0.0):
     ``act``); the stds may be traced scalars, so one compiled program can sweep them. The
     policy gets its own key, split off the step's; with all stds 0 a deterministic policy acts
     as unwrapped, to float32 rounding (its observation is recomputed in another compiled
-    expression; Table 1's rows came out the same to the digit at 200 episodes). A policy that plans at the episode's start
-    (:class:`jaxcover.layout.PlannedPolicy`) is refused: its plan would see the exact start."""
+    expression; Table 1's rows came out the same to the digit at 200 episodes). A planned
+    policy becomes a :class:`NoisyPlanned`."""
+
+    def wrap(fn):
+        def noisy(key, obs: Observation, params: EnvParams, *plan, **kw):
+            k_pol, k_obs, k_act = jax.random.split(key, 3)
+            seen = measured_observation(env, obs, params, k_obs, pos, vel)
+            a = fn(k_pol, seen, params, *plan, **kw)
+            a = a + act * jax.random.normal(k_act, a.shape, a.dtype)
+            return jnp.where(obs.agent_mask[:, None], a, 0.0)
+
+        return noisy
+
     if getattr(policy, "init_plan", None) is not None:
-        raise ValueError("with_noise: a planned policy (--layout) is not supported under noise")
+        return NoisyPlanned(policy, wrap)
+    return wrap(policy)
 
-    def noisy(key, obs: Observation, params: EnvParams):
-        k_pol, k_obs, k_act = jax.random.split(key, 3)
-        a = policy(k_pol, measured_observation(env, obs, params, k_obs, pos, vel), params)
-        a = a + act * jax.random.normal(k_act, a.shape, a.dtype)
-        return jnp.where(obs.agent_mask[:, None], a, 0.0)
 
-    return noisy
+class NoisyPlanned:
+    """A :class:`jaxcover.layout.PlannedPolicy` under noise: the same plans (from the exact
+    start state), every action (``track``, the fallback ``policy``, the whole call) from the
+    measured states. The split parts see the same draws as the whole call, so an evaluation
+    that runs them separately (:func:`jaxcover.evaluation.make_episode_fn`) gets its episodes."""
+
+    def __init__(self, planned, wrap):
+        self.mode, self.cfg = planned.mode, planned.cfg
+        self.init_plan, self.make_plans = planned.init_plan, planned.make_plans
+        self.track = wrap(planned.track)
+        self.policy = None if planned.policy is None else wrap(planned.policy)
+        self._act = wrap(planned)
+
+    def __call__(self, key, obs: Observation, params: EnvParams, plan):
+        return self._act(key, obs, params, plan)
 
 
 def noisy_policies(env: CoverageEnv, policies: dict, noise: NoiseConfig) -> dict:

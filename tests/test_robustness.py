@@ -114,11 +114,30 @@ def test_eval_cli_noise(tmp_path, capsys):
     table = (out / "table.md").read_text()
     assert table.startswith("Every method under sensor noise 0.05 m (positions)")
     assert "| 6 | controller | 4 |" in table
-    for bad, msg in (
-        (["--noise", "pos=x"], "--noise: pos must be a number"),
-        (["--noise", "pos=0.1", "--layout", "switch"], "--noise does not combine with --layout"),
-    ):
-        with pytest.raises(SystemExit) as e:
-            main(args + ["--no-figures", "--out", str(tmp_path / "bad"), *bad])
-        assert msg in str(e.value)
+    with pytest.raises(SystemExit, match="--noise: pos must be a number"):
+        main(args + ["--no-figures", "--out", str(tmp_path / "bad"), "--noise", "pos=x"])
     assert not (tmp_path / "bad").exists()
+
+
+def test_a_planned_policy_under_noise_plans_exactly_and_acts_on_measured_states():
+    """--layout --noise: the evaluation's split path (plans first, then the tracking law and
+    the fallback run separately) gives the episodes of the whole noisy policy rolled out in
+    one program; with zero noise those of the exact hybrid."""
+    from jaxcover import evaluation as EV
+    from jaxcover import layout
+
+    cfg = layout.LayoutConfig(grid=16, lloyd_iters=8, descent_steps=40, restarts=2)
+    hybrid = layout.PlannedPolicy("switch", cfg, policy=make_controller_policy())
+    params, key = _task(n=5, episodes=4), jax.random.PRNGKey(7)
+    exact, _, stats = EV.make_episode_fn(ENV, hybrid)(key, params)
+    assert 0 < np.mean(stats["plan_usable"])  # some episodes track a plan
+    zero, _, zstats = EV.make_episode_fn(ENV, R.with_noise(ENV, hybrid))(key, params)
+    np.testing.assert_allclose(zero, exact, rtol=1e-4, atol=1e-4)
+    np.testing.assert_array_equal(zstats["plan_usable"], stats["plan_usable"])
+    noisy = R.with_noise(ENV, hybrid, pos=0.05, act=0.3)
+    split, _, nstats = EV.make_episode_fn(ENV, noisy)(key, params)
+    np.testing.assert_array_equal(nstats["plan_usable"], stats["plan_usable"])  # exact start
+    keys = jax.random.split(key, 4)
+    whole = jax.jit(jax.vmap(lambda k, p: rollout(ENV, noisy, k, p).phi))(keys, params)
+    np.testing.assert_allclose(split, whole, rtol=1e-3, atol=1e-3)
+    assert not np.allclose(split, exact, atol=1e-3)
