@@ -14,8 +14,9 @@ On vehicles both are estimates. :func:`with_noise` wraps any policy ``policy(key
 The environment itself (dynamics, Phi, the success test) stays exact, so the paper's metrics
 measure what the noise does to the closed loop. A planned policy (``eval.py --layout``,
 :class:`jaxcover.layout.PlannedPolicy`) makes its plan from the exact start line (vehicles at
-rest where they were placed) and then tracks it, and falls back, from measured states. ``python eval.py --noise pos=0.1,act=0.5`` runs
-Table 1's protocol with every method wrapped; ``bench/noise_robustness.py`` sweeps the levels.
+rest where they were placed), then tracks it, and falls back, from measured states.
+``python eval.py --noise pos=0.1,act=0.5`` runs Table 1's protocol with every method wrapped;
+``bench/noise_robustness.py`` sweeps the levels.
 """
 
 from __future__ import annotations
@@ -72,7 +73,7 @@ def parse_noise(spec: str) -> NoiseConfig:
 def measured_observation(env: CoverageEnv, obs: Observation, params: EnvParams, key, pos, vel):
     """The observation from positions and velocities measured with stds ``pos``, ``vel``
     (floats or traced scalars). The true ones are read off ``obs`` (every agent's own p and v
-    are its first four features, eqn. of s^i), so no environment state is needed."""
+    are the first four features of s^i, Sec. IV-A), so no environment state is needed."""
     k_p, k_v = jax.random.split(key)
     mask = obs.agent_mask
     p, v = obs.own[:, 0:2], obs.own[:, 2:4]
