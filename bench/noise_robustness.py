@@ -98,9 +98,8 @@ def main(argv=None):
     wall = time.perf_counter() - t0
     counts = sorted({n for _, n in cells})
     head = [f"n={n} {m}" for n in counts for m in methods] + [f"mean {m}" for m in methods]
-    print(
-        f"# {a.episodes} episodes per count, domains {a.domains}, policy {os.path.relpath(a.policy)}"
-    )
+    policy_name = os.path.relpath(a.policy)
+    print(f"# {a.episodes} episodes per count, domains {a.domains}, policy {policy_name}")
     fmt = lambda s, t: f"{100 * s:.1f}% / " + ("-" if np.isnan(t) else f"{t:.2f}")
     for title, j in (
         ("success / mean convergence time (s), the paper's metric", 0),
