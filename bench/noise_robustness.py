@@ -76,7 +76,8 @@ def main(argv=None):
     dl = domains.load_domains(a.domains)
     feas = feasibility_table(dl, a.agents)
     t0 = time.perf_counter()
-    cells = {}  # (method, n) -> [(success rate, mean time) per level]
+    # (method, n) -> per level (success rate, mean time, share first below 0.15, mean first time)
+    cells = {}
     for n in a.agents:
         keep, _ = EV.feasible_domains(dl, n, feas)
         if not keep:

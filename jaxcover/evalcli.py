@@ -416,7 +416,8 @@ def main(argv=None):
         "(jaxcover.robustness): stds of the measured positions (m) and velocities (m/s) that "
         "the observation is computed from, and of a disturbance on the commanded "
         "acceleration (m/s^2); e.g. 'pos=0.1,act=0.5'. The environment and Phi stay exact; "
-        "with --layout the plan is made from the exact start line",
+        "with --layout the plan is made from the exact start line; all stds 0 (the default) "
+        "runs the methods unwrapped",
     )
     ap.add_argument(
         "--devices",
