@@ -21,7 +21,7 @@ from jaxcover.env import EnvParams, Observation, clip_norm
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """Gains of eqn:fi. Defaults from bench/calibrate_controller.py (see README).
+    """Gains of eqn:fi. Defaults from bench/calibrate_controller.py (see docs/results.md, Controller calibration).
 
     The paper writes the law with unit gains; scaling both potentials' gradients by 8 with
     damping c = 2 is the calibrated best (success 69% vs 58%, mean convergence time 15.0 s vs

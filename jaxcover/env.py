@@ -42,7 +42,7 @@ class EnvConfig:
     dt: float = 0.1
     max_steps: int = 300
     # Bounds on |v| and |a| (eqn:dynamics). The paper gives no values; these are the controller's
-    # best setting in bench/calibrate_controller.py (see README).
+    # best setting in bench/calibrate_controller.py (see docs/results.md, Controller calibration).
     v_max: float = 2.0
     a_max: float = 2.0
     # "paper": R^i = -M outside, -Phi^i inside, M = sup{Phi : all agents inside} (closed form).

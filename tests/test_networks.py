@@ -343,8 +343,8 @@ def test_settling_base_limits_the_force_to_k_times_the_damping():
 
 def test_settling_base_holds_a_kink_minimum():
     """At train_random107/5's minimum-Phi configuration (0.1447, agents on the medial axis where
-    U_h has a kink) the calibrated controller chatters and Phi rises above 0.15 (README, Which
-    minima a closed loop can hold); the settling base, the same rest points at r times the
+    U_h has a kink) the calibrated controller chatters and Phi rises above 0.15 (docs/results.md,
+    Which minima a closed loop can hold); the settling base, the same rest points at r times the
     gains at rest, holds it below."""
     from jaxcover import subcover
     from jaxcover.controller import ControllerConfig, make_controller_policy

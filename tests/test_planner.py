@@ -121,7 +121,7 @@ def test_table_tells_domains_apart_and_falls_back_to_the_controller():
 
 def test_planner_covers_the_square_where_the_controller_stalls():
     """square/8: the controller reaches a subcover in about a quarter of the episodes
-    (README); the planner in every one of these (and heptagon/8's), and faster. Its fast
+    (docs/results.md); the planner in every one of these (and heptagon/8's), and faster. Its fast
     episodes beat the issue's rest-to-rest reference time, never the strict lower bound."""
     env = CoverageEnv(EnvConfig(max_agents=9))
     table = planner.make_target_table([(D.square(), 8), (D.heptagon(), 8), (D.pentagon(), 6)], 9)
