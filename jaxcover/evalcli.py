@@ -229,7 +229,13 @@ def summarize_across_seeds(rows, labels) -> list[dict]:
     return out
 
 
+def _pm(mean, sd, fmt=".2f") -> str:
+    """``mean ± sd``, or "-" where no policy has the value (e.g. none converged)."""
+    return f"{format(mean, fmt)} ± {format(sd, fmt)}" if np.isfinite(mean) else "-"
+
+
 def format_seed_table(summary, controller_rows=()) -> str:
+    """Markdown: per agent count, the policies' mean ± sd, min-max and the controller's success."""
     ctrl = {r["agents"]: r for r in controller_rows}
     lines = [
         "| agents | policies | episodes each | success mean ± sd | success min-max "
@@ -244,9 +250,9 @@ def format_seed_table(summary, controller_rows=()) -> str:
             f"| {r['agents']} | {r['policies']} | {r['episodes']} "
             f"| {100 * r['success_rate_mean']:.1f}% ± {100 * r['success_rate_sd']:.1f} "
             f"| {100 * r['success_rate_min']:.1f}-{100 * r['success_rate_max']:.1f}% "
-            f"| {r['convergence_time_mean']:.2f} ± {r['convergence_time_sd']:.2f} "
-            f"| {r['paired_time_ratio_mean']:.2f} ± {r['paired_time_ratio_sd']:.2f} "
-            f"| {r['final_phi_median_mean']:.3f} ± {r['final_phi_median_sd']:.3f} "
+            f"| {_pm(r['convergence_time_mean'], r['convergence_time_sd'])} "
+            f"| {_pm(r['paired_time_ratio_mean'], r['paired_time_ratio_sd'])} "
+            f"| {_pm(r['final_phi_median_mean'], r['final_phi_median_sd'], '.3f')} "
             f"| {c_txt} |"
         )
     return "\n".join(lines)

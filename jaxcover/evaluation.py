@@ -413,8 +413,25 @@ def meets_bar(policy_row: dict, controller_row: dict, min_success=0.9, time_rati
     return bool(s >= c and s >= min_success and t <= time_ratio * tc)
 
 
+def _num(x, fmt=".2f") -> str:
+    """``x`` formatted, or "-" where there is no value (NaN: e.g. a mean time without successes)."""
+    return format(x, fmt) if np.isfinite(x) else "-"
+
+
+def _pct(x) -> str:
+    """A rate in percent, or "-" where it does not exist."""
+    return f"{100 * x:.1f}%" if np.isfinite(x) else "-"
+
+
+def _span(lo, hi, fmt=".2f", scale=1.0, unit="") -> str:
+    """An interval ``lo-hi`` (times ``scale``), or "-" where it does not exist."""
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return "-"
+    return f"{format(scale * lo, fmt)}-{format(scale * hi, fmt)}{unit}"
+
+
 def format_table(rows) -> str:
-    """Markdown table, methods side by side per agent count."""
+    """Markdown table, methods side by side per agent count; "-" where a value does not exist."""
     lines = [
         "| agents | method | episodes | success | 95% CI | conv. time (s) | 95% CI "
         "| rest-to-rest bound (s) | time/bound | strict bound (s) | time/strict "
@@ -423,13 +440,14 @@ def format_table(rows) -> str:
     ]
     for r in rows:
         k = r.get("paired_episodes", 0)
-        paired = f"{r['paired_time_ratio']:.2f} ({k})" if k else "-"
+        paired = f"{_num(r['paired_time_ratio'])} ({k})" if k else "-"
         lines.append(
-            f"| {r['agents']} | {r['method']} | {r['episodes']} | {100 * r['success_rate']:.1f}% "
-            f"| {100 * r['success_ci_low']:.1f}-{100 * r['success_ci_high']:.1f}% "
-            f"| {r['convergence_time_mean']:.2f} | {r['convergence_time_ci_low']:.2f}-{r['convergence_time_ci_high']:.2f} "
-            f"| {r['lower_bound_mean']:.2f} | {r['lower_bound_ratio']:.2f} "
-            f"| {r['strict_lower_bound_mean']:.2f} | {r['strict_lower_bound_ratio']:.2f} "
+            f"| {r['agents']} | {r['method']} | {r['episodes']} | {_pct(r['success_rate'])} "
+            f"| {_span(r['success_ci_low'], r['success_ci_high'], '.1f', 100, '%')} "
+            f"| {_num(r['convergence_time_mean'])} "
+            f"| {_span(r['convergence_time_ci_low'], r['convergence_time_ci_high'])} "
+            f"| {_num(r['lower_bound_mean'])} | {_num(r['lower_bound_ratio'])} "
+            f"| {_num(r['strict_lower_bound_mean'])} | {_num(r['strict_lower_bound_ratio'])} "
             f"| {paired} |"
         )
     return "\n".join(lines)

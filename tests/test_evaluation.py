@@ -509,6 +509,10 @@ def test_summary_across_seeds_averages_paired_ratios():
     assert summ["paired_time_ratio_sd"] == pytest.approx(np.std([0.9, 1.1], ddof=1))
     line = format_seed_table([summ], [rows[-1]]).splitlines()[-1]
     assert "| 1.00 ± 0.14 |" in line and line.endswith("| 60.0% |")
+    # no policy converged: no mean time, no paired ratio, a dash instead of nan
+    (summ,) = summarize_across_seeds([row("a", 0.0, nan, nan), row("b", 0.0, nan, nan)], ["a", "b"])
+    line = format_seed_table([summ]).splitlines()[-1]
+    assert "nan" not in line and "| 0.0-0.0% | - | - | 0.100 ± 0.000 | - |" in line
 
 
 def test_meets_bar():
@@ -555,6 +559,29 @@ def test_versus_controller_and_claim_lines():
         "n=9 n/a (100.0% vs 0.0%, no time ratio)"
     )
     assert EV.format_claim_lines(ctrl) == ""
+
+
+def test_table_marks_missing_values_with_a_dash():
+    """A method without successes has no mean time, time interval, bounds or paired ratio: the
+    Markdown table shows "-" there (JSON has null), and the numbers where they exist."""
+    nan = float("nan")
+    keys = ("convergence_time_mean", "convergence_time_ci_low", "convergence_time_ci_high")
+    keys += ("lower_bound_mean", "lower_bound_ratio", "strict_lower_bound_mean")
+    none = dict.fromkeys(keys + ("strict_lower_bound_ratio",), nan)
+    row = {"agents": 6, "method": "policy", "episodes": 50, "success_rate": 0.0}
+    row |= {"success_ci_low": 0.0, "success_ci_high": 0.071, **none}
+    some = dict(
+        row, method="controller", success_rate=1.0, success_ci_low=0.929, success_ci_high=1.0
+    )
+    some |= dict(zip(keys, (11.41, 10.75, 12.07, 6.02, 1.95, 5.33), strict=True))
+    some |= {"strict_lower_bound_ratio": 2.21, "paired_time_ratio": 0.8, "paired_episodes": 12}
+    table = EV.format_table([row, some]).splitlines()
+    assert "nan" not in "\n".join(table)
+    assert table[2] == "| 6 | policy | 50 | 0.0% | 0.0-7.1% | - | - | - | - | - | - | - |"
+    assert table[3] == (
+        "| 6 | controller | 50 | 100.0% | 92.9-100.0% | 11.41 | 10.75-12.07 | 6.02 | 1.95 "
+        "| 5.33 | 2.21 | 0.80 (12) |"
+    )
 
 
 def test_policy_labels_never_take_a_baseline_name():
