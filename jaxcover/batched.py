@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxcover import metrics
 from jaxcover.controller import ControllerConfig
 from jaxcover.env import (
     OWN_FEATURES,
@@ -448,6 +449,12 @@ def controller_action(bobs: BatchObservation, bparams: BatchParams, cfg: Control
     return jnp.stack([jnp.where(m, fx, 0.0), jnp.where(m, fy, 0.0)])
 
 
+def _per_env(bstate: BatchState):
+    """Positions and velocities environment-first, (B, A, 2) each, for per-env functions."""
+    xy = lambda x, y: jnp.stack([x.T, y.T], axis=-1)
+    return xy(bstate.px, bstate.py), xy(bstate.vx, bstate.vy)
+
+
 def controller_rollout(
     config: EnvConfig,
     cfg: ControllerConfig,
@@ -456,10 +463,12 @@ def controller_rollout(
     steps: int | None = None,
     key=None,
     bobs: BatchObservation | None = None,
+    motion=False,
 ):
     """``steps`` (default ``config.max_steps``) controller-in-the-loop steps of every
     environment in one ``lax.scan``; returns ``(final BatchState, Phi (steps, B))`` with Phi
-    (eqn:energy-total) after each step.
+    (eqn:energy-total) after each step; with ``motion`` also the episodes'
+    :class:`jaxcover.metrics.Motion` (means, leaves (B,)), as ``jaxcover.rollout.rollout``'s.
 
     ``key`` (one per environment, (B,)) drives the controller noise; it is split into ``steps``
     keys per environment exactly as :func:`jaxcover.rollout.rollout` splits its ``k_run``.
@@ -478,10 +487,18 @@ def controller_rollout(
     else:
         keys = None
 
-    def body(carry, k):
-        s, o = carry
-        s, o, _, _, info = step(config, s, controller_action(o, bparams, cfg, k), bparams)
-        return (s, o), info["phi"]
+    mask = bstate.agent_mask
+    step_motion = jax.vmap(metrics.motion_step, in_axes=(0,) * 7 + (None,))  # over envs
 
-    (bstate, _), phi = jax.lax.scan(body, (bstate, bobs), keys, length=steps)
-    return bstate, phi
+    def body(carry, k):
+        s, o, m = carry
+        new, o, _, _, info = step(config, s, controller_action(o, bparams, cfg, k), bparams)
+        if motion:
+            m = step_motion(m, *_per_env(s), *_per_env(new), info["inside"].T, mask.T, config.dt)
+        return (new, o, m), info["phi"]
+
+    m0 = jax.vmap(metrics.motion_start)(_per_env(bstate)[0], mask.T) if motion else None
+    (bstate, _, m), phi = jax.lax.scan(body, (bstate, bobs, m0), keys, length=steps)
+    if not motion:
+        return bstate, phi
+    return bstate, phi, metrics.motion_means(m, jnp.sum(mask, axis=0), steps)

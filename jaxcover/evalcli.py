@@ -60,12 +60,15 @@ def evaluate_methods(
     seed=0,
     check_feasible=True,
     mesh=None,
+    separation=EV.CLOSE_APPROACH,
 ):
     env = CoverageEnv(env_cfg)
     domain_list = D.load_domains(domain_spec)
     feas = feasibility_table(domain_list, agents) if check_feasible else None
     key = jax.random.PRNGKey(seed)
-    return EV.evaluate(env, policies, domain_list, agents, episodes, key, feas, mesh=mesh)
+    return EV.evaluate(
+        env, policies, domain_list, agents, episodes, key, feas, mesh=mesh, separation=separation
+    )
 
 
 def parse_settle(spec: str) -> tuple[float, float | None]:
@@ -426,6 +429,14 @@ def main(argv=None):
         "runs the methods unwrapped",
     )
     ap.add_argument(
+        "--separation",
+        type=float,
+        default=EV.CLOSE_APPROACH,
+        metavar="D",
+        help="the motion table's close-approach distance: the share of episodes in which two "
+        f"agents come closer than D m at some step (default {EV.CLOSE_APPROACH:g})",
+    )
+    ap.add_argument(
         "--devices",
         type=int,
         default=None,
@@ -435,6 +446,8 @@ def main(argv=None):
     a = ap.parse_args(argv)
     if a.episodes < 1:
         ap.error("--episodes must be >= 1")
+    if not (a.separation > 0 and np.isfinite(a.separation)):
+        ap.error(f"--separation must be a finite distance > 0 (m), got {a.separation:g}")
     try:
         _check_outputs(a.out, a.json)
     except ValueError as e:
@@ -541,6 +554,7 @@ def main(argv=None):
         a.seed,
         check_feasible=not a.no_feasibility,
         mesh=mesh,
+        separation=a.separation,
     )
     wall = time.perf_counter() - t0
     if not rows:
@@ -571,6 +585,7 @@ def main(argv=None):
     notes = [f"Every method under {noise.describe()} (jaxcover.robustness)."] if noise else []
     EV.write_results(rows, excluded, out_json=a.json, out_dir=a.out, extra=extra, notes=notes)
     print("\n".join(notes + EV.format_summary(rows)))
+    print("\nmotion, over all episodes (beyond the paper):\n" + EV.format_motion_table(rows))
     across = os.path.join(a.out, "across_policies.md")
     if summary is None and os.path.exists(across):
         os.remove(across)  # an earlier multi-policy run's, not these results'

@@ -7,7 +7,9 @@ Beside each time, the issue's physical reference: the double-integrator minimum 
 rest under a_max and v_max, for the agent that must travel farthest to reach the domain shrunk by
 l_d/2. Success needs neither (Phi < 0.15 is a condition on positions, and an agent may stop
 short of the shrunk domain), so a fast episode can beat it; beside it a strict lower bound that
-success does imply (:func:`strict_travel_lower_bound`).
+success does imply (:func:`strict_travel_lower_bound`). Beyond the paper, every row also carries
+the episodes' motion (:class:`jaxcover.metrics.Motion`: closest approach of two agents, path,
+effort, time outside), over all episodes.
 """
 
 from __future__ import annotations
@@ -38,6 +40,11 @@ class EpisodeResults:
     strict_lower_bound: np.ndarray  # (N,) what success implies (strict)
     plan_usable: np.ndarray | None = None  # (N,) a planned policy's plan was usable
     plan_draws: np.ndarray | None = None  # (N,) layout restarts it drew
+    # (N,) each: metrics.Motion's means (closest approach, path, effort, share outside)
+    min_separation: np.ndarray | None = None
+    path_length: np.ndarray | None = None
+    effort: np.ndarray | None = None
+    outside: np.ndarray | None = None
 
 
 def min_time_rest_to_rest(dist, a_max, v_max):
@@ -106,8 +113,10 @@ def travel_lower_bound(pos0, mask, params: EnvParams):
 
 
 def make_episode_fn(env: CoverageEnv, policy, mesh=None):
-    """jit-compiled ``f(key, params_batch) -> (phi curves (N, T+1), bounds (N, 2))``: per
-    episode the issue's rest-to-rest reference and the strict lower bound (:func:`_bounds`).
+    """jit-compiled ``f(key, params_batch) -> (phi curves (N, T+1), bounds (N, 2), stats)``:
+    per episode the issue's rest-to-rest reference and the strict lower bound
+    (:func:`_bounds`), and in ``stats`` ({name: (N,)}) the fields of
+    :class:`jaxcover.metrics.Motion`.
 
     With a ``mesh`` (:func:`jaxcover.parallel.make_mesh`) the episodes are split over its devices
     and the results gathered (replicated), so that every host can read them. The classical
@@ -115,17 +124,17 @@ def make_episode_fn(env: CoverageEnv, policy, mesh=None):
     batch-minor kernel :mod:`jaxcover.batched`: same episodes, same noise draws, equal to
     float32 rounding, several times faster. A planned policy (:class:`jaxcover.layout.
     PlannedPolicy`) is planned first and run by sub-batches
-    (:func:`_planned_episode_fn`; the same Phi curves to float32 rounding; the function then
-    returns the plans' statistics as a third output).
+    (:func:`_planned_episode_fn`; the same Phi curves to float32 rounding; ``stats`` then
+    also holds the plans' statistics).
     """
     ctrl_cfg = getattr(policy, "controller_config", None)
     if getattr(policy, "make_plans", None) is not None:
         return _planned_episode_fn(env, policy, mesh)
 
     def one(key, params):
-        traj = rollout(env, policy, key, params, record_positions=False)
+        traj = rollout(env, policy, key, params, motion=True)
         pos0 = start_state(env, key, params).pos
-        return traj.phi, _bounds(pos0, env.agent_mask(params), params)
+        return traj.phi, _bounds(pos0, env.agent_mask(params), params), _motion(traj.motion)
 
     def start(key, params):
         k_reset, k_run = jax.random.split(key)
@@ -135,15 +144,16 @@ def make_episode_fn(env: CoverageEnv, policy, mesh=None):
 
     def controller_batch(keys, params):  # the batch-minor kernel over the whole batch
         state, obs, k_run, phi0, lb = jax.vmap(start)(keys, params)
-        _, phi = batched.controller_rollout(
+        _, phi, motion = batched.controller_rollout(
             env.config,
             ctrl_cfg,
             batched.from_env_state(state),
             batched.from_env_params(params),
             key=k_run,
             bobs=batched.from_env_obs(obs),
+            motion=True,
         )
-        return jnp.concatenate([phi0[:, None], phi.T], axis=1), lb
+        return jnp.concatenate([phi0[:, None], phi.T], axis=1), lb, _motion(motion)
 
     def episodes(batch_fn):  # one key per episode, the batch split over the mesh
         split = parallel.split_gathered(batch_fn, mesh)
@@ -177,7 +187,9 @@ def _planned_episode_fn(env: CoverageEnv, policy, mesh=None):
 
     def runner(pol, with_plan):
         def one(key, params, state, plan):
-            return rollout(env, pol, key, params, start=state, plan=plan if with_plan else None).phi
+            plan = plan if with_plan else None
+            traj = rollout(env, pol, key, params, start=state, plan=plan, motion=True)
+            return traj.phi, _motion(traj.motion)
 
         return jax.jit(parallel.split_gathered(jax.vmap(one), mesh))
 
@@ -195,6 +207,7 @@ def _planned_episode_fn(env: CoverageEnv, policy, mesh=None):
         plans = policy.make_plans(state, params, mesh=mesh)
         usable, draws = np.asarray(plans.usable), restarts_drawn(plans, policy.cfg)
         phi = np.zeros((n, env.config.max_steps + 1), np.float32)
+        motion = {k: np.zeros(n, np.float32) for k in MOTION_FIELDS}
         for want, fn in parts:
             idx = np.arange(n) if want is None else np.flatnonzero(usable == want)
             if idx.size:
@@ -202,10 +215,20 @@ def _planned_episode_fn(env: CoverageEnv, policy, mesh=None):
                 rows = np.pad(idx, (0, -idx.size % parallel.mesh_size(mesh)), mode="edge")
                 take = lambda x, rows=rows: x[rows]
                 sub = jax.tree.map(take, (keys, params, state, plans))
-                phi[idx] = get(fn(*put(sub)))[: idx.size]
-        return phi, lb, {"plan_usable": usable, "plan_draws": draws}
+                sub_phi, sub_motion = get(fn(*put(sub)))
+                phi[idx] = sub_phi[: idx.size]
+                for k, v in sub_motion.items():
+                    motion[k][idx] = v[: idx.size]
+        return phi, lb, {"plan_usable": usable, "plan_draws": draws, **motion}
 
     return run
+
+
+MOTION_FIELDS = tuple(f.name for f in dataclasses.fields(metrics.Motion))
+
+
+def _motion(m: metrics.Motion) -> dict:
+    return {k: getattr(m, k) for k in MOTION_FIELDS}
 
 
 def _is_controller(episode_fn) -> bool:
@@ -232,10 +255,10 @@ def episode_params(config, domain_list, n_agents: int, episodes: int):
 def run_episodes(env, episode_fn, key, domain_list, n_agents, episodes) -> EpisodeResults:
     """``episodes`` episodes at ``n_agents``, domain i % len(domain_list) for episode i."""
     params = episode_params(env.config, domain_list, n_agents, episodes)
-    phi, lb, *stats = episode_fn(key, params)  # a planned policy's: its plans' statistics
+    phi, lb, stats = episode_fn(key, params)  # motion; a planned policy's: its plans' too
     succ, t = metrics.success_and_time(phi, env.config.dt)
     return EpisodeResults(
-        **(stats[0] if stats else {}),
+        **{k: np.asarray(v) for k, v in stats.items()},
         success=np.asarray(succ),
         time=np.asarray(t),
         lower_bound=np.asarray(lb[:, 0]),
@@ -245,7 +268,16 @@ def run_episodes(env, episode_fn, key, domain_list, n_agents, episodes) -> Episo
     )
 
 
-def summarize_episodes(method: str, n_agents: int, res: EpisodeResults) -> dict:
+CLOSE_APPROACH = 0.5  # m: eval.py's default --separation
+
+
+def summarize_episodes(
+    method: str, n_agents: int, res: EpisodeResults, separation: float = CLOSE_APPROACH
+) -> dict:
+    """One row of the table: the paper's success and time with intervals, the time bounds over
+    the successes, and (beyond the paper) the motion statistics over all episodes: closest
+    approach of two agents (median, 5th percentile, minimum; the share of episodes closer than
+    ``separation`` m), path per agent, mean |dv/dt|, share of agent-steps outside."""
     row = {"method": method, "agents": n_agents}
     row.update(metrics.summarize(res.success, res.time))
     ok = res.success
@@ -259,6 +291,16 @@ def summarize_episodes(method: str, n_agents: int, res: EpisodeResults) -> dict:
             float(np.mean(res.time[ok] / np.maximum(b, 1e-6))) if ok.any() else float("nan")
         )
     row["final_phi_median"] = float(np.median(res.final_phi))
+    if res.min_separation is not None:  # over all episodes, not only the successes
+        sep = res.min_separation[np.isfinite(res.min_separation)]  # inf: one agent
+        row["min_separation_median"] = float(np.median(sep)) if sep.size else float("nan")
+        row["min_separation_p05"] = float(np.quantile(sep, 0.05)) if sep.size else float("nan")
+        row["min_separation_min"] = float(np.min(sep)) if sep.size else float("nan")
+        row["close_approach_rate"] = float(np.mean(res.min_separation < separation))
+        row["close_approach_distance"] = float(separation)
+        row["path_length_mean"] = float(np.mean(res.path_length))
+        row["effort_mean"] = float(np.mean(res.effort))
+        row["outside_share_mean"] = float(np.mean(res.outside))
     if res.plan_usable is not None:  # a planned policy (jaxcover.layout)
         row["plan_usable_rate"] = float(np.mean(res.plan_usable))
         row["plan_draws_mean"] = float(np.mean(res.plan_draws))
@@ -340,6 +382,7 @@ def evaluate(
     feasibility=None,
     mesh=None,
     trim_padding=True,
+    separation=CLOSE_APPROACH,
 ):
     """Rows of the Table-1 comparison for several policies ({method: policy}).
 
@@ -350,6 +393,7 @@ def evaluate(
     run but slow to compile, so it keeps one padded program for all counts.
     With a method named ``"controller"``, every other method's row also carries
     :func:`paired_times` against it (the controller's own row: NaN, 0 episodes).
+    ``separation`` (m) is the closest approach counted in ``close_approach_rate``.
     Returns (rows, excluded) where excluded lists the (domain, n) pairs left out as infeasible.
     """
     rows, excluded = [], []
@@ -367,7 +411,7 @@ def evaluate(
                 env_n = trimmed_env(env, n)
                 fn = make_episode_fn(env_n, policies[method], mesh)
             res = run_episodes(env_n, fn, k, keep, n, episodes)
-            row = summarize_episodes(method, n, res)
+            row = summarize_episodes(method, n, res, separation)
             row["domains"] = len(keep)
             row["per_domain"] = per_domain_summary(keep, res)
             for name, e in row["per_domain"].items():  # how close the pair is to infeasible
@@ -500,6 +544,29 @@ def format_plan_line(rows) -> str:
     )
 
 
+def format_motion_table(rows) -> str:
+    """Markdown: the motion statistics per method and count (rows with ``min_separation_*``);
+    "" if none carries them."""
+    rows = [r for r in rows if "min_separation_median" in r]
+    if not rows:
+        return ""
+    d = rows[0]["close_approach_distance"]
+    lines = [
+        "| agents | method | closest approach (m): median | 5th pct | min "
+        f"| episodes closer than {d:g} m | path per agent (m) | mean \\|dv/dt\\| (m/s^2) "
+        "| agent-time outside |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['agents']} | {r['method']} | {_num(r['min_separation_median'])} "
+            f"| {_num(r['min_separation_p05'])} | {_num(r['min_separation_min'])} "
+            f"| {_pct(r['close_approach_rate'])} | {_num(r['path_length_mean'], '.1f')} "
+            f"| {_num(r['effort_mean'])} | {_pct(r['outside_share_mean'])} |"
+        )
+    return "\n".join(lines)
+
+
 def format_summary(rows) -> list[str]:
     """The table, then the claim and plan lines where there are any: what eval.py prints and
     ``table.md`` starts with."""
@@ -566,6 +633,9 @@ def write_results(rows, excluded, out_json=None, out_dir=None, extra=None, notes
         os.makedirs(out_dir, exist_ok=True)
         with open(os.path.join(out_dir, "table.md"), "w") as f:
             f.write("\n\n".join([*notes, *format_summary(rows)]) + "\n")
+            motion = format_motion_table(rows)
+            if motion:
+                f.write("\nMotion, over all episodes (beyond the paper):\n\n" + motion + "\n")
             if any("per_domain" in r for r in rows):
                 f.write("\nPer domain (success / mean convergence time):\n\n")
                 f.write(format_domain_table(rows) + "\n")

@@ -4,12 +4,19 @@ A trajectory succeeds if Phi falls below the threshold (0.15) before the end (30
 below for the rest of the simulation; its convergence time is the first time after which Phi
 stays below. Phi curves are sampled at t = 0, dt, ..., T dt. "Before the end" is strict: a curve
 that is below only at its last sample (t = T dt) has not converged before 30 s and fails.
+
+Beyond the paper, :class:`Motion` sums what the paper's metrics do not see and a vehicle's
+operator asks next: how close two vehicles came, how far they drove, how hard they accelerated
+and how long they spent outside the domain (accumulated inside the rollout's scan by
+:func:`motion_start` / :func:`motion_step`, per episode by :func:`motion_means`).
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
 PHI_THRESHOLD = 0.15
 
@@ -90,3 +97,54 @@ def summarize(success, time):
         "convergence_time_ci_low": tlo,
         "convergence_time_ci_high": thi,
     }
+
+
+# --- motion: separation, path, effort, time outside (beyond the paper) ----------------------
+
+
+@struct.dataclass
+class Motion:
+    """Per episode (any leading batch shape). Sums while the episode runs, means after
+    :func:`motion_means`: ``min_separation`` the closest two real agents came at any sample
+    (m; inf with one agent), ``path_length`` the distance driven per agent (m), ``effort`` the
+    mean |dv/dt| per agent and step (m/s^2: the applied acceleration where the speed bound is
+    inactive), ``outside`` the share of agent-steps outside the domain."""
+
+    min_separation: jax.Array
+    path_length: jax.Array
+    effort: jax.Array
+    outside: jax.Array
+
+
+def min_separation(pos, mask):
+    """The smallest distance between two real agents, (A, 2) positions; inf with fewer than 2."""
+    d = pos[:, None, :] - pos[None, :, :]
+    r = jnp.sqrt(jnp.sum(d * d, axis=-1))
+    pair = mask[:, None] & mask[None, :] & ~jnp.eye(mask.shape[0], dtype=bool)
+    return jnp.min(jnp.where(pair, r, jnp.inf))
+
+
+def motion_start(pos, mask) -> Motion:
+    """The sums at t = 0 (separation of the start positions)."""
+    zero = jnp.zeros((), jnp.float32)
+    return Motion(min_separation(pos, mask), zero, zero, zero)
+
+
+def motion_step(m: Motion, pos, vel, new_pos, new_vel, inside, mask, dt) -> Motion:
+    """``m`` after one step from (pos, vel) to (new_pos, new_vel); ``inside`` (A,) after it."""
+    norm = lambda x: jnp.sqrt(jnp.sum(x * x, axis=-1))
+    real = lambda x: jnp.sum(jnp.where(mask, x, 0.0))
+    return Motion(
+        min_separation=jnp.minimum(m.min_separation, min_separation(new_pos, mask)),
+        path_length=m.path_length + real(norm(new_pos - pos)),
+        effort=m.effort + real(norm(new_vel - vel)) / dt,
+        outside=m.outside + real((~inside).astype(jnp.float32)),
+    )
+
+
+def motion_means(m: Motion, n_agents, steps: int) -> Motion:
+    """Sums over agents and steps -> per agent (path) and per agent-step (effort, outside)."""
+    n = jnp.maximum(jnp.asarray(n_agents, jnp.float32), 1.0)
+    return Motion(
+        m.min_separation, m.path_length / n, m.effort / (n * steps), m.outside / (n * steps)
+    )

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxcover import metrics
 from jaxcover.env import CoverageEnv, EnvParams, EnvState
 
 Policy = Callable  # (key, obs, params) -> action
@@ -27,6 +28,7 @@ class Trajectory:
     pos: jax.Array | None = None  # (T+1, A, 2) when recorded
     agent_mask: jax.Array | None = None
     final_state: EnvState | None = None  # the state after the last step
+    motion: metrics.Motion | None = None  # with motion=True: separation, path, effort, outside
 
 
 def start_state(env: CoverageEnv, key, params: EnvParams) -> EnvState:
@@ -43,13 +45,15 @@ def rollout(
     record_positions=False,
     start: EnvState | None = None,
     plan=None,
+    motion=False,
 ):
     """Run one full episode of ``env.config.max_steps`` steps; returns a :class:`Trajectory`.
 
     ``start`` (e.g. from ``env.reset_to``) replaces the random start line of ``env.reset``; the
     policy's keys are the same either way. ``plan``, if given, is passed to the policy as made
     beforehand (e.g. by :func:`jaxcover.layout.plan_batch`) instead of its ``init_plan``.
-    ``Trajectory.final_state`` is the state at the end.
+    ``Trajectory.final_state`` is the state at the end. With ``motion`` the scan also sums
+    :class:`jaxcover.metrics.Motion` (``Trajectory.motion``, per-episode means).
     """
     k_reset, k_run = jax.random.split(key)
     if start is None:
@@ -63,21 +67,28 @@ def rollout(
         plan = init_plan(state, params)
     act = policy if plan is None else partial(policy, plan=plan)
 
+    mask, dt = state.agent_mask, env.config.dt
+
     def body(carry, k):
-        state, obs = carry
+        state, obs, m = carry
         action = act(k, obs, params)
-        state, obs, reward, _, info = env.step(state, action, params)
-        out = (info["phi"], reward, state.pos if record_positions else None)
-        return (state, obs), out
+        new, obs, reward, _, info = env.step(state, action, params)
+        if motion:
+            m = metrics.motion_step(
+                m, state.pos, state.vel, new.pos, new.vel, info["inside"], mask, dt
+            )
+        out = (info["phi"], reward, new.pos if record_positions else None)
+        return (new, obs, m), out
 
     keys = jax.random.split(k_run, env.config.max_steps)
-    (final, _), (phi, reward, pos) = jax.lax.scan(body, (state, obs), keys)
+    m0 = metrics.motion_start(state.pos, mask) if motion else None
+    (final, _, m), (phi, reward, pos) = jax.lax.scan(body, (state, obs, m0), keys)
     phi = jnp.concatenate([phi0[None], phi])
     if record_positions:
         pos = jnp.concatenate([state.pos[None], pos])
-    return Trajectory(
-        phi=phi, reward=reward, pos=pos, agent_mask=state.agent_mask, final_state=final
-    )
+    if motion:
+        m = metrics.motion_means(m, jnp.sum(mask), env.config.max_steps)
+    return Trajectory(phi=phi, reward=reward, pos=pos, agent_mask=mask, final_state=final, motion=m)
 
 
 def batched_rollout(

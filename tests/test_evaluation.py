@@ -94,6 +94,8 @@ def test_eval_cli_controller_json(tmp_path, capsys):
             "square,pentagon",
             "--no-figures",
             "--no-feasibility",
+            "--separation",
+            "1.5",
             "--out",
             str(tmp_path / "out"),
             "--json",
@@ -115,10 +117,23 @@ def test_eval_cli_controller_json(tmp_path, capsys):
         assert sum(e["episodes"] for e in per.values()) == r["episodes"]
         wins = sum(round(e["success_rate"] * e["episodes"]) for e in per.values())
         assert wins == round(r["success_rate"] * r["episodes"])
+        # motion over all episodes (beyond the paper), at the --separation given
+        sep = (r["min_separation_min"], r["min_separation_p05"], r["min_separation_median"])
+        assert 0 < sep[0] <= sep[1] <= sep[2] and r["close_approach_distance"] == 1.5
+        assert r["close_approach_rate"] in {k / 6 for k in range(7)}
+        assert (r["close_approach_rate"] > 0) == (sep[0] < 1.5)
+        assert r["path_length_mean"] > 0 and r["effort_mean"] > 0
+        assert 0 < r["outside_share_mean"] < 1  # from below the domain, into it
     table = (tmp_path / "out" / "table.md").read_text()
     assert table.startswith("| agents |") and "| 9 | pentagon | - | 3 |" in table
+    assert "Motion, over all episodes" in table and "episodes closer than 1.5 m" in table
     assert (tmp_path / "out" / "results.csv").exists()
-    assert "controller" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "controller" in out and "closer than 1.5 m" in out
+    for bad in ("0", "-1", "inf"):
+        with pytest.raises(SystemExit):
+            main(["--policy", "controller", "--separation", bad, "--no-figures"])
+    assert "--separation must be a finite distance > 0" in capsys.readouterr().err
 
 
 def test_domain_table_shows_min_phi():
@@ -282,7 +297,7 @@ def test_fast_paths_match_plain_path():
     # step 100 at ~1e-7 of the episode's largest Phi, session 22), so: the start exactly, the
     # first 40 steps to 1e-5 relative, the episode to 1e-5 of its largest Phi, times to a step.
     params = tasks.params_for(env.config, [(doms[i % 2], 6) for i in range(8)])
-    (phi_a, lb_a), (phi_b, lb_b) = fast(key, params), plain(key, params)
+    (phi_a, lb_a, m_a), (phi_b, lb_b, m_b) = fast(key, params), plain(key, params)
     sa, ta = (np.asarray(x) for x in metrics.success_and_time(phi_a, env.config.dt))
     sb, tb = (np.asarray(x) for x in metrics.success_and_time(phi_b, env.config.dt))
     assert sa.any()  # the comparison covers successful episodes
@@ -297,6 +312,10 @@ def test_fast_paths_match_plain_path():
     # a wiring mistake is far outside that: another key's starts
     phi_c = np.asarray(plain(jax.random.PRNGKey(5), params)[0])
     assert np.abs(phi_c - phi_b).max() > 1e-2 * scale.max()
+    # the motion statistics too (the kernel sums them in its own layout)
+    assert set(m_a) == set(m_b) == set(EV.MOTION_FIELDS)
+    for k in EV.MOTION_FIELDS:
+        np.testing.assert_allclose(np.asarray(m_a[k]), np.asarray(m_b[k]), rtol=1e-3, atol=1e-4)
 
     ncfg = NetworkConfig(lstm_hidden=8, lstm_embed=8, actor_hidden=(16,), residual=True)
     actor_params, _ = init_networks(ncfg, jax.random.PRNGKey(1), 9)
@@ -593,3 +612,62 @@ def test_policy_labels_never_take_a_baseline_name():
     )
     assert got == ["policy", "policy_seed1", "x/controller"]
     assert policy_labels(["a/p.msgpack", "b/p.msgpack"]) == ["a/p", "b/p"]
+
+
+def test_motion_statistics_match_numpy_on_recorded_positions():
+    """Trajectory.motion (summed inside the scan) against NumPy on the recorded positions:
+    closest approach over all samples, path per agent, mean |dv/dt| (velocities recovered from
+    the trapezoidal position update p' = p + (v + v') dt / 2 from rest), share of agent-steps
+    outside (the reference point-in-polygon test). And analytic cases: agents that never move
+    keep the start line's spacing, drive 0 m and stay outside; one creeping toward its
+    neighbour drives a t^2 / 2 and comes closest at the last sample."""
+    import jax
+    import jax.numpy as jnp
+    import reference_numpy as ref
+
+    from jaxcover.controller import make_controller_policy
+    from jaxcover.env import CoverageEnv, EnvConfig, make_params
+    from jaxcover.rollout import rollout
+
+    env = CoverageEnv(EnvConfig(max_agents=7, max_steps=120))
+    poly = D.pentagon().polygon()
+    params = make_params(env.config, poly, n_agents=6)
+    run = lambda pol: jax.jit(
+        lambda k: rollout(env, pol, k, params, record_positions=True, motion=True)
+    )(jax.random.PRNGKey(3))
+    traj = run(make_controller_policy())
+    pos = np.asarray(traj.pos, np.float64)[:, :6]  # (T+1, 6, 2), the padded slot dropped
+    dt, steps = env.config.dt, env.config.max_steps
+    r = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1)
+    r[:, np.arange(6), np.arange(6)] = np.inf
+    step = np.linalg.norm(np.diff(pos, axis=0), axis=-1)  # (T, 6)
+    vel = np.zeros_like(pos)
+    for t in range(steps):
+        vel[t + 1] = 2 * (pos[t + 1] - pos[t]) / dt - vel[t]
+    effort = np.linalg.norm(np.diff(vel, axis=0), axis=-1) / dt
+    verts = np.asarray(poly.vertices)[np.asarray(poly.mask)]
+    inside = np.array([ref.boundary(p, verts).inside for p in pos[1:]])
+    m = traj.motion
+    assert float(m.min_separation) == pytest.approx(r.min(), rel=1e-5)
+    assert float(m.path_length) == pytest.approx(step.sum() / 6, rel=1e-4)
+    assert float(m.effort) == pytest.approx(effort.mean(), rel=1e-3)
+    assert float(m.outside) == pytest.approx((~inside).mean(), abs=1e-6)
+    assert 0 < float(m.outside) < 0.5 and float(m.path_length) > 5  # it did drive in
+    assert r.min() < r[0].min()  # the closest approach came after the start
+
+    still = run(lambda k, obs, p: jnp.zeros((7, 2)))
+    start = np.asarray(still.pos)[0, :6]
+    gaps = np.linalg.norm(start[:, None] - start[None], axis=-1) + np.diag(np.full(6, np.inf))
+    assert float(still.motion.min_separation) == pytest.approx(gaps.min(), rel=1e-6)
+    assert float(still.motion.path_length) == 0.0 and float(still.motion.effort) == 0.0
+    assert float(still.motion.outside) == 1.0
+    # one agent creeping at a constant 0.01 m/s^2 toward its neighbour: 0.72 m in 12 s, the
+    # closest approach at the last sample, effort a on one agent of six
+    creep = run(lambda k, obs, p: jnp.zeros((7, 2)).at[0, 0].set(0.01))
+    moved = start.copy()
+    moved[0, 0] += 0.5 * 0.01 * (steps * dt) ** 2
+    gaps = np.linalg.norm(moved[:, None] - moved[None], axis=-1) + np.diag(np.full(6, np.inf))
+    assert float(creep.motion.min_separation) == pytest.approx(gaps.min(), rel=1e-5)
+    assert gaps.min() < np.linalg.norm(start[0] - start[1]) - 0.7  # closest at the end
+    assert float(creep.motion.path_length) == pytest.approx(0.72 / 6, rel=1e-4)
+    assert float(creep.motion.effort) == pytest.approx(0.01 / 6, rel=1e-4)
