@@ -23,6 +23,7 @@ from jaxcover import domains as D
 from jaxcover import evaluation as EV
 from jaxcover import parallel
 from jaxcover import robustness as R
+from jaxcover import safety as S
 from jaxcover.controller import ControllerConfig, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig
 from jaxcover.layout import LayoutConfig, PlannedPolicy, parse_layout_config
@@ -429,6 +430,15 @@ def main(argv=None):
         "runs the methods unwrapped",
     )
     ap.add_argument(
+        "--avoid",
+        default="",
+        metavar="D",
+        help="run every method (the controller too) with a separation layer "
+        "(jaxcover.safety): as two agents close in on D m plus the gap they need to stop, "
+        "an override away from each other takes over from the method's action; e.g. '0.5'. "
+        "Applied inside --noise, so it acts on the measured states",
+    )
+    ap.add_argument(
         "--separation",
         type=float,
         default=EV.CLOSE_APPROACH,
@@ -488,6 +498,10 @@ def main(argv=None):
         noise = R.parse_noise(a.noise)
     except ValueError as e:
         sys.exit(f"error: --{e}")
+    try:
+        avoid = S.parse_avoid(a.avoid) if a.avoid else S.AvoidConfig()
+    except ValueError as e:
+        sys.exit(f"error: --{e}")
     settle = None
     if a.settle is not None:
         if policy_path in ("controller", "planner"):
@@ -533,6 +547,9 @@ def main(argv=None):
         if a.layout is not None:
             pols = with_layout(pols, a.layout, lcfg)
             fig_pols = None if fig_pols is None else with_layout(fig_pols, a.layout, lcfg)
+        if avoid:
+            safe = lambda d: S.avoiding_policies(d, avoid, env_cfg.dt)
+            pols, fig_pols = safe(pols), (None if fig_pols is None else safe(fig_pols))
         if noise:
             noisy = lambda d: R.noisy_policies(CoverageEnv(env_cfg), d, noise)
             pols, fig_pols = noisy(pols), (None if fig_pols is None else noisy(fig_pols))
@@ -577,12 +594,16 @@ def main(argv=None):
         extra["layout_config"] = dataclasses.asdict(lcfg)
     if noise:
         extra["noise"] = dataclasses.asdict(noise)
+    if avoid:
+        extra["avoid"] = dataclasses.asdict(avoid)
     extra["devices"] = parallel.mesh_size(mesh)
     summary = None
     if labels:
         summary = summarize_across_seeds(rows, labels)
         extra.update(policies=dict(zip(labels, paths, strict=True)), across_policies=summary)
-    notes = [f"Every method under {noise.describe()} (jaxcover.robustness)."] if noise else []
+    notes = [f"Every method with {avoid.describe()} (jaxcover.safety)."] if avoid else []
+    if noise:
+        notes.append(f"Every method under {noise.describe()} (jaxcover.robustness).")
     EV.write_results(rows, excluded, out_json=a.json, out_dir=a.out, extra=extra, notes=notes)
     print("\n".join(notes + EV.format_summary(rows)))
     print("\nmotion, over all episodes (beyond the paper):\n" + EV.format_motion_table(rows))

@@ -360,3 +360,28 @@ class PlannedPolicy:
         else:
             a = self.actor(key, obs, params, base_fn=lambda b: jnp.where(plan.usable, track, b))
         return jnp.where(obs.agent_mask[:, None], a, 0.0)
+
+
+class WrappedPlanned:
+    """A :class:`PlannedPolicy` with every action passed through ``wrap`` (a function of a
+    policy ``fn(key, obs, params, *plan)`` returning one, e.g. a noise model or a separation
+    layer): the same plans, and ``track``, the fallback ``policy`` and the whole call wrapped
+    alike, so an evaluation that runs the parts separately
+    (:func:`jaxcover.evaluation.make_episode_fn`) gets the whole call's episodes."""
+
+    def __init__(self, planned, wrap):
+        self.mode, self.cfg = planned.mode, planned.cfg
+        self.init_plan, self.make_plans = planned.init_plan, planned.make_plans
+        self.track = wrap(planned.track)
+        self.policy = None if planned.policy is None else wrap(planned.policy)
+        self._act = wrap(planned)
+
+    def __call__(self, key, obs, params: EnvParams, plan: Plan):
+        return self._act(key, obs, params, plan)
+
+
+def wrap_policy(policy, wrap):
+    """``wrap(policy)``, or for a planned policy a :class:`WrappedPlanned`."""
+    if getattr(policy, "init_plan", None) is not None:
+        return WrappedPlanned(policy, wrap)
+    return wrap(policy)

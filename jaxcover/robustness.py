@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxcover.env import CoverageEnv, EnvParams, EnvState, Observation
+from jaxcover.layout import wrap_policy
 
 
 @dataclass(frozen=True)
@@ -89,8 +90,11 @@ def with_noise(env: CoverageEnv, policy, pos=0.0, vel=0.0, act=0.0):
     ``act``); the stds may be traced scalars, so one compiled program can sweep them. The
     policy gets its own key, split off the step's; with all stds 0 a deterministic policy acts
     as unwrapped, to float32 rounding (its observation is recomputed in another compiled
-    expression; Table 1's rows came out the same to the digit at 200 episodes). A planned
-    policy becomes a :class:`NoisyPlanned`."""
+    expression; through this wrapper at zero noise, ``bench/noise_robustness.py`` gave the
+    shipped policy's Table 1 rows to the digit at 1000 episodes, session 31). A planned
+    policy becomes a :class:`jaxcover.layout.WrappedPlanned`: the same plans (from the exact
+    start state), every action (the tracking law, the fallback, the whole call) from the
+    measured states."""
 
     def wrap(fn):
         def noisy(key, obs: Observation, params: EnvParams, *plan, **kw):
@@ -102,26 +106,7 @@ def with_noise(env: CoverageEnv, policy, pos=0.0, vel=0.0, act=0.0):
 
         return noisy
 
-    if getattr(policy, "init_plan", None) is not None:
-        return NoisyPlanned(policy, wrap)
-    return wrap(policy)
-
-
-class NoisyPlanned:
-    """A :class:`jaxcover.layout.PlannedPolicy` under noise: the same plans (from the exact
-    start state), every action (``track``, the fallback ``policy``, the whole call) from the
-    measured states. The split parts see the same draws as the whole call, so an evaluation
-    that runs them separately (:func:`jaxcover.evaluation.make_episode_fn`) gets its episodes."""
-
-    def __init__(self, planned, wrap):
-        self.mode, self.cfg = planned.mode, planned.cfg
-        self.init_plan, self.make_plans = planned.init_plan, planned.make_plans
-        self.track = wrap(planned.track)
-        self.policy = None if planned.policy is None else wrap(planned.policy)
-        self._act = wrap(planned)
-
-    def __call__(self, key, obs: Observation, params: EnvParams, plan):
-        return self._act(key, obs, params, plan)
+    return wrap_policy(policy, wrap)
 
 
 def noisy_policies(env: CoverageEnv, policies: dict, noise: NoiseConfig) -> dict:
