@@ -629,7 +629,13 @@ def main(argv=None):
         except ImportError:
             return
         plots.make_all_figures(
-            a.out, env_cfg, ctrl_cfg, pols=fig_pols or pols, domain_spec=a.domains, seed=a.seed
+            a.out,
+            env_cfg,
+            ctrl_cfg,
+            pols=fig_pols or pols,
+            domain_spec=a.domains,
+            seed=a.seed,
+            separation=avoid.distance or a.separation,
         )
         note = f" (first policy: {paths[0]})" if fig_pols else ""
         print(f"figures written to {a.out}/{note}")

@@ -328,6 +328,41 @@ def fig_phi(
     return _save(fig, path)
 
 
+def closest_approach(pos, agent_mask) -> np.ndarray:
+    """(T+1,) the smallest distance between two real agents at each sample of ``pos``
+    (T+1, A, 2) (inf with fewer than two)."""
+    pos = np.asarray(pos, np.float64)[:, np.asarray(agent_mask, bool)]
+    r = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1)
+    r[:, np.arange(r.shape[1]), np.arange(r.shape[1])] = np.inf
+    return r.min(axis=(1, 2))
+
+
+def fig_separation(path, rollouts: Mapping, dt=DEFAULT_DT, distance=None, title=None):
+    """Beyond the paper: the closest approach of two agents over time per method (``rollouts``
+    {method: (pos (T+1, A, 2), agent_mask)}, the same episode), with ``distance`` (e.g. a
+    separation layer's D or the close-approach distance) as a horizontal line."""
+    names = _ordered(rollouts)
+    if not names:
+        raise ValueError("no trajectories to draw")
+    fig, ax = plt.subplots(figsize=(4.2, 2.7))
+    for k, m in enumerate(names):
+        r = closest_approach(*rollouts[m])
+        t = np.arange(len(r)) * dt
+        ax.plot(t, r, lw=1.3, label=f"{m} (min {np.min(r):.2f} m)", **_style(m, k))
+    if distance:
+        ax.axhline(distance, color="k", lw=0.8, ls=":", label=f"{distance:g} m")
+    ax.set_xlabel("t (s)", fontsize=8)
+    ax.set_ylabel("closest approach (m)", fontsize=8)
+    ax.set_ylim(bottom=0)
+    ax.tick_params(labelsize=7)
+    ax.grid(alpha=0.3, lw=0.5)
+    ax.legend(fontsize=7, loc="lower right")
+    if title:
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def _case_grid(path, cases, ncols, t_of_case, tail_steps, show_disks, suptitle=None):
     cases = list(cases)
     if not cases:
@@ -599,8 +634,10 @@ def make_all_figures(
     seed=0,
     gif=True,
     verbose=False,
+    separation=0.5,
 ):
-    """Run the recorded rollouts and write every figure into ``out_dir``.
+    """Run the recorded rollouts and write every figure into ``out_dir`` (``separation``: the
+    distance marked in the closest-approach figure, m).
 
     ``pols`` maps method names to ``policy(key, obs, env_params) -> action`` (``"controller"``
     and possibly ``"policy"``). One jit-compiled, vmapped rollout per method covers all cases
@@ -660,6 +697,13 @@ def make_all_figures(
             {m: trajs[m]["square9"][2] for m in names},
             dt=dt,
             title=r"square, 9 agents: $\Phi$(t)",
+        )
+        written["separation"] = fig_separation(
+            P("separation_square9.png"),
+            both("square9"),
+            dt=dt,
+            distance=separation,
+            title="square, 9 agents: closest approach of two agents",
         )
     for tag, fname, key in (
         ("poly8", "fig5_poly8.png", "fig5"),

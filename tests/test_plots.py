@@ -75,6 +75,19 @@ def test_fig_phi(tmp_path):
     check_image(plots.fig_phi(tmp_path / "phi1.png", {"controller": np.zeros(50)}, dt=DT))
 
 
+def test_closest_approach_and_its_figure(tmp_path):
+    """The closest approach per sample, padded agents ignored; the figure is written."""
+    pos = np.zeros((3, 4, 2))
+    pos[:, 1, 0] = [3.0, 2.0, 1.0]  # agent 1 walks toward agent 0
+    pos[:, 2, 1] = 5.0
+    pos[:, 3] = 0.0  # a padded slot on top of agent 0
+    mask = np.array([True, True, True, False])
+    np.testing.assert_allclose(plots.closest_approach(pos, mask), [3.0, 2.0, 1.0])
+    assert np.isinf(plots.closest_approach(pos[:, :1], mask[:1])).all()
+    tr = {"policy": (pos, mask), "controller": (pos + 0.1, mask)}
+    check_image(plots.fig_separation(tmp_path / "sep.png", tr, dt=DT, distance=0.5))
+
+
 def test_fig_final_and_zero_shot(tmp_path):
     poly = D.random_polygon(101)
     cases = []
@@ -131,6 +144,7 @@ def test_make_all_figures_controller_only(tmp_path):
         "fig6": "fig6_poly9.png",
         "fig8": "fig8_zero_shot.png",
         "gif": "episode_square9.gif",
+        "separation": "separation_square9.png",
     }
     assert set(written) == set(expected)
     for key, name in expected.items():
