@@ -66,17 +66,18 @@ def separation_override(pos, vel, mask, distance, a_max, dt):
     e = rel / jnp.maximum(r, 1e-6)[..., None]
     w = jnp.maximum(-jnp.sum((vel[:, None, :] - vel[None, :, :]) * e, axis=-1), 0.0)
     gap = w * w / (4.0 * a_max) + w * dt
-    s = jnp.clip((1.5 * distance + gap - r) / (0.5 * distance), 0.0, 1.0)
-    s = jnp.where(pair_mask(mask), s, 0.0)
+    s = jnp.clip((1.5 * distance + gap - r) / jnp.maximum(0.5 * distance, 1e-9), 0.0, 1.0)
+    s = jnp.where(pair_mask(mask) & (distance > 0), s, 0.0)  # D = 0 (may be traced): off
     away = jnp.sum(s[..., None] * e, axis=1)
     u = away / jnp.maximum(safe_norm(away), 1e-6)[..., None]
     lam = jnp.where(mask, jnp.max(s, axis=1), 0.0)
     return lam, a_max * u
 
 
-def with_avoidance(policy, distance: float, dt: float):
+def with_avoidance(policy, distance, dt: float):
     """``policy`` under :func:`separation_override` (``dt``: the environment's step; a planned
-    policy's parts alike, :class:`jaxcover.layout.WrappedPlanned`)."""
+    policy's parts alike, :class:`jaxcover.layout.WrappedPlanned`). ``distance`` may be a
+    traced scalar, so one compiled program can sweep it; at 0 the action is the policy's."""
 
     def wrap(fn):
         def avoiding(key, obs: Observation, params: EnvParams, *plan, **kw):

@@ -52,6 +52,11 @@ def test_layer_changes_nothing_where_agents_are_apart():
     key = jax.random.PRNGKey(1)
     a = pol(key, obs, PARAMS)
     np.testing.assert_array_equal(S.with_avoidance(pol, 0.5, DT)(key, obs, PARAMS), a)
+    # D = 0 is off, also traced (a sweep's level), even with agents on top of each other
+    _, near = ENV.reset_to(jnp.asarray([[0.0, 0.0], [0.01, 0.0], [0.0, 4.0], [0, 0]]), PARAMS)
+    off = jax.jit(lambda d: S.with_avoidance(pol, d, DT)(key, near, PARAMS))
+    np.testing.assert_array_equal(off(0.0), pol(key, near, PARAMS))
+    assert not np.allclose(off(0.5), pol(key, near, PARAMS))
 
     pos = jnp.asarray([[0.0, 0.0], [0.4, 0.0], [0.0, 5.0], [0.0, 0.0]])
     vel = jnp.asarray([[1.0, 0.0], [-1.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
