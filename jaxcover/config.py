@@ -62,8 +62,15 @@ class BCConfig:
     # The demonstrator (beyond the paper: "planner" is jaxcover.planner, minimum-Phi targets
     # with assignment and tracking, configured in the top-level planner section).
     expert: Literal["controller", "planner"] = "controller"
+    # Beyond the paper: the expert's actions (its demonstrations and its DAgger labels) pass
+    # through jaxcover.safety's separation layer defending this distance (m); 0 = off.
+    expert_avoid: float = 0.0
 
     def __post_init__(self):
+        if not (0 <= self.expert_avoid < float("inf")):
+            raise ConfigError(
+                f"bc.expert_avoid must be a finite distance >= 0 (m), got {self.expert_avoid}"
+            )
         if self.trajectories <= 0 or self.steps < 0 or self.batch_size <= 0:
             raise ConfigError("bc.trajectories and bc.batch_size must be positive, bc.steps >= 0")
         if self.dagger_rounds < 0 or self.dagger_trajectories <= 0 or self.dagger_steps < 0:

@@ -29,6 +29,7 @@ from flax import struct
 
 from jaxcover import bc, losses, metrics, parallel, tasks
 from jaxcover.config import TrainConfig
+from jaxcover.controller import controller_action
 from jaxcover.env import CoverageEnv, EnvParams, Observation, own_width
 from jaxcover.networks import (
     Actor,
@@ -142,6 +143,32 @@ def warm_start(rs: RunnerState, actor_params, critic_params) -> RunnerState:
     return rs.replace(actor_params=actor_params, critic_params=critic_params)
 
 
+def make_bc_expert(config: TrainConfig, bc_pairs):
+    """The demonstrator of ``bc.expert`` as ``expert(obs, params) -> action``, or None for the
+    plain classical controller (:func:`jaxcover.bc.pretrain`'s default). ``bc_pairs``: the
+    (domain, n) pairs that get trajectories (the planner's targets are computed for them, on
+    the host). With ``bc.expert_avoid`` > 0 its actions pass through the separation layer."""
+    cfg_bc, cfg_net = config.bc, config.network
+    expert = None
+    if cfg_bc.expert == "planner":
+        from jaxcover import planner
+
+        table = planner.make_target_table(bc_pairs, config.env.max_agents, config.planner.seed)
+        # near its targets the expert hands over to the settling actor's own base controller
+        settles = cfg_net.residual and cfg_net.residual_settle < 1.0
+        handover = functools.partial(base_action, cfg_net, config.controller) if settles else None
+        expert = planner.make_planner_expert(table, config.planner, config.controller, handover)
+    if cfg_bc.expert_avoid > 0:
+        from jaxcover import safety
+
+        inner = expert or (lambda obs, params: controller_action(obs, params, config.controller))
+        layered = safety.with_avoidance(
+            lambda key, obs, params: inner(obs, params), cfg_bc.expert_avoid, config.env.dt
+        )
+        expert = lambda obs, params: layered(None, obs, params)  # noqa: E731
+    return expert
+
+
 def make_train(
     config: TrainConfig,
     log_fn: Callable | None = None,
@@ -171,16 +198,9 @@ def make_train(
     if cfg_bc.enabled:
         bc_pairs = tasks.spread_specs(cfg_bc.envs, cfg_bc.trajectories)
         bc_task = tasks.params_for(cfg_env, bc_pairs)
-    bc_expert = None  # the classical controller
-    if cfg_bc.enabled and cfg_bc.expert == "planner" and not config.init_from:
-        from jaxcover import planner
-
-        # targets computed here, on the host, for the pairs that get trajectories
-        table = planner.make_target_table(bc_pairs, cfg_env.max_agents, config.planner.seed)
-        # near its targets the expert hands over to the settling actor's own base controller
-        settles = cfg_net.residual and cfg_net.residual_settle < 1.0
-        handover = functools.partial(base_action, cfg_net, config.controller) if settles else None
-        bc_expert = planner.make_planner_expert(table, config.planner, config.controller, handover)
+    bc_expert = (
+        make_bc_expert(config, bc_pairs) if cfg_bc.enabled and not config.init_from else None
+    )
     actor, critic = Actor(cfg_net), Critic(cfg_net)
     steps_per_iter = cfg_ppo.epochs * cfg_ppo.minibatches
     anneal = cfg_ppo.iterations * steps_per_iter if cfg_ppo.anneal_lr else None
