@@ -192,3 +192,40 @@ class NumpyCoverage:
     def run_loop(self, states, steps):
         """Python loop over environments, each stepped with (A, ...) arrays."""
         return [self.run(*s, steps) for s in states]
+
+
+# --------------------------------------------------------------------------------------------
+# Sweeps over a traced level (noise stds, separation distances) on Table 1's episodes
+# --------------------------------------------------------------------------------------------
+
+
+def sweep_runner(env, policy_at, out, motion=False):
+    """jit: (levels (L, ...), keys (E,), params (E,)) -> ``out(trajectory)`` per level and
+    episode, leading axes (L, E). ``policy_at(level)`` is the policy of one level, which may
+    be traced: one compiled program for the whole sweep."""
+    from jaxcover.rollout import rollout
+
+    def one(level, key, params):
+        return out(rollout(env, policy_at(level), key, params, motion=motion))
+
+    over_episodes = jax.vmap(one, in_axes=(None, 0, 0))
+    return jax.jit(jax.vmap(over_episodes, in_axes=(0, None, None)))
+
+
+def table1_episodes(env, domain_spec: str, agents, episodes: int, seed: int = 0):
+    """Table 1's episodes (``eval.py``'s start lines) per agent count with a feasible pair of
+    ``domain_spec``: yields (n, the env trimmed to n agents, keys (E,), params (E,))."""
+    from jaxcover import domains
+    from jaxcover import evaluation as EV
+    from jaxcover.evalcli import feasibility_table
+
+    dl = domains.load_domains(domain_spec)
+    feas = feasibility_table(dl, agents)
+    for n in agents:
+        keep, _ = EV.feasible_domains(dl, n, feas)
+        if not keep:
+            continue
+        env_n = EV.trimmed_env(env, n)
+        params = EV.episode_params(env_n.config, keep, n, episodes)
+        keys = jax.random.split(EV.count_key(jax.random.PRNGKey(seed), n), episodes)
+        yield n, env_n, keys, params

@@ -22,17 +22,15 @@ import dataclasses
 import os
 import time
 
-import jax
 import jax.numpy as jnp
 import numpy as np
+from _common import sweep_runner, table1_episodes
 
-from jaxcover import domains, metrics
-from jaxcover import evaluation as EV
+from jaxcover import metrics
 from jaxcover import robustness as R
 from jaxcover.controller import make_controller_policy
 from jaxcover.env import CoverageEnv
-from jaxcover.evalcli import SHIPPED_POLICY, _agents, feasibility_table, load_policy_for_eval
-from jaxcover.rollout import rollout
+from jaxcover.evalcli import SHIPPED_POLICY, _agents, load_policy_for_eval
 
 LEVELS = (
     "pos=0",
@@ -46,17 +44,6 @@ LEVELS = (
     "act=1",
     "pos=0.03,vel=0.05,act=0.3",
 )
-
-
-def level_runner(env: CoverageEnv, policy):
-    """jit: (stds (L, 3), keys (E,), params (E,)) -> Phi curves (L, E, T+1)."""
-
-    def one(std, key, params):
-        pol = R.with_noise(env, policy, std[0], std[1], std[2])
-        return rollout(env, pol, key, params).phi
-
-    over_episodes = jax.vmap(one, in_axes=(None, 0, 0))
-    return jax.jit(jax.vmap(over_episodes, in_axes=(0, None, None)))
 
 
 def main(argv=None):
@@ -73,20 +60,13 @@ def main(argv=None):
     policy, cfg = load_policy_for_eval(a.policy)
     methods = {"policy": policy, "controller": make_controller_policy(cfg.controller)}
     env = CoverageEnv(cfg.env)
-    dl = domains.load_domains(a.domains)
-    feas = feasibility_table(dl, a.agents)
     t0 = time.perf_counter()
     # (method, n) -> per level (success rate, mean time, share first below 0.15, mean first time)
     cells = {}
-    for n in a.agents:
-        keep, _ = EV.feasible_domains(dl, n, feas)
-        if not keep:
-            continue
-        env_n = EV.trimmed_env(env, n)
-        params = EV.episode_params(env_n.config, keep, n, a.episodes)
-        keys = jax.random.split(EV.count_key(jax.random.PRNGKey(a.seed), n), a.episodes)
+    for n, env_n, keys, params in table1_episodes(env, a.domains, a.agents, a.episodes, a.seed):
         for m, pol in methods.items():
-            phi = np.asarray(level_runner(env_n, pol)(stds, keys, params))
+            noisy = lambda std, pol=pol, e=env_n: R.with_noise(e, pol, std[0], std[1], std[2])
+            phi = np.asarray(sweep_runner(env_n, noisy, lambda traj: traj.phi)(stds, keys, params))
             out = []
             for curves in phi:
                 s = metrics.summarize(*metrics.success_and_time(curves, env.config.dt))

@@ -20,31 +20,17 @@ import argparse
 import os
 import time
 
-import jax
 import jax.numpy as jnp
 import numpy as np
+from _common import sweep_runner, table1_episodes
 
-from jaxcover import domains, metrics
-from jaxcover import evaluation as EV
+from jaxcover import metrics
 from jaxcover import safety as S
 from jaxcover.controller import make_controller_policy
 from jaxcover.env import CoverageEnv
-from jaxcover.evalcli import SHIPPED_POLICY, _agents, feasibility_table, load_policy_for_eval
-from jaxcover.rollout import rollout
+from jaxcover.evalcli import SHIPPED_POLICY, _agents, load_policy_for_eval
 
 DISTANCES = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5)
-
-
-def distance_runner(env: CoverageEnv, policy):
-    """jit: (distances (L,), keys (E,), params (E,)) -> (Phi (L, E, T+1), closest approach
-    (L, E))."""
-
-    def one(d, key, params):
-        traj = rollout(env, S.with_avoidance(policy, d, env.config.dt), key, params, motion=True)
-        return traj.phi, traj.motion.min_separation
-
-    over_episodes = jax.vmap(one, in_axes=(None, 0, 0))
-    return jax.jit(jax.vmap(over_episodes, in_axes=(0, None, None)))
 
 
 def main(argv=None):
@@ -62,19 +48,17 @@ def main(argv=None):
     policy, cfg = load_policy_for_eval(a.policy)
     methods = {"policy": policy, "controller": make_controller_policy(cfg.controller)}
     env = CoverageEnv(cfg.env)
-    dl = domains.load_domains(a.domains)
-    feas = feasibility_table(dl, a.agents)
     t0 = time.perf_counter()
     cells = {}  # (method, n) -> per distance (success, mean time, min approach, share closer)
-    for n in a.agents:
-        keep, _ = EV.feasible_domains(dl, n, feas)
-        if not keep:
-            continue
-        env_n = EV.trimmed_env(env, n)
-        params = EV.episode_params(env_n.config, keep, n, a.episodes)
-        keys = jax.random.split(EV.count_key(jax.random.PRNGKey(a.seed), n), a.episodes)
+    for n, env_n, keys, params in table1_episodes(env, a.domains, a.agents, a.episodes, a.seed):
         for m, pol in methods.items():
-            phi, sep = (np.asarray(x) for x in distance_runner(env_n, pol)(dist, keys, params))
+            run = sweep_runner(
+                env_n,
+                lambda d, pol=pol, dt=env_n.config.dt: S.with_avoidance(pol, d, dt),
+                lambda traj: (traj.phi, traj.motion.min_separation),
+                motion=True,
+            )
+            phi, sep = (np.asarray(x) for x in run(dist, keys, params))
             out = []
             for d, curves, r in zip(a.distances, phi, sep, strict=True):
                 s = metrics.summarize(*metrics.success_and_time(curves, env.config.dt))
