@@ -229,3 +229,18 @@ def table1_episodes(env, domain_spec: str, agents, episodes: int, seed: int = 0)
         params = EV.episode_params(env_n.config, keep, n, episodes)
         keys = jax.random.split(EV.count_key(jax.random.PRNGKey(seed), n), episodes)
         yield n, env_n, keys, params
+
+
+def sweep_parser(doc: str):
+    """The sweeps' shared options: --episodes, --agents, --policy, --domains, --seed."""
+    import argparse
+
+    from jaxcover.evalcli import SHIPPED_POLICY, _agents
+
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=200)
+    ap.add_argument("--agents", type=_agents, default=(5, 6, 7, 8, 9))
+    ap.add_argument("--policy", default=SHIPPED_POLICY)
+    ap.add_argument("--domains", default="train")
+    ap.add_argument("--seed", type=int, default=0)
+    return ap

@@ -17,20 +17,19 @@ run can reach a subcover and be shaken out of it again).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 import time
 
 import jax.numpy as jnp
 import numpy as np
-from _common import sweep_runner, table1_episodes
+from _common import sweep_parser, sweep_runner, table1_episodes
 
 from jaxcover import metrics
 from jaxcover import robustness as R
 from jaxcover.controller import make_controller_policy
 from jaxcover.env import CoverageEnv
-from jaxcover.evalcli import SHIPPED_POLICY, _agents, load_policy_for_eval
+from jaxcover.evalcli import load_policy_for_eval
 
 LEVELS = (
     "pos=0",
@@ -47,13 +46,8 @@ LEVELS = (
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--episodes", type=int, default=200)
-    ap.add_argument("--agents", type=_agents, default=(5, 6, 7, 8, 9))
-    ap.add_argument("--policy", default=SHIPPED_POLICY)
-    ap.add_argument("--domains", default="train")
+    ap = sweep_parser(__doc__)
     ap.add_argument("--levels", nargs="+", default=list(LEVELS), metavar="pos=S,vel=S,act=S")
-    ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
     levels = [R.parse_noise(s) for s in a.levels]
     stds = jnp.asarray([dataclasses.astuple(lv) for lv in levels], jnp.float32)

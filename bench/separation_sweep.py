@@ -16,31 +16,25 @@ episodes (the minimum, and the share of episodes that come closer than the dista
 
 from __future__ import annotations
 
-import argparse
 import os
 import time
 
 import jax.numpy as jnp
 import numpy as np
-from _common import sweep_runner, table1_episodes
+from _common import sweep_parser, sweep_runner, table1_episodes
 
 from jaxcover import metrics
 from jaxcover import safety as S
 from jaxcover.controller import make_controller_policy
 from jaxcover.env import CoverageEnv
-from jaxcover.evalcli import SHIPPED_POLICY, _agents, load_policy_for_eval
+from jaxcover.evalcli import load_policy_for_eval
 
 DISTANCES = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5)
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--episodes", type=int, default=200)
-    ap.add_argument("--agents", type=_agents, default=(5, 6, 7, 8, 9))
-    ap.add_argument("--policy", default=SHIPPED_POLICY)
-    ap.add_argument("--domains", default="train")
+    ap = sweep_parser(__doc__)
     ap.add_argument("--distances", type=float, nargs="+", default=list(DISTANCES), metavar="D")
-    ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
     if any(not (d >= 0 and np.isfinite(d)) for d in a.distances):
         ap.error(f"--distances must be finite and >= 0 (m), got {a.distances}")
