@@ -293,9 +293,8 @@ def summarize_episodes(
     row["final_phi_median"] = float(np.median(res.final_phi))
     if res.min_separation is not None:  # over all episodes, not only the successes
         sep = res.min_separation[np.isfinite(res.min_separation)]  # inf: one agent
-        row["min_separation_median"] = float(np.median(sep)) if sep.size else float("nan")
-        row["min_separation_p05"] = float(np.quantile(sep, 0.05)) if sep.size else float("nan")
-        row["min_separation_min"] = float(np.min(sep)) if sep.size else float("nan")
+        for name, q in (("median", 0.5), ("p05", 0.05), ("min", 0.0)):
+            row[f"min_separation_{name}"] = float(np.quantile(sep, q)) if sep.size else float("nan")
         row["close_approach_rate"] = float(np.mean(res.min_separation < separation))
         row["close_approach_distance"] = float(separation)
         row["path_length_mean"] = float(np.mean(res.path_length))

@@ -18,6 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxcover.env import pair_mask
+
 PHI_THRESHOLD = 0.15
 
 
@@ -120,8 +122,7 @@ def min_separation(pos, mask):
     """The smallest distance between two real agents, (A, 2) positions; inf with fewer than 2."""
     d = pos[:, None, :] - pos[None, :, :]
     r = jnp.sqrt(jnp.sum(d * d, axis=-1))
-    pair = mask[:, None] & mask[None, :] & ~jnp.eye(mask.shape[0], dtype=bool)
-    return jnp.min(jnp.where(pair, r, jnp.inf))
+    return jnp.min(jnp.where(pair_mask(mask), r, jnp.inf))
 
 
 def motion_start(pos, mask) -> Motion:

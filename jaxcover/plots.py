@@ -330,11 +330,13 @@ def fig_phi(
 
 def closest_approach(pos, agent_mask) -> np.ndarray:
     """(T+1,) the smallest distance between two real agents at each sample of ``pos``
-    (T+1, A, 2) (inf with fewer than two)."""
-    pos = np.asarray(pos, np.float64)[:, np.asarray(agent_mask, bool)]
-    r = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1)
-    r[:, np.arange(r.shape[1]), np.arange(r.shape[1])] = np.inf
-    return r.min(axis=(1, 2))
+    (T+1, A, 2) (inf with fewer than two): :func:`jaxcover.metrics.min_separation` per sample."""
+    import jax
+
+    from jaxcover.metrics import min_separation
+
+    per_sample = jax.vmap(min_separation, in_axes=(0, None))
+    return np.asarray(per_sample(np.asarray(pos, np.float32), np.asarray(agent_mask, bool)))
 
 
 def fig_separation(path, rollouts: Mapping, dt=DEFAULT_DT, distance=None, title=None):
