@@ -194,7 +194,10 @@ def main(argv=None):
     tags = jnp.arange(K, dtype=jnp.int32)
     logger = None  # attached once the start iteration is known (after --resume)
     if cfg.bc.enabled and cfg.bc.expert == "planner" and not cfg.init_from:
-        bc_pairs = tasks.spread_specs(cfg.bc.envs, cfg.bc.trajectories)
+        try:
+            bc_pairs = tasks.spread_specs(cfg.bc.envs, cfg.bc.trajectories)
+        except ValueError as e:
+            sys.exit(f"config error: {e}")
         n_pairs = len({(d.name, n) for d, n in bc_pairs})
         print(f"planner expert: minimum-Phi targets for {n_pairs} pairs (about 1 s each) ...")
     dagger_log, bc_clock = [], [time.perf_counter()]  # the learner after each DAgger fit

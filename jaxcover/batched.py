@@ -358,8 +358,10 @@ def _observe(config: EnvConfig, bparams: BatchParams, px, py, vx, vy, mask):
     qx, qy, odd, nx, ny = boundary_query(bparams, px, py)
     dx, dy = px - qx, py - qy
     dist = safe_sqrt(dx * dx + dy * dy)
-    # As geometry.boundary_features: within float32 rounding of an edge counts as outside.
-    mag = jnp.maximum(jnp.maximum(jnp.abs(px), jnp.abs(py)), jnp.maximum(jnp.abs(qx), jnp.abs(qy)))
+    # As geometry.boundary_features: within float32 rounding of an edge counts as outside, the
+    # tolerance relative to the point's and the polygon's vertices' magnitude.
+    vmag = jnp.max(jnp.maximum(jnp.abs(bparams.ax), jnp.abs(bparams.ay)), axis=0)  # (B,)
+    mag = jnp.maximum(jnp.maximum(jnp.abs(px), jnp.abs(py)), vmag)
     on_boundary = dist <= 1e-6 * mag
     inside = odd & ~on_boundary
     ind = jnp.where(inside, -1.0, 1.0)

@@ -7,6 +7,7 @@ overrides (``--set ppo.iterations=10``) are parsed as YAML scalars/lists.
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -220,11 +221,25 @@ class TrainConfig:
             raise ConfigError("checkpoint_every must be positive")
         if self.log_every <= 0:
             raise ConfigError("log_every must be positive")
+        checked = [("ppo.envs", self.ppo.envs)]  # the tasks make_train builds
+        if self.bc.enabled:
+            checked.append(("bc.envs", self.bc.envs))
+        for key, specs in checked:
+            for spec in specs:
+                if split_spec(spec)[1] > self.env.max_agents:
+                    raise ConfigError(
+                        f"{key}: entry {spec!r} has more agents than env.max_agents="
+                        f"{self.env.max_agents}; raise env.max_agents or drop the entry"
+                    )
 
 
 # --------------------------------------------------------------------------------------------
 # Conversion
 # --------------------------------------------------------------------------------------------
+
+
+# the float keys that may be .inf (no bound); every other float must be finite
+_INFINITE_OK = frozenset({"env.v_max", "env.a_max", "network.a_max"})
 
 
 def _coerce(tp, value, path: str):
@@ -265,7 +280,12 @@ def _coerce(tp, value, path: str):
                 pass
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"config key {path!r} must be a number, got {value!r}")
-        return float(value)
+        value = float(value)
+        # NaN passes every "x <= 0" check below it; infinity is meaningful only as an absent
+        # bound on the dynamics (the released code's unbounded double integrator)
+        if math.isnan(value) or (math.isinf(value) and path not in _INFINITE_OK):
+            raise ConfigError(f"config key {path!r} must be a finite number, got {value!r}")
+        return value
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(f"config key {path!r} must be a string, got {value!r}")

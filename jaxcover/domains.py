@@ -19,12 +19,23 @@ from jaxcover.geometry import Polygon, make_polygon, polygon_area_np, validate_v
 MAX_VERTICES = 24  # every built-in domain fits; user domains may need more
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Domain:
-    """A named polygon domain (vertices as a float64 NumPy array, counter-clockwise)."""
+    """A named polygon domain (vertices as a float64 NumPy array, counter-clockwise). Two
+    domains are equal when their names and vertices are."""
 
     name: str
     vertices: np.ndarray
+
+    def _key(self):
+        v = np.ascontiguousarray(self.vertices, np.float64)
+        return self.name, v.shape, v.tobytes()
+
+    def __eq__(self, other):
+        return isinstance(other, Domain) and self._key() == other._key()
+
+    def __hash__(self):
+        return hash(self._key())
 
     @property
     def area(self) -> float:
@@ -219,7 +230,21 @@ def load_domains(spec: str) -> list[Domain]:
         for k, item in enumerate(data):
             name, verts = f"user{k}", item
             if isinstance(item, dict):
-                name, verts = item.get("name", name), item.get("vertices")
+                extra = sorted(set(item) - {"name", "vertices"})
+                if "vertices" not in item or extra:
+                    what = (
+                        'no "vertices" key' if "vertices" not in item else f"unknown keys {extra}"
+                    )
+                    raise ValueError(
+                        f"domains file {spec!r}, polygon {k}: the object has {what}; expected "
+                        f'{{"name": ..., "vertices": [[x, y], ...]}} (got keys {sorted(item)})'
+                    )
+                name, verts = item.get("name", name), item["vertices"]
+                if not isinstance(name, str) or not name:
+                    raise ValueError(
+                        f"domains file {spec!r}, polygon {k}: name must be a non-empty string, "
+                        f"got {name!r}"
+                    )
             try:
                 out.append(Domain(name, _ccw(validate_vertices(verts))))
             except ValueError as e:

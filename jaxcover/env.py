@@ -70,9 +70,9 @@ class EnvConfig:
             raise ValueError("dt and max_steps must be positive")
         if not (self.a_max > 0 and self.v_max > 0):
             raise ValueError(f"a_max and v_max must be positive, got {self.a_max}, {self.v_max}")
-        if self.obs_rays < 0 or not self.obs_ray_range > 0:
+        if self.obs_rays < 0 or not 0 < self.obs_ray_range < float("inf"):
             raise ValueError(
-                f"obs_rays must be >= 0 and obs_ray_range > 0, got {self.obs_rays}, "
+                f"obs_rays must be >= 0 and obs_ray_range finite and > 0, got {self.obs_rays}, "
                 f"{self.obs_ray_range}"
             )
         if self.reward not in ("paper", "released"):
@@ -134,6 +134,8 @@ def make_params(
 ) -> EnvParams:
     """Build the (unbatched) task for one domain and agent count, with validation."""
     n = int(n_agents)
+    if n != n_agents:
+        raise ValueError(f"wrong agent count {n_agents!r}: must be a whole number")
     if not 1 <= n <= config.max_agents:
         raise ValueError(
             f"wrong agent count {n_agents}: must be in 1..max_agents={config.max_agents}"
@@ -321,10 +323,33 @@ class CoverageEnv:
         return state, self.observe(state, params)
 
     def reset_to(self, pos, params: EnvParams, vel=None):
-        """Start from given positions (A, 2) (padded rows ignored)."""
+        """Start from given positions (A, 2) (padded rows ignored) or (n, 2), the real agents
+        only (zero-padded to A rows); ``vel`` likewise (default: at rest)."""
         mask = self.agent_mask(params)
-        pos = jnp.where(mask[:, None], jnp.asarray(pos, jnp.float32), 0.0)
-        vel = jnp.zeros_like(pos) if vel is None else jnp.where(mask[:, None], vel, 0.0)
+        a = self.config.max_agents
+
+        def rows(x, name):
+            x = jnp.asarray(x, jnp.float32)
+            if x.ndim != 2 or x.shape[1] != 2 or x.shape[0] > a:
+                raise ValueError(
+                    f"reset_to: {name} must have shape (n, 2) for the n real agents or "
+                    f"(max_agents={a}, 2), got {tuple(x.shape)}"
+                )
+            if x.shape[0] < a:
+                try:  # the count is known unless the task is traced (then: padded unchecked)
+                    n = int(params.n_agents)
+                except jax.errors.ConcretizationTypeError:
+                    n = x.shape[0]
+                if x.shape[0] != n:
+                    raise ValueError(
+                        f"reset_to: {name} has {x.shape[0]} rows, but the task has {n} agents "
+                        f"(and max_agents={a})"
+                    )
+                x = jnp.pad(x, ((0, a - x.shape[0]), (0, 0)))
+            return jnp.where(mask[:, None], x, 0.0)
+
+        pos = rows(pos, "pos")
+        vel = jnp.zeros_like(pos) if vel is None else rows(vel, "vel")
         state = EnvState(pos=pos, vel=vel, t=jnp.zeros((), jnp.int32), agent_mask=mask)
         return state, self.observe(state, params)
 

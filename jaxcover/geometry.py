@@ -262,9 +262,12 @@ def boundary_features(polygon: Polygon, points) -> BoundaryFeatures:
         d = p - q
         dist = safe_norm(d)
         # Points within float32 rounding of an edge count as on the boundary (outside). The
-        # tolerance is relative to the coordinates' magnitude (no absolute floor), so it holds
-        # for domains of any size.
-        on_boundary = dist <= 1e-6 * jnp.maximum(jnp.max(jnp.abs(p)), jnp.max(jnp.abs(q)))
+        # tolerance is relative to the magnitude of the point and of the polygon's vertices (no
+        # absolute floor), so it holds for domains of any size: the rounding of q = a + t (b - a)
+        # scales with the edge's endpoints, which may be far larger than q (an edge through the
+        # origin). Padded vertices repeat vertex 0, so they do not change the maximum.
+        scale = jnp.maximum(jnp.max(jnp.abs(p)), jnp.max(jnp.abs(poly.vertices)))
+        on_boundary = dist <= 1e-6 * scale
         inside = odd & ~on_boundary
         ind = jnp.where(inside, -1.0, 1.0)
         # d/|d| is undefined on the boundary, and within the tolerance it can point inward while
@@ -273,11 +276,13 @@ def boundary_features(polygon: Polygon, points) -> BoundaryFeatures:
         normal = jnp.stack([e[1], -e[0]]) / jnp.maximum(safe_norm(e), _TINY)
         unit = jnp.where(on_boundary, normal, d / jnp.where(on_boundary, 1.0, dist))
         # [[d]] is C^1 across the boundary with gradient the outward normal, but |d| has a zero
-        # gradient at d = 0 (safe_norm): on the boundary add d.n - stop_gradient(d.n), which
-        # is exactly 0 in value and has the normal as its gradient (autodiff users: subcover
+        # gradient at d = 0 (safe_norm) and, within the tolerance, a gradient of either sign:
+        # on the boundary the value is kept (stop_gradient) and d.n - stop_gradient(d.n), exactly
+        # 0 in value, carries the normal as the whole gradient (autodiff users: subcover
         # descent, differentiable rollouts).
         dn = jnp.dot(d, normal)
-        signed = ind * dist + jnp.where(on_boundary, dn - jax.lax.stop_gradient(dn), 0.0)
+        sg = jax.lax.stop_gradient
+        signed = jnp.where(on_boundary, sg(ind * dist) + (dn - sg(dn)), ind * dist)
         return BoundaryFeatures(
             d=d, dist=dist, inside=inside, indicator=ind, signed=signed, unit=unit
         )

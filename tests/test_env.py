@@ -549,6 +549,38 @@ def test_wrong_agent_count(n):
         make_params(cfg, domains.square().polygon(), n)
 
 
+def test_fractional_agent_count_is_refused():
+    with pytest.raises(ValueError, match="whole number"):
+        make_params(EnvConfig(max_agents=9), domains.square().polygon(), 2.7)
+
+
+def test_reset_to_takes_the_real_agents_rows_or_padded_rows():
+    cfg = EnvConfig(max_agents=4)
+    env, params = CoverageEnv(cfg), make_params(cfg, domains.square().polygon(MV), 3)
+    pos = np.array([[0.0, 1.0], [2.0, -1.0], [-3.0, 0.5]], np.float32)
+    vel = np.array([[0.1, 0.0], [0.0, 0.2], [0.0, 0.0]], np.float32)
+    short, _ = env.reset_to(pos, params, vel)
+    padded, _ = env.reset_to(np.pad(pos, ((0, 1), (0, 0))), params, np.pad(vel, ((0, 1), (0, 0))))
+    chex.assert_trees_all_equal(short, padded)
+    for bad, match in (
+        (pos[:2], "pos has 2 rows, but the task has 3 agents"),
+        (np.zeros((5, 2)), r"shape \(n, 2\)"),
+        (np.zeros((3, 3)), r"shape \(n, 2\)"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            env.reset_to(bad, params)
+    with pytest.raises(ValueError, match="vel has 2 rows"):
+        env.reset_to(pos, params, vel[:2])
+
+
+def test_domains_compare_by_name_and_vertices():
+    assert domains.square() == domains.square() and domains.square() in domains.train_domains()
+    assert hash(domains.square()) == hash(domains.square())
+    assert domains.square() != domains.square(8.0)
+    renamed = domains.Domain("other", domains.square().vertices)
+    assert renamed != domains.square() and len({renamed, domains.square(), domains.square()}) == 2
+
+
 def test_bad_bounds_in_make_params():
     cfg = EnvConfig()
     for kw in ({"v_max": 0.0}, {"a_max": -1.0}, {"v_max": float("nan")}):
@@ -571,6 +603,7 @@ def test_bad_bounds_in_make_params():
         ({"obs_direction": "outward"}, "obs_direction"),
         ({"obs_rays": -1}, "obs_rays"),
         ({"obs_ray_range": 0.0}, "obs_ray_range"),
+        ({"obs_ray_range": float("inf")}, "obs_ray_range"),  # a missed ray would read inf
     ],
 )
 def test_bad_env_config(kw, match):

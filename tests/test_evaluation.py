@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 
 import numpy as np
 import pytest
@@ -343,6 +344,14 @@ def test_repeated_domains_are_kept_once_and_clashing_names_refused(tmp_path):
     )
     with pytest.raises(ValueError, match="two different polygons are named 'a'"):
         D.load_domains(str(f))
+    for data, match in (
+        ([{"name": "L", "verts": sq}], 'no "vertices" key'),
+        ([{"name": "L", "vertices": sq, "area": 3}], "unknown keys ['area']"),
+        ([{"name": 7, "vertices": sq}], "name must be a non-empty string, got 7"),
+    ):
+        f.write_text(json.dumps(data))
+        with pytest.raises(ValueError, match=re.escape("polygon 0: ") + ".*" + re.escape(match)):
+            D.load_domains(str(f))
     for data, got in (({"domains": [sq]}, "an object"), ([], "an empty list"), (3, "a number")):
         f.write_text(json.dumps(data))
         with pytest.raises(ValueError, match=f"non-empty JSON list of polygons, got {got}"):

@@ -17,7 +17,7 @@ import shapely
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from jaxcover import domains, geometry
+from jaxcover import batched, domains, env, geometry
 
 V = 64  # vertex padding for every polygon in the batch tests
 P = 128  # points per polygon
@@ -314,6 +314,40 @@ def test_signed_distance_gradient_on_the_boundary_is_the_outward_normal():
     np.testing.assert_array_equal(_np(geometry.boundary_features(pg, pts)).dist, 0.0)
     for shift in (0.0, -1e-3, 1e-3):  # on, inside, outside
         np.testing.assert_allclose(np.asarray(grad(pts + shift * want)), want, atol=1e-6)
+
+
+def test_signed_distance_gradient_within_the_tolerance_band_is_the_outward_normal():
+    """Within float32 rounding of an edge (on the boundary by the tolerance, but |d| > 0) the
+    gradient is the normal alone: adding the normal to |d|'s own gradient gave 2n just outside
+    and about 0 just inside."""
+    pg = geometry.make_polygon(domains.square().vertices)
+    grad = jax.jit(jax.grad(lambda x: jnp.sum(geometry.signed_distance(pg, x))))
+    for y in (-5.0 - 2e-6, -5.0 - 5e-7, -5.0 + 5e-7, -5.0 + 2e-6):
+        p = jnp.asarray([0.3, y], jnp.float32)
+        f = _np(geometry.boundary_features(pg, p))
+        assert f.dist > 0 and f.indicator == 1.0  # inside the band, not on the edge exactly
+        np.testing.assert_allclose(np.asarray(grad(p)), [0.0, -1.0], atol=1e-6)
+
+
+def test_points_on_an_edge_through_the_origin_count_as_on_the_boundary():
+    """The rounding of the nearest point scales with the edge's endpoints, not with the point:
+    float32 points on the edge (5, 8) -> (0, 0) near the origin were read as inside, with d / |d|
+    rounding noise along the edge instead of the outward normal."""
+    pg = geometry.make_polygon([[0.0, 0.0], [10.0, 0.0], [5.0, 8.0]])
+    s = np.sort(10 ** np.random.default_rng(0).uniform(-3, 0, 400))
+    pts = (s[:, None] * np.array([5.0, 8.0])).astype(np.float32)
+    f = _np(jax.jit(geometry.boundary_features)(pg, jnp.asarray(pts)))
+    normal = np.array([-8.0, 5.0]) / np.hypot(8.0, 5.0)
+    np.testing.assert_array_equal(f.indicator, 1.0)
+    np.testing.assert_allclose(f.unit, np.broadcast_to(normal, f.unit.shape), atol=1e-5)
+    # the batch-minor kernel reads them the same way
+    cfg = env.EnvConfig(max_agents=2)
+    bp = batched.from_env_params(env.stack_params([env.make_params(cfg, pg, 2)] * len(pts)))
+    xy = np.stack([pts, pts[::-1]])  # (A, B, 2)
+    z = jnp.zeros(xy.shape[:2])
+    px, py = jnp.asarray(xy[..., 0]), jnp.asarray(xy[..., 1])
+    _, inside, _ = batched._observe(cfg, bp, px, py, z, z, jnp.ones_like(z, bool))
+    assert not np.any(np.asarray(inside))
 
 
 def test_gradient_finite_on_boundary():

@@ -19,6 +19,7 @@ import yaml
 from jaxcover import checkpoint as ckpt
 from jaxcover import ppo, tasks
 from jaxcover.config import ConfigError, load_config
+from jaxcover.env import EnvConfig
 from jaxcover.networks import settle_scale
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -388,8 +389,18 @@ def test_config_errors(tmp_path):
     f.write_text("ppo: [1, 2]\n")
     with pytest.raises(ConfigError, match="mapping"):
         load_config(str(f))
-    with pytest.raises(ValueError, match="wrong agent count"):
-        ppo.make_train(load_config(None, ["env.max_agents=4", "ppo.envs=[square:9]"]))
+    with pytest.raises(
+        ConfigError, match=re.escape("ppo.envs: entry 'hexagon:12' has more agents")
+    ):
+        load_config(None, ["env.max_agents=9", "ppo.envs=[square:9, hexagon:12]"])
+    with pytest.raises(ConfigError, match=re.escape("bc.envs: entry 'square:8' has more agents")):
+        load_config(None, ["env.max_agents=6", "ppo.envs=[square:6]", "bc.envs=[square:8]"])
+    unbounded = load_config(None, ["env.v_max=.inf", "env.a_max=.inf"])  # the released dynamics
+    assert unbounded.env.v_max == unbounded.network.a_max == float("inf")
+    # bc.envs is not built when BC is off
+    load_config(None, ["env.max_agents=6", "ppo.envs=[square:6]", "bc.enabled=false"])
+    with pytest.raises(ValueError, match="wrong agent count"):  # the library path, no config
+        tasks.params_from_specs(EnvConfig(max_agents=4), ["square:9"])
     # malformed overrides and values name the key instead of failing somewhere inside
     for override, match in (
         ("ppo.envs.x=1", "'ppo.envs' is a value"),
@@ -403,6 +414,12 @@ def test_config_errors(tmp_path):
         ("ppo.gae_lambda=3", "ppo.gae_lambda"),
         ("ppo.actor_lr=-1", "ppo.actor_lr"),
         ("log_every=0", "log_every"),
+        # NaN passes every "x <= 0" check; infinity only as an absent bound on the dynamics
+        ("ppo.actor_lr=.nan", "'ppo.actor_lr' must be a finite number"),
+        ("ppo.clip_eps=nan", "'ppo.clip_eps' must be a finite number"),
+        ("bc.actor_lr=.inf", "'bc.actor_lr' must be a finite number"),
+        ("network.input_scale=nan", "'network.input_scale' must be a finite number"),
+        ("env.obs_ray_range=.inf", "'env.obs_ray_range' must be a finite number"),
     ):
         with pytest.raises(ConfigError, match=re.escape(match)):
             load_config(os.path.join(ROOT, "configs", "smoke.yaml"), [override])
