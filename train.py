@@ -236,7 +236,7 @@ def main(argv=None):
     warm = None
     if cfg.init_from and not (args.resume and existing):  # checked before anything is written
         try:
-            warm = ckpt.load_init_params(cfg.init_from, template)
+            warm = ckpt.load_init_params(cfg.init_from, template, cfg)
         except ValueError as e:
             sys.exit(f"error: {e}")
     cfg_path = os.path.join(out, "config.yaml")
@@ -310,7 +310,25 @@ def main(argv=None):
             start,
             cfg.log_every,
         )
+    # training time over every segment of a resumed run (train_seconds.json, rewritten at each
+    # checkpoint), so that policy.msgpack's train_seconds is the whole run's
+    clock_path = os.path.join(out, "train_seconds.json")
+    prior = 0.0
+    if state is not None and os.path.exists(clock_path):
+        try:
+            with open(clock_path) as f:
+                prior = float(json.load(f)["seconds"])
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            print(f"warning: unreadable {clock_path} ({e}); train_seconds counts this run only")
     t_start = time.perf_counter()
+
+    def save_clock(iteration):
+        seconds = prior + time.perf_counter() - t_start
+        ckpt.atomic_write(
+            clock_path, json.dumps({"seconds": seconds, "iteration": iteration}).encode()
+        )
+        return seconds
+
     if state is None:
         t0 = time.perf_counter()
         state = jax.jit(init_all)(keys, tags)
@@ -346,6 +364,7 @@ def main(argv=None):
         host_state = parallel.to_host(state)
         if main_proc:
             ckpt.save_checkpoint(out, host_state, 0)
+            save_clock(0)
     # the iteration goes in unbatched, so that ppo.actor_warmup skips the frozen actor's passes
     run = jax.jit(jax.vmap(trainer.run, in_axes=(0, None, None)), static_argnums=1)
     it = start
@@ -358,10 +377,11 @@ def main(argv=None):
             host_state = parallel.to_host(state)
             if main_proc:
                 ckpt.save_checkpoint(out, host_state, it)
+                save_clock(it)
     finally:
         if logger is not None:
             logger.close()
-    wall = time.perf_counter() - t_start
+    wall = save_clock(it) if main_proc else prior + time.perf_counter() - t_start
     cfg_dict = to_dict(cfg)
     actors = parallel.to_host(state.actor_params)
     if main_proc:

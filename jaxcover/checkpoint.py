@@ -147,7 +147,42 @@ def _shape_mismatch(flat_w, flat_g):
     return None
 
 
-def load_init_params(path: str, template):
+# what a warm-started network computes, beyond its parameter shapes (init_from_strict)
+_INIT_ENV_KEYS = ("obs_direction", "obs_rays", "obs_ray_range")
+_INIT_CONTROLLER_KEYS = ("c", "a_h", "a_i")  # a residual actor's base
+
+
+def source_config(path: str, raw=None):
+    """The TrainConfig that a resolved checkpoint or policy file was trained with: a policy
+    file's own, or the ``config.yaml`` of the run directory holding ``checkpoints/``; None for
+    a checkpoint outside a run directory."""
+    from jaxcover.config import TrainConfig, from_dict, load_config  # noqa: I001  (import cycle)
+
+    if isinstance(raw, dict) and raw.get("format") == POLICY_FORMAT:
+        return from_dict(TrainConfig, json.loads(raw["config"]))
+    folder = os.path.dirname(os.path.abspath(path))
+    cfg_path = os.path.join(os.path.dirname(folder), "config.yaml")
+    if os.path.basename(folder) != "checkpoints" or not os.path.exists(cfg_path):
+        return None
+    return load_config(cfg_path)
+
+
+def init_mismatch(src, cfg) -> tuple[str, object, object] | None:
+    """(key, the source's value, this run's value) of the first setting that makes the same
+    weights compute another function under ``cfg`` than under ``src``, else None."""
+    from jaxcover.config import to_dict
+
+    pairs = [(f"network.{k}", v, to_dict(cfg.network)[k]) for k, v in to_dict(src.network).items()]
+    pairs += [(f"env.{k}", getattr(src.env, k), getattr(cfg.env, k)) for k in _INIT_ENV_KEYS]
+    if cfg.network.residual:
+        pairs += [
+            (f"controller.{k}", getattr(src.controller, k), getattr(cfg.controller, k))
+            for k in _INIT_CONTROLLER_KEYS
+        ]
+    return next((p for p in pairs if p[1] != p[2]), None)
+
+
+def load_init_params(path: str, template, config=None):
     """Actor and critic parameters of a checkpoint, to warm-start a new run (``init_from``).
 
     ``template`` is the new run's (vmapped, K seeds) state. The source checkpoint may hold K
@@ -157,9 +192,12 @@ def load_init_params(path: str, template):
     ``path`` may also be a policy file (:func:`save_policy`): it holds no critic, so
     critic_params is then None (fine-tune a shipped actor with a fresh critic, e.g. with
     ``ppo.actor_warmup`` iterations that train the critic alone first).
+    With the new run's ``config`` (a TrainConfig) and ``config.init_from_strict``, the settings
+    that change what the same weights compute (:func:`init_mismatch`) must also be the source's.
     """
     path = resolve_checkpoint(path)
     raw = load_checkpoint_raw(path)
+    src_raw = raw
     policy_file = isinstance(raw, dict) and raw.get("format") == POLICY_FORMAT
     if policy_file:  # a policy file: the actor alone, one seed, no leading seed axis
         raw = {"actor_params": jax.tree.map(lambda x: np.asarray(x)[None], raw["actor_params"])}
@@ -194,6 +232,20 @@ def load_init_params(path: str, template):
             )
         got = jax.tree.map(lambda g: np.broadcast_to(np.asarray(g), (k,) + np.shape(g)[1:]), got)
         out.append(serialization.from_state_dict(getattr(template, name), got))
+    if config is not None and config.init_from_strict:
+        try:
+            src = source_config(path, src_raw)
+        except ValueError as e:  # ConfigError included
+            raise ValueError(
+                f"init_from {path!r}: cannot read the config it was trained with: {e}"
+            ) from None
+        bad = init_mismatch(src, config) if src is not None else None
+        if bad:
+            raise ValueError(
+                f"init_from {path!r} was trained with {bad[0]}={bad[1]!r}, this run sets "
+                f"{bad[2]!r}: the same weights would compute another function. Set the same "
+                "value, or init_from_strict=false to load them anyway"
+            )
     return out[0], out[1]
 
 

@@ -209,6 +209,10 @@ class TrainConfig:
     # Warm start: actor and critic from this checkpoint (or a run directory's newest one)
     # instead of BC pre-training; fresh optimiser states. E.g. sweep PPO settings from one BC.
     init_from: str | None = None
+    # The source's network section, its observation settings (env.obs_direction, obs_rays,
+    # obs_ray_range) and, for a residual actor, its base controller's gains must equal this
+    # run's (they change what the same weights compute); false loads it anyway.
+    init_from_strict: bool = True
 
     def __post_init__(self):
         if self.network.a_max != self.env.a_max:

@@ -275,7 +275,7 @@ def make_train(
                 lambda x: jax.ShapeDtypeStruct((1, *x.shape), x.dtype),
                 jax.eval_shape(init_bc_free, jax.random.PRNGKey(0)),
             )
-            pa0, pc0 = ckpt.load_init_params(config.init_from, one)
+            pa0, pc0 = ckpt.load_init_params(config.init_from, one, config)
             warm["params"] = jax.tree.map(lambda x: jnp.asarray(x[0]), (pa0, pc0))
         return warm["params"]
 

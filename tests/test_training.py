@@ -187,6 +187,41 @@ def test_library_init_from_checkpoint(tmp_path, jitted):
         bad.init(jax.random.PRNGKey(0))
 
 
+def test_init_from_refuses_settings_that_change_what_the_weights_compute(tmp_path, jitted, trainer):
+    """Same shapes, another function: a policy trained with one input scale, observation
+    direction or residual base is refused under another, unless init_from_strict is false."""
+    from jaxcover.config import to_dict
+
+    key = jax.random.PRNGKey(4)
+    p = tmp_path / "policy.msgpack"
+    ckpt.save_policy(str(p), jitted["init"](key).actor_params, to_dict(trainer.config))
+    one = jax.tree.map(
+        lambda x: jax.ShapeDtypeStruct((1, *x.shape), x.dtype), jax.eval_shape(jitted["init"], key)
+    )
+    ckpt.load_init_params(str(p), one, trainer.config)
+    for change, key_name in (
+        ("network.input_scale=0.5", "network.input_scale"),
+        ("network.residual=true", "network.residual"),
+        ("env.obs_direction=inward", "env.obs_direction"),
+    ):
+        cfg = load_config(None, TINY + [change])
+        with pytest.raises(ValueError, match=f"was trained with {re.escape(key_name)}="):
+            ckpt.load_init_params(str(p), one, cfg)
+        loose = load_config(None, TINY + [change, "init_from_strict=false"])
+        ckpt.load_init_params(str(p), one, loose)
+    # a residual actor's base controller counts too
+    res = tmp_path / "residual.msgpack"
+    ckpt.save_policy(
+        str(res),
+        jitted["init"](key).actor_params,
+        to_dict(load_config(None, TINY + ["network.residual=true"])),
+    )
+    with pytest.raises(ValueError, match="controller.a_h"):
+        ckpt.load_init_params(
+            str(res), one, load_config(None, TINY + ["network.residual=true", "controller.a_h=1"])
+        )
+
+
 def test_init_from_policy_file_with_actor_warmup(tmp_path, jitted, trainer):
     """A policy file warm-starts the actor (fresh critic); ppo.actor_warmup freezes the actor."""
     from jaxcover.config import to_dict
@@ -496,7 +531,11 @@ def test_train_cli_end_to_end(tmp_path, capsys):
             main(args)
 
     fails(argv, "--resume")  # a second run refuses to clobber the first
+    seconds = lambda: ckpt.load_policy(str(out))[2]["train_seconds"]
+    first = seconds()
+    assert first > 0 and json.loads((out / "train_seconds.json").read_text())["iteration"] == 2
     main(argv + ["--resume"])  # resuming a finished run is a no-op that succeeds
+    assert seconds() >= first  # ... and keeps the run's training time (it was reset to ~0)
     # extend the finished run by two iterations; other changes (or an annealed schedule) refused
     more = argv + ["--resume", "--set", "ppo.iterations=4"]
     capsys.readouterr()
@@ -529,11 +568,19 @@ def test_train_cli_end_to_end(tmp_path, capsys):
     bad_out = tmp_path / "bad"
     bad = [*argv, "--out", str(bad_out), "--set", "ppo.iterations=1", "--set"]
     fails([*bad, f"init_from={out}", "--set", "network.lstm_hidden=7"], "network config needs")
+    # settings that change what the same weights compute, shapes unchanged: refused by default
+    fails(
+        [*bad, f"init_from={out}", "--set", "network.input_scale=0.5"],
+        "was trained with network.input_scale=0.2, this run sets 0.5",
+    )
+    fails([*bad, f"init_from={out}", "--set", "env.obs_direction=inward"], "env.obs_direction")
+    assert not (bad_out / "checkpoints").exists()
     assert not (bad_out / "checkpoints").exists()
     fails([*bad, "init_from=/nonexistent"], "no such checkpoint")
     # config errors that only building the tasks finds are one-line errors, not tracebacks
     fails([*bad, "ppo.minibatches=100000"], "config error: ppo.minibatches=100000 exceeds")
     fails([*bad, "ppo.envs=[nosuch:3]"], "error: unknown domain set 'nosuch'")
+    fails([*bad, "bc.expert=planner", "--set", "bc.trajectories=1"], "config error: 1 trajectories")
     assert not bad_out.exists()
     # the final evaluation's settings and the run directory are checked before training
     with_eval = [x for x in bad if x != "--no-eval"]
