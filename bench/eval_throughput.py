@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 
 import jax
@@ -64,6 +65,8 @@ def main():
     else:
         env_cfg, pols = EnvConfig(), {"controller": make_controller_policy()}
     base_pols = pols
+    if a.layout == "base" and "policy" not in pols:  # as eval.py: base needs a residual actor
+        sys.exit("--layout base runs a residual actor on the tracking law: pass --policy")
     if a.layout:
         pols = evalcli.with_layout(pols, a.layout, LayoutConfig())
     env = CoverageEnv(env_cfg)
@@ -71,6 +74,7 @@ def main():
     feas = feasibility_table(doms, agents)
     variants = [("default", True)] + ([("baseline", False)] if a.baseline else [])
     totals = {}
+    key = jax.random.PRNGKey(0)  # eval.py's default --seed
     print(f"device: {jax.devices()[0].device_kind}; episodes per agent count: {a.episodes}")
     print("| path | method | agents | seconds (incl. compile) | episodes/s |")
     print("|---|---|---|---|---|")
@@ -97,7 +101,8 @@ def main():
                     env_n = EV.trimmed_env(env, n)
                     fn = EV.make_episode_fn(env_n, run_pols[method])
                 t0 = time.perf_counter()
-                EV.run_episodes(env_n, fn, jax.random.PRNGKey(n), keep, n, a.episodes)
+                # eval.py's episodes (its start lines decide the hybrid's restarts and split)
+                EV.run_episodes(env_n, fn, EV.count_key(key, n), keep, n, a.episodes)
                 s = time.perf_counter() - t0
                 print(f"| {label} | {method} | {n} | {s:.2f} | {a.episodes / s:.0f} |", flush=True)
         totals[label] = time.perf_counter() - t_all

@@ -68,11 +68,10 @@ def parse_args(argv=None):
     return ap.parse_args(argv)
 
 
-def run_sweep(cfg, seeds: int, lrs, iterations: int):
-    """Metrics {name: (seeds, len(lrs), iterations)} and the final actor parameters."""
+def make_sweep(cfg, seeds: int, iterations: int):
+    """The jitted sweep ``(keys (seeds,), lrs (L,)) -> (final actor parameters, metrics
+    {name: (seeds, L, iterations)})``."""
     tr = ppo.make_train(cfg, inject_lr=True)
-    keys = jax.random.split(jax.random.PRNGKey(cfg.seed), seeds)
-    lrs = jnp.asarray(lrs, jnp.float32)
 
     @jax.jit
     def sweep(keys, lrs):
@@ -85,6 +84,19 @@ def run_sweep(cfg, seeds: int, lrs, iterations: int):
         final, m = jax.vmap(per_seed)(states)
         return final.actor_params, m
 
+    return sweep
+
+
+def run_sweep(cfg, seeds: int, lrs, iterations: int, metric: str | None = None):
+    """Metrics {name: (seeds, len(lrs), iterations)} and the final actor parameters. A
+    ``metric`` the trainer does not log is a ValueError before anything is trained."""
+    sweep = make_sweep(cfg, seeds, iterations)
+    keys = jax.random.split(jax.random.PRNGKey(cfg.seed), seeds)
+    lrs = jnp.asarray(lrs, jnp.float32)
+    if metric is not None:
+        names = jax.eval_shape(sweep, keys, lrs)[1]  # traced, not run
+        if metric not in names:
+            raise ValueError(f"unknown --metric {metric!r}; one of {', '.join(sorted(names))}")
     return sweep(keys, lrs)
 
 
@@ -111,7 +123,11 @@ def plot(metrics, lrs, name, path):
         ax2.scatter(lrs, last[s], color="0.6", s=12, zorder=1)
     sd = last.std(0, ddof=1) if last.shape[0] > 1 else np.zeros(len(lrs))
     ax2.errorbar(lrs, last.mean(0), yerr=sd, fmt="o-", color="C3", capsize=4, zorder=2)
-    ax2.set_xscale("log")
+    positive = [lr for lr in lrs if lr > 0]
+    if len(positive) == len(lrs):
+        ax2.set_xscale("log")
+    elif positive:  # lr 0 (a frozen actor) as well: linear around 0, logarithmic beyond
+        ax2.set_xscale("symlog", linthresh=min(positive))
     ax2.set_xlabel("actor learning rate")
     ax2.set_ylabel(f"{name} at iteration {y.shape[-1]}")
     ax2.set_title("final value: seeds (grey), mean ± sd (red)")
@@ -126,6 +142,8 @@ def main(argv=None):
         lrs = [float(x) for x in a.lrs.split(",") if x.strip()]
     except ValueError:
         sys.exit(f"--lrs must be comma-separated numbers, got {a.lrs!r}")
+    if not all(np.isfinite(lr) and lr >= 0 for lr in lrs):  # a negative one ascends the loss
+        sys.exit(f"--lrs must be finite learning rates >= 0, got {a.lrs!r}")
     overrides = (SMALL if a.config is None else []) + a.set + [f"ppo.iterations={a.iterations}"]
     try:
         cfg = load_config(a.config, overrides)
@@ -139,11 +157,12 @@ def main(argv=None):
         f"in one jit, {a.iterations} iterations, {n_env} envs x {cfg.env.max_steps} steps each"
     )
     t0 = time.perf_counter()
-    _, m = run_sweep(cfg, a.seeds, lrs, a.iterations)
+    try:
+        _, m = run_sweep(cfg, a.seeds, lrs, a.iterations, metric=a.metric)
+    except ValueError as e:  # the metric, or what building the tasks finds
+        sys.exit(f"error: {e}")
     m = jax.device_get(m)
     wall = time.perf_counter() - t0
-    if a.metric not in m:
-        sys.exit(f"unknown --metric {a.metric!r}; one of {', '.join(sorted(m))}")
     os.makedirs(a.out, exist_ok=True)
     plot(m, lrs, a.metric, os.path.join(a.out, "sweep.png"))
     env_steps = a.seeds * len(lrs) * a.iterations * n_env * cfg.env.max_steps

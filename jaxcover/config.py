@@ -221,6 +221,8 @@ class TrainConfig:
             )
         if self.controller.obs_direction != self.env.obs_direction:
             raise ConfigError("controller.obs_direction must equal env.obs_direction")
+        if not 0 <= self.seed < 2**32:  # a PRNGKey keeps 32 bits: larger seeds repeat smaller ones
+            raise ConfigError(f"seed must be in 0..{2**32 - 1}, got {self.seed}")
         if self.checkpoint_every <= 0:
             raise ConfigError("checkpoint_every must be positive")
         if self.log_every <= 0:

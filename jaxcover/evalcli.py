@@ -280,6 +280,18 @@ def _agents(s: str):
     return out
 
 
+def _seed(text: str) -> int:
+    """An episode seed: a whole number in [0, 2^32) (a PRNGKey keeps 32 bits; larger seeds
+    would repeat smaller ones)."""
+    try:
+        seed = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+    if not 0 <= seed < 2**32:
+        raise argparse.ArgumentTypeError(f"must be in 0..{2**32 - 1}, got {seed}")
+    return seed
+
+
 def _check_creatable(option: str, path: str, directory: bool) -> None:
     """``path`` (a directory or a file) can be written: it is of the right kind if it exists,
     and its nearest existing ancestor is a writable directory."""
@@ -287,7 +299,10 @@ def _check_creatable(option: str, path: str, directory: bool) -> None:
         if directory != os.path.isdir(path):
             kind = "a file, not a directory" if directory else "a directory, not a file"
             raise ValueError(f"{option} {path!r} is {kind}")
-        if not os.access(path if directory else os.path.dirname(path) or ".", os.W_OK):
+        # a file is replaced in place: the file itself must be writable, not only its folder
+        if not os.access(path, os.W_OK) or not (
+            directory or os.access(os.path.dirname(os.path.abspath(path)), os.W_OK)
+        ):
             raise ValueError(f"{option} {path!r} is not writable")
         return
     up = os.path.dirname(os.path.abspath(path))
@@ -372,7 +387,7 @@ def main(argv=None):
     )
     ap.add_argument(
         "--seed",
-        type=int,
+        type=_seed,
         default=0,
         help="seed of the episodes' start lines, the same for every method",
     )
@@ -583,7 +598,13 @@ def main(argv=None):
         )
     if not main_proc:  # other hosts helped compute; process 0 reports
         return
-    extra = {"policy": policy_path, "domains": a.domains, "eval_seconds": wall}
+    extra = {
+        "policy": policy_path,
+        "domains": a.domains,
+        "seed": a.seed,
+        "feasibility": not a.no_feasibility,
+        "eval_seconds": wall,
+    }
     if a.gate is not None:
         extra["gate"] = a.gate
     if settle is not None:
@@ -604,7 +625,11 @@ def main(argv=None):
     notes = [f"Every method with {avoid.describe()} (jaxcover.safety)."] if avoid else []
     if noise:
         notes.append(f"Every method under {noise.describe()} (jaxcover.robustness).")
-    EV.write_results(rows, excluded, out_json=a.json, out_dir=a.out, extra=extra, notes=notes)
+    try:  # every file is attempted; the tables are printed below either way
+        EV.write_results(rows, excluded, out_json=a.json, out_dir=a.out, extra=extra, notes=notes)
+        write_error = None
+    except OSError as e:
+        write_error = e
     print("\n".join(notes + EV.format_summary(rows)))
     print("\nmotion, over all episodes (beyond the paper):\n" + EV.format_motion_table(rows))
     across = os.path.join(a.out, "across_policies.md")
@@ -618,10 +643,16 @@ def main(argv=None):
         print(f"\nacross {len(labels)} policies ({', '.join(labels)}):")
         print(table)
     if excluded:
-        print(
-            "excluded (no l_d-subcover at that n): "
-            + ", ".join(f"{e['domain']}:{e['agents']}" for e in excluded)
-        )
+        print(EV.format_excluded(excluded))
+    for n, r in {r["agents"]: r for r in rows if "per_domain" in r}.items():
+        none = [k for k, e in r["per_domain"].items() if not e["episodes"]]
+        if none:  # every method gets the same episodes
+            print(
+                f"warning: n={n}: {r['episodes']} episodes over {len(r['per_domain'])} "
+                f"domains, none on {', '.join(none)} (raise --episodes)"
+            )
+    if write_error is not None:
+        sys.exit(f"error: {write_error}")
     print(f"evaluation: {wall:.1f}s; results in {a.out}/")
     if not a.no_figures:
         try:

@@ -411,8 +411,9 @@ def evaluate(
                 fn = make_episode_fn(env_n, policies[method], mesh)
             res = run_episodes(env_n, fn, k, keep, n, episodes)
             row = summarize_episodes(method, n, res, separation)
-            row["domains"] = len(keep)
             row["per_domain"] = per_domain_summary(keep, res)
+            # the domains evaluated: with fewer episodes than domains some get none
+            row["domains"] = sum(e["episodes"] > 0 for e in row["per_domain"].values())
             for name, e in row["per_domain"].items():  # how close the pair is to infeasible
                 entry = (feasibility or {}).get(f"{name}:{n}")
                 if entry is not None:
@@ -596,9 +597,7 @@ def format_domain_table(rows) -> str:
                 if "min_phi" in e:
                     mphi = f"{e['min_phi']:.3f}"
                 t = e["convergence_time_mean"]
-                cells.append(
-                    f"{100 * e['success_rate']:.1f}% / " + (f"{t:.2f} s" if t == t else "-")
-                )
+                cells.append(f"{_pct(e['success_rate'])} / " + (f"{t:.2f} s" if t == t else "-"))
             lines.append(f"| {n} | {name} | {mphi} | {eps} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -617,32 +616,62 @@ def _json_ready(x):
     return x
 
 
+def format_excluded(excluded) -> str:
+    """One line naming the (domain, n) pairs left out for want of an l_d-subcover, or ""."""
+    if not excluded:
+        return ""
+    pairs = ", ".join(f"{e['domain']}:{e['agents']}" for e in excluded)
+    return f"excluded (no l_d-subcover at that n): {pairs}"
+
+
 def write_results(rows, excluded, out_json=None, out_dir=None, extra=None, notes=()):
     """``results.json`` / ``--json`` (rows, excluded pairs, extra; NaN written as null),
-    ``table.md`` (``notes``, lines of text, above the table) and ``results.csv`` (NaN written
-    as nan)."""
+    ``table.md`` (``notes``, lines of text, above the table; the excluded pairs below it) and
+    ``results.csv`` (NaN written as nan). Every file is attempted: one that cannot be written
+    does not keep the others from being written; then an OSError names the ones that failed."""
     payload = _json_ready({"rows": rows, "excluded": excluded, **(extra or {})})
-    if out_json:
-        d = os.path.dirname(out_json)
-        if d:
-            os.makedirs(d, exist_ok=True)
-        with open(out_json, "w") as f:
-            json.dump(payload, f, indent=1, allow_nan=False)
-    if out_dir:
-        os.makedirs(out_dir, exist_ok=True)
-        with open(os.path.join(out_dir, "table.md"), "w") as f:
-            f.write("\n\n".join([*notes, *format_summary(rows)]) + "\n")
-            motion = format_motion_table(rows)
-            if motion:
-                f.write("\nMotion, over all episodes (beyond the paper):\n\n" + motion + "\n")
-            if any("per_domain" in r for r in rows):
-                f.write("\nPer domain (success / mean convergence time):\n\n")
-                f.write(format_domain_table(rows) + "\n")
-        with open(os.path.join(out_dir, "results.json"), "w") as f:
-            json.dump(payload, f, indent=1, allow_nan=False)
+
+    def table(f):
+        f.write("\n\n".join([*notes, *format_summary(rows)]) + "\n")
+        motion = format_motion_table(rows)
+        if motion:
+            f.write("\nMotion, over all episodes (beyond the paper):\n\n" + motion + "\n")
+        if any("per_domain" in r for r in rows):
+            f.write("\nPer domain (success / mean convergence time):\n\n")
+            f.write(format_domain_table(rows) + "\n")
+        if excluded:
+            f.write("\n" + format_excluded(excluded) + "\n")
+
+    def csv(f):
         # columns: every row's scalar fields (a planned method's rows carry plan_* as well)
         keys = list(dict.fromkeys(k for r in rows for k in r if not isinstance(r[k], dict)))
-        with open(os.path.join(out_dir, "results.csv"), "w") as f:
-            f.write(",".join(keys) + "\n")
-            for r in rows:
-                f.write(",".join(str(r.get(k, "nan")) for k in keys) + "\n")
+        f.write(",".join(keys) + "\n")
+        for r in rows:
+            f.write(",".join(str(r.get(k, "nan")) for k in keys) + "\n")
+
+    as_json = lambda f: json.dump(payload, f, indent=1, allow_nan=False)
+    files = []
+    if out_dir:
+        files += [
+            (os.path.join(out_dir, name), w)
+            for name, w in (("table.md", table), ("results.json", as_json), ("results.csv", csv))
+        ]
+    if out_json:
+        files.append((out_json, as_json))
+    failed = []
+    for path, write in files:
+        try:
+            d = os.path.dirname(path)
+            if d:
+                os.makedirs(d, exist_ok=True)
+            with open(path, "w") as f:
+                write(f)
+        except OSError as e:
+            failed.append(f"{path} ({e.strerror or e})")
+    if failed:
+        written = [p for p, _ in files if not any(x.startswith(p + " (") for x in failed)]
+        raise OSError(
+            "could not write "
+            + "; ".join(failed)
+            + (f" (written: {', '.join(written)})" if written else "")
+        )

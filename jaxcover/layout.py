@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from dataclasses import dataclass
 
 import jax
@@ -75,6 +76,10 @@ class LayoutConfig:
     settle: float = 6.0
 
     def __post_init__(self):
+        numbers = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        bad = [k for k, v in numbers.items() if isinstance(v, float) and not math.isfinite(v)]
+        if bad:  # NaN passes every "< 0" below: a NaN margin or lr left no plan usable
+            raise ValueError(f"layout settings {bad} must be finite numbers, got {self}")
         if (
             min(self.grid, self.lloyd_iters, self.restarts) < 1
             or min(self.descent_steps, self.sweeps, self.jitter, self.margin, self.settle) < 0
@@ -108,6 +113,8 @@ def parse_layout_config(spec: str, base: LayoutConfig | None = None) -> LayoutCo
         name, eq, value = (s.strip() for s in item.partition("="))
         if name not in kinds:
             raise ValueError(f"unknown layout setting {name!r}: expected one of {sorted(kinds)}")
+        if name in kw:
+            raise ValueError(f"layout setting {name} given twice in {spec!r}")
         try:
             if not eq:
                 raise ValueError

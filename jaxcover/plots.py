@@ -744,7 +744,10 @@ def make_all_figures(
     if zs:
         zc = [(f"{cases[t][1]} agents", sq.vertices, *trajs[main][t][:2]) for t in zs]
         written["fig8"] = fig_zero_shot(
-            P("fig8_zero_shot.png"), zc, dt=dt, title=f"{main}: 5 and 7 agents on the square"
+            P("fig8_zero_shot.png"),
+            zc,
+            dt=dt,
+            title=f"{main}: {' and '.join(str(cases[t][1]) for t in zs)} agents on the square",
         )
     if gif and "square9" in cases:
         written["gif"] = animate_episode(P("episode_square9.gif"), sq, 9, both("square9"), dt=dt)

@@ -104,6 +104,7 @@ def test_eval_cli_controller_json(tmp_path, capsys):
         ]
     )
     data = json.loads(out_json.read_text())
+    assert data["seed"] == 0 and data["feasibility"] is False  # what reproduces the episodes
     rows = data["rows"]
     assert [(r["method"], r["agents"]) for r in rows] == [("controller", 6), ("controller", 9)]
     for r in rows:
@@ -147,6 +148,56 @@ def test_domain_table_shows_min_phi():
     ]
     line = format_domain_table(rows).splitlines()[-1]
     assert line == "| 8 | pentagon | 0.142 | 10 | 50.0% / 12.00 s | 50.0% / 12.00 s |"
+
+
+def test_domains_without_episodes_and_excluded_pairs_in_the_table(tmp_path, capsys):
+    """One episode over n = 6's two feasible training domains: the one without episodes shows
+    "-" (not nan%) and is not counted; the excluded pairs are listed in table.md too."""
+    out = tmp_path / "o"
+    main(["--policy", "controller", "--episodes", "1", "--agents", "6", "--no-figures",
+          "--out", str(out)])  # fmt: skip
+    printed = capsys.readouterr().out
+    (row,) = json.loads((out / "results.json").read_text())["rows"]
+    assert row["domains"] == 1 and row["per_domain"]["hexagon"]["episodes"] == 0
+    table = (out / "table.md").read_text()
+    assert "| 6 | hexagon | 0.093 | 0 | - / - |" in table and "nan" not in table
+    assert "excluded (no l_d-subcover at that n): square:6" in table
+    assert "n=6: 1 episodes over 2 domains, none on hexagon (raise --episodes)" in printed
+
+
+def _nan_for_null(x):
+    """results.json's rows back as evaluate returns them: null -> NaN."""
+    if isinstance(x, dict):
+        return {k: _nan_for_null(v) for k, v in x.items()}
+    return float("nan") if x is None else x
+
+
+def test_unwritable_outputs(tmp_path, monkeypatch, capsys):
+    """Every results file is attempted, and the ones that fail are named; a --json file that
+    exists but cannot be replaced is refused before the evaluation."""
+    quick = ["--policy", "controller", "--episodes", "2", "--agents", "9", "--no-figures"]
+    main([*quick, "--out", str(tmp_path / "first")])
+    rows = json.loads((tmp_path / "first" / "results.json").read_text())["rows"]
+    rows = [_nan_for_null(r) for r in rows]  # as evaluate returns them
+    out = tmp_path / "out"
+    blocked = tmp_path / "blocked.json"
+    blocked.mkdir()  # opening it for writing fails
+    with pytest.raises(OSError, match=f"could not write {re.escape(str(blocked))} .*written: "):
+        EV.write_results(rows, [], out_json=str(blocked), out_dir=str(out))
+    written = json.loads((out / "results.json").read_text())["rows"]  # the rest was written
+    assert [r["success_rate"] for r in written] == [r["success_rate"] for r in rows]
+    assert (out / "table.md").exists() and (out / "results.csv").exists()
+    ro = tmp_path / "ro.json"
+    ro.write_text("{}")
+    real = os.access
+    monkeypatch.setattr(os, "access", lambda p, m: False if str(p) == str(ro) else real(p, m))
+    with pytest.raises(SystemExit, match="is not writable"):
+        main([*quick, "--out", str(tmp_path / "o2"), "--json", str(ro)])
+    assert not (tmp_path / "o2").exists() and ro.read_text() == "{}"
+    for bad in ("4294967296", "-1", "x"):  # a PRNGKey keeps 32 bits: 2^32 would repeat seed 0
+        with pytest.raises(SystemExit):
+            main(["--policy", "controller", "--seed", bad, "--no-figures"])
+        assert "--seed: must be" in capsys.readouterr().err
 
 
 def test_eval_is_deterministic(tmp_path):

@@ -5,6 +5,7 @@ import json
 import os
 
 import numpy as np
+import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -39,6 +40,20 @@ def test_sweep_example_vmaps_seeds_and_learning_rates(tmp_path):
     np.testing.assert_array_equal(phi[:, 1], phi[:, 2])
     # After one update the learning rate has changed the actor, so the second rollout differs.
     assert np.all(phi[:, 0, 1] != phi[:, 1, 1])
+
+
+def test_sweep_example_refuses_bad_arguments_before_training(tmp_path, capsys):
+    sweep = _load_sweep()
+    out = tmp_path / "sw"
+    small = ["--seeds", "1", "--iterations", "1", "--out", str(out), "--set", "env.max_steps=20"]
+    for args, match in (
+        (["--metric", "finl_phi"], "unknown --metric 'finl_phi'; one of .*final_phi"),
+        (["--lrs", "nan,1e-3"], "finite learning rates >= 0"),
+        (["--lrs=-1e-3"], "finite learning rates >= 0"),
+    ):
+        with pytest.raises(SystemExit, match=match):
+            sweep.main(small + args)
+    assert not out.exists()  # nothing trained, nothing written
 
 
 def _readme_block(after: str) -> str:

@@ -324,6 +324,12 @@ def test_parse_layout_config_reads_fields_and_names_bad_ones():
     assert layout.parse_layout_config("select=lowest").select == "lowest"
     with pytest.raises(ValueError, match="select must be one of"):
         layout.parse_layout_config("select=best")
+    # a NaN margin or lr made every plan unusable and the hybrid its fallback, silently
+    for spec in ("margin=nan", "lr=nan", "jitter=inf", "gain=inf"):
+        with pytest.raises(ValueError, match=f"\\['{spec.split('=')[0]}'\\] must be finite"):
+            layout.parse_layout_config(spec)
+    with pytest.raises(ValueError, match="grid given twice"):
+        layout.parse_layout_config("grid=16,grid=64")
 
 
 def test_eval_cli_layout_switch_on_the_controller(tmp_path, capsys):

@@ -152,7 +152,11 @@ def test_make_all_figures_controller_only(tmp_path):
         check_image(written[key])
 
 
-def test_make_all_figures_respects_max_agents(tmp_path):
+def test_make_all_figures_respects_max_agents(tmp_path, monkeypatch):
+    titles, real = [], plots.fig_zero_shot
+    monkeypatch.setattr(
+        plots, "fig_zero_shot", lambda *a, **kw: titles.append(kw["title"]) or real(*a, **kw)
+    )
     env_cfg = EnvConfig(max_agents=6, max_steps=20)
     written = plots.make_all_figures(
         str(tmp_path),
@@ -164,6 +168,7 @@ def test_make_all_figures_respects_max_agents(tmp_path):
     )
     # only 5 and 6 agents fit: Fig. 1 (pentagon and random polygon at 6) and Fig. 8 (5 only)
     assert set(written) == {"fig1", "fig8"}
+    assert titles == ["controller: 5 agents on the square"]  # not "5 and 7"
     for p in written.values():
         check_image(p)
 

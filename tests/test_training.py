@@ -449,6 +449,8 @@ def test_config_errors(tmp_path):
         ("ppo.gae_lambda=3", "ppo.gae_lambda"),
         ("ppo.actor_lr=-1", "ppo.actor_lr"),
         ("log_every=0", "log_every"),
+        ("seed=-1", "seed must be in 0..4294967295"),
+        ("seed=4294967296", "seed must be in 0..4294967295"),
         # NaN passes every "x <= 0" check; infinity only as an absent bound on the dynamics
         ("ppo.actor_lr=.nan", "'ppo.actor_lr' must be a finite number"),
         ("ppo.clip_eps=nan", "'ppo.clip_eps' must be a finite number"),
