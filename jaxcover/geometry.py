@@ -281,8 +281,10 @@ def boundary_features(polygon: Polygon, points) -> BoundaryFeatures:
         # 0 in value, carries the normal as the whole gradient (autodiff users: subcover
         # descent, differentiable rollouts).
         dn = jnp.dot(d, normal)
+        # (written so that the forward expression is the one without the gradient fix)
         sg = jax.lax.stop_gradient
-        signed = jnp.where(on_boundary, sg(ind * dist) + (dn - sg(dn)), ind * dist)
+        kept = jnp.where(on_boundary, sg(ind * dist), ind * dist)
+        signed = kept + jnp.where(on_boundary, dn - sg(dn), 0.0)
         return BoundaryFeatures(
             d=d, dist=dist, inside=inside, indicator=ind, signed=signed, unit=unit
         )

@@ -86,8 +86,13 @@ def test_traced_stds_give_the_float_stds_episodes():
 
     keys = jax.random.split(key, 2)
     swept = jax.jit(jax.vmap(jax.vmap(one, (None, 0, 0)), (0, None, None)))(levels, keys, params)
+    # Two programs (traced and constant stds) round differently, and a noisy closed loop
+    # carries that over the steps: equal to float32 rounding, relative (2.6e-6 at Phi = 4.9
+    # after 60 steps was seen), while a std applied to the wrong quantity changes Phi by
+    # percents (a mutant that swaps the position and velocity stds fails here).
     for lv, got in zip(levels.tolist(), swept, strict=True):
-        np.testing.assert_allclose(got, _phi(R.with_noise(ENV, ctrl, *lv), params, 2), atol=1e-5)
+        want = _phi(R.with_noise(ENV, ctrl, *lv), params, 2)
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
 
 
 def test_parse_noise_and_its_errors():
