@@ -198,8 +198,6 @@ def main(argv=None):
             bc_pairs = tasks.spread_specs(cfg.bc.envs, cfg.bc.trajectories)
         except ValueError as e:
             sys.exit(f"config error: {e}")
-        n_pairs = len({(d.name, n) for d, n in bc_pairs})
-        print(f"planner expert: minimum-Phi targets for {n_pairs} pairs (about 1 s each) ...")
     dagger_log, bc_clock = [], [time.perf_counter()]  # the learner after each DAgger fit
 
     def bc_log(m):  # called from inside the jitted BC + DAgger (one call per fit, per seed)
@@ -314,12 +312,18 @@ def main(argv=None):
     # checkpoint), so that policy.msgpack's train_seconds is the whole run's
     clock_path = os.path.join(out, "train_seconds.json")
     prior = 0.0
+    policy_path = os.path.join(out, "policy.msgpack")
     if state is not None and os.path.exists(clock_path):
         try:
             with open(clock_path) as f:
                 prior = float(json.load(f)["seconds"])
         except (OSError, ValueError, KeyError, TypeError) as e:
             print(f"warning: unreadable {clock_path} ({e}); train_seconds counts this run only")
+    elif state is not None and os.path.exists(policy_path):  # a run from before the clock file
+        try:
+            prior = float(ckpt.load_policy(policy_path)[2].get("train_seconds", 0.0))
+        except (ValueError, TypeError) as e:
+            print(f"warning: {e}; train_seconds counts this run only")
     t_start = time.perf_counter()
 
     def save_clock(iteration):
@@ -338,6 +342,11 @@ def main(argv=None):
                 print(f"warm start from {cfg.init_from} (BC skipped)")
         elif cfg.bc.enabled and cfg.bc.steps > 0:
             if main_proc:
+                if cfg.bc.expert == "planner":  # computed when pretrain is traced, below
+                    n_pairs = len({(d.name, n) for d, n in bc_pairs})
+                    print(
+                        f"planner expert: minimum-Phi targets for {n_pairs} pairs (about 1 s each) ..."
+                    )
                 print(
                     f"behaviour cloning: {cfg.bc.trajectories} expert trajectories, {cfg.bc.steps} steps ..."
                 )

@@ -29,9 +29,12 @@ from jaxcover.rollout import start_state
 
 
 def start_states(env_cfg, domain_list, n, episodes, seed):
-    """eval.py's episodes at n: (trimmed env, reset states, params), as EV.evaluate draws them."""
+    """eval.py's episodes at n: (reset states, params), as EV.evaluate draws them; None where no
+    domain admits an l_d-subcover at n."""
     feas = evalcli.feasibility_table(domain_list, [n])
     keep, _ = EV.feasible_domains(domain_list, n, feas)
+    if not keep:
+        return None
     env = EV.trimmed_env(CoverageEnv(env_cfg), n)
     keys = jax.random.split(EV.count_key(jax.random.PRNGKey(seed), n), episodes)
     params = EV.episode_params(env.config, keep, n, episodes)
@@ -56,8 +59,14 @@ def main(argv=None):
     print(f"# seed {args.seed}, {args.episodes} episodes per count, jax {jax.default_backend()}")
     cells = {s: [] for s in args.config}
     secs = {s: 0.0 for s in args.config}
+    agents = []
     for n in args.agents:
-        st, params = start_states(pcfg.env, domain_list, n, args.episodes, args.seed)
+        drawn = start_states(pcfg.env, domain_list, n, args.episodes, args.seed)
+        if drawn is None:  # as eval.py: a count without an l_d-subcover is skipped
+            print(f"n={n}: no domain admits an l_d-subcover, skipped")
+            continue
+        agents.append(n)
+        st, params = drawn
         for spec, lc in zip(args.config, cfgs, strict=True):
             jax.block_until_ready(plan_batch(st.pos, st.agent_mask, params, lc))  # compile
             t0 = time.perf_counter()
@@ -68,8 +77,8 @@ def main(argv=None):
             cells[spec].append(f"{100 * usable.mean():.1f}% / {dt:.1f} s / {drawn.mean():.2f}")
             print(f"n={n} {spec or 'default'}: {cells[spec][-1]}", flush=True)
     print("usable plans / planning time / restarts drawn per episode:")
-    print("| config | " + " | ".join(f"n={n}" for n in args.agents) + " | total plan time |")
-    print("|---|" + "---|" * (len(args.agents) + 1))
+    print("| config | " + " | ".join(f"n={n}" for n in agents) + " | total plan time |")
+    print("|---|" + "---|" * (len(agents) + 1))
     for spec in args.config:
         print(f"| {spec or 'default'} | " + " | ".join(cells[spec]) + f" | {secs[spec]:.1f} s |")
 

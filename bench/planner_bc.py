@@ -20,6 +20,7 @@ the cloned actor on the same episodes.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 import jax
@@ -60,6 +61,9 @@ def main(argv=None):
     ctrl = ControllerConfig()
     feas = feasibility_table(doms, counts)
     keep = {n: EV.feasible_domains(doms, n, feas)[0] for n in counts}
+    none = [n for n in counts if not keep[n]]  # checked before the training, not after it
+    if none:
+        sys.exit(f"error: no domain of --domains {args.domains} admits an l_d-subcover at n={none}")
     pairs = [(d, n) for n in counts for d in keep[n]]
     table = planner.make_target_table(pairs, env.config.max_agents, args.seed)
     pcfg = planner.PlannerConfig(gain=gain, alpha=alpha, blend=blend, seed=args.seed)

@@ -44,9 +44,13 @@ def main(argv=None):
     methods = {"controller": None} | {s: s for s in args.settings}
     succ = {m: [] for m in methods}
     tconv = {m: [] for m in methods}
-    groups = []
+    groups, counts = [], []  # counts: the ones evaluated
     for n in args.counts:
         keep, _ = EV.feasible_domains(doms, n, feas)
+        if not keep:  # as eval.py: a count without an l_d-subcover on these domains is skipped
+            print(f"n={n}: no domain admits an l_d-subcover, skipped")
+            continue
+        counts.append(n)
         table = planner.make_target_table([(d, n) for d in keep], env.config.max_agents)
         for m, s in methods.items():
             if s is None:
@@ -73,14 +77,12 @@ def main(argv=None):
         f"planner settings on {args.domains} (feasible pairs), {args.episodes} episodes per count"
     )
     print(
-        "| method (gain,alpha,blend,sweeps) | "
-        + " | ".join(f"n={n}" for n in args.counts)
-        + " | all |"
+        "| method (gain,alpha,blend,sweeps) | " + " | ".join(f"n={n}" for n in counts) + " | all |"
     )
-    print("|---|" + "---|" * (len(args.counts) + 1))
+    print("|---|" + "---|" * (len(counts) + 1))
     for m in methods:
         cells, total = success_time_cells(
-            np.concatenate(succ[m]), np.concatenate(tconv[m]), groups, args.counts, t=".2f"
+            np.concatenate(succ[m]), np.concatenate(tconv[m]), groups, counts, t=".2f"
         )
         print(f"| {m} | " + " | ".join(cells) + f" | {total} |")
     print(f"({time.perf_counter() - t0:.0f}s)")

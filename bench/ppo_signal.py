@@ -28,7 +28,7 @@ import jax
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from jaxcover import ppo
+from jaxcover import ppo, tasks
 from jaxcover.config import load_config
 
 # The tiny task on which PPO learns: tests/test_training.py::test_ppo_learns_a_tiny_task reads
@@ -112,7 +112,7 @@ def main(argv=None):
     for name, path, over, one_step, warmup, repeats in settings:
         cfg_warm, cfg = load_config(path, over), load_config(path, over + one_step)
         cos, ret, sec = update_cosines(cfg_warm, cfg, warmup, range(1000, 1000 + repeats))
-        n_ep = len(cfg.ppo.envs) * cfg.ppo.episodes_per_env
+        n_ep = tasks.count_envs(cfg.ppo.envs, cfg.ppo.episodes_per_env)  # sets expanded
         rows.append(dict(setting=name, episodes=n_ep, cosines=cos.tolist(), episode_return=ret))
         print(
             f"| {name} | {n_ep} | {cos.mean():.3f} | {cos.min():.3f} | {cos.max():.3f} "

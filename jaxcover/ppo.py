@@ -198,9 +198,17 @@ def make_train(
     if cfg_bc.enabled:
         bc_pairs = tasks.spread_specs(cfg_bc.envs, cfg_bc.trajectories)
         bc_task = tasks.params_for(cfg_env, bc_pairs)
-    bc_expert = (
-        make_bc_expert(config, bc_pairs) if cfg_bc.enabled and not config.init_from else None
-    )
+    built = {}  # the BC expert, built when pretrain is first traced: a planner expert computes
+    # its minimum-Phi targets on the host (seconds per pair), which a resume or an export of a
+    # run past BC never uses
+
+    def bc_expert():
+        if "expert" not in built:
+            use = cfg_bc.enabled and not config.init_from
+            with jax.ensure_compile_time_eval():  # computed now, on the host, not traced
+                built["expert"] = make_bc_expert(config, bc_pairs) if use else None
+        return built["expert"]
+
     actor, critic = Actor(cfg_net), Critic(cfg_net)
     steps_per_iter = cfg_ppo.epochs * cfg_ppo.minibatches
     anneal = cfg_ppo.iterations * steps_per_iter if cfg_ppo.anneal_lr else None
@@ -251,7 +259,7 @@ def make_train(
             cfg_ppo.reward_scale,
             cfg_ppo.reward_log_scale,
             cfg_ppo.objective,
-            bc_expert,
+            bc_expert(),
             bc_log_fn,
             state.tag,
         )

@@ -187,6 +187,21 @@ def test_library_init_from_checkpoint(tmp_path, jitted):
         bad.init(jax.random.PRNGKey(0))
 
 
+def test_planner_expert_is_built_only_when_bc_runs(monkeypatch):
+    """Its minimum-Phi targets take seconds per pair on the host: make_train (used by resume
+    and export, which never run BC) must not compute them; tracing pretrain does."""
+    from jaxcover import planner
+
+    def no_targets(*a, **kw):
+        raise RuntimeError("targets computed")
+
+    monkeypatch.setattr(planner, "make_target_table", no_targets)
+    tr = ppo.make_train(load_config(None, TINY + ["bc.expert=planner"]))
+    state = jax.eval_shape(tr.init_bc_free, jax.random.PRNGKey(0))
+    with pytest.raises(RuntimeError, match="targets computed"):
+        jax.eval_shape(tr.pretrain, state, jax.random.PRNGKey(1))
+
+
 def test_init_from_refuses_settings_that_change_what_the_weights_compute(tmp_path, jitted, trainer):
     """Same shapes, another function: a policy trained with one input scale, observation
     direction or residual base is refused under another, unless init_from_strict is false."""
@@ -538,6 +553,9 @@ def test_train_cli_end_to_end(tmp_path, capsys):
     assert first > 0 and json.loads((out / "train_seconds.json").read_text())["iteration"] == 2
     main(argv + ["--resume"])  # resuming a finished run is a no-op that succeeds
     assert seconds() >= first  # ... and keeps the run's training time (it was reset to ~0)
+    (out / "train_seconds.json").unlink()  # a run directory from before the clock file
+    main(argv + ["--resume"])
+    assert seconds() >= first
     # extend the finished run by two iterations; other changes (or an annealed schedule) refused
     more = argv + ["--resume", "--set", "ppo.iterations=4"]
     capsys.readouterr()
