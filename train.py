@@ -308,6 +308,13 @@ def main(argv=None):
             start,
             cfg.log_every,
         )
+    if state is None and warm is None and cfg.bc.enabled and cfg.bc.steps > 0:
+        # BC will run: its expert first (a planner's minimum-Phi targets, host-side), outside
+        # the training clocks below, as when make_train built it; a resume past BC skips it
+        if main_proc and cfg.bc.expert == "planner":
+            n_pairs = len({(d.name, n) for d, n in bc_pairs})
+            print(f"planner expert: minimum-Phi targets for {n_pairs} pairs (about 1 s each) ...")
+        trainer.bc_expert()
     # training time over every segment of a resumed run (train_seconds.json, rewritten at each
     # checkpoint), so that policy.msgpack's train_seconds is the whole run's
     clock_path = os.path.join(out, "train_seconds.json")
@@ -342,11 +349,6 @@ def main(argv=None):
                 print(f"warm start from {cfg.init_from} (BC skipped)")
         elif cfg.bc.enabled and cfg.bc.steps > 0:
             if main_proc:
-                if cfg.bc.expert == "planner":  # computed when pretrain is traced, below
-                    n_pairs = len({(d.name, n) for d, n in bc_pairs})
-                    print(
-                        f"planner expert: minimum-Phi targets for {n_pairs} pairs (about 1 s each) ..."
-                    )
                 print(
                     f"behaviour cloning: {cfg.bc.trajectories} expert trajectories, {cfg.bc.steps} steps ..."
                 )

@@ -103,6 +103,9 @@ class Trainer(NamedTuple):
     run: Callable  # (RunnerState, n_iterations[, start]) -> (RunnerState, stacked metrics)
     train: Callable  # key -> (RunnerState, metrics)
     mesh: object = None  # jax.sharding.Mesh of a data-parallel trainer, else None
+    # () -> the BC expert (None: the controller), built on the first call (pretrain's trace,
+    # or before it, to keep the planner's host-side target search out of BC's timing)
+    bc_expert: Callable | None = None
 
 
 def _optimizer(lr, clip, anneal_steps=None, inject=False):
@@ -492,4 +495,5 @@ def make_train(
         run=run,
         train=train,
         mesh=mesh,
+        bc_expert=bc_expert,
     )
