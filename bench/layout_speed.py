@@ -18,28 +18,13 @@ import time
 
 import jax
 import numpy as np
+from _common import table1_episodes
 
 from jaxcover import checkpoint as ckpt
-from jaxcover import domains as D
 from jaxcover import evalcli
-from jaxcover import evaluation as EV
 from jaxcover.env import CoverageEnv
 from jaxcover.layout import parse_layout_config, plan_batch, restarts_drawn
 from jaxcover.rollout import start_state
-
-
-def start_states(env_cfg, domain_list, n, episodes, seed):
-    """eval.py's episodes at n: (reset states, params), as EV.evaluate draws them; None where no
-    domain admits an l_d-subcover at n."""
-    feas = evalcli.feasibility_table(domain_list, [n])
-    keep, _ = EV.feasible_domains(domain_list, n, feas)
-    if not keep:
-        return None
-    env = EV.trimmed_env(CoverageEnv(env_cfg), n)
-    keys = jax.random.split(EV.count_key(jax.random.PRNGKey(seed), n), episodes)
-    params = EV.episode_params(env.config, keep, n, episodes)
-    reset = jax.jit(jax.vmap(lambda k, p: start_state(env, k, p)))
-    return reset(keys, params), params
 
 
 def main(argv=None):
@@ -55,18 +40,15 @@ def main(argv=None):
     except ValueError as e:
         raise SystemExit(f"error: {e}") from None
     _, pcfg, _ = ckpt.load_policy(evalcli.SHIPPED_POLICY)
-    domain_list = D.load_domains(args.domains)
+    env = CoverageEnv(pcfg.env)
     print(f"# seed {args.seed}, {args.episodes} episodes per count, jax {jax.default_backend()}")
     cells = {s: [] for s in args.config}
     secs = {s: 0.0 for s in args.config}
-    agents = []
-    for n in args.agents:
-        drawn = start_states(pcfg.env, domain_list, n, args.episodes, args.seed)
-        if drawn is None:  # as eval.py: a count without an l_d-subcover is skipped
-            print(f"n={n}: no domain admits an l_d-subcover, skipped")
-            continue
+    agents = []  # as eval.py: a count without an l_d-subcover is skipped
+    per_count = table1_episodes(env, args.domains, args.agents, args.episodes, args.seed)
+    for n, env_n, keys, params in per_count:  # eval.py's episodes at n
         agents.append(n)
-        st, params = drawn
+        st = jax.jit(jax.vmap(lambda k, p, e=env_n: start_state(e, k, p)))(keys, params)
         for spec, lc in zip(args.config, cfgs, strict=True):
             jax.block_until_ready(plan_batch(st.pos, st.agent_mask, params, lc))  # compile
             t0 = time.perf_counter()
@@ -76,6 +58,9 @@ def main(argv=None):
             secs[spec] += dt
             cells[spec].append(f"{100 * usable.mean():.1f}% / {dt:.1f} s / {drawn.mean():.2f}")
             print(f"n={n} {spec or 'default'}: {cells[spec][-1]}", flush=True)
+    skipped = [n for n in args.agents if n not in agents]
+    if skipped:
+        print(f"skipped (no domain admits an l_d-subcover): n={skipped}")
     print("usable plans / planning time / restarts drawn per episode:")
     print("| config | " + " | ".join(f"n={n}" for n in agents) + " | total plan time |")
     print("|---|" + "---|" * (len(agents) + 1))

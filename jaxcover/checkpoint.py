@@ -156,10 +156,10 @@ def source_config(path: str, raw=None):
     """The TrainConfig that a resolved checkpoint or policy file was trained with: a policy
     file's own, or the ``config.yaml`` of the run directory holding ``checkpoints/``; None for
     a checkpoint outside a run directory."""
-    from jaxcover.config import TrainConfig, from_dict, load_config  # noqa: I001  (import cycle)
+    from jaxcover.config import load_config  # import cycle
 
     if isinstance(raw, dict) and raw.get("format") == POLICY_FORMAT:
-        return from_dict(TrainConfig, json.loads(raw["config"]))
+        return _policy_config(raw)
     folder = os.path.dirname(os.path.abspath(path))
     cfg_path = os.path.join(os.path.dirname(folder), "config.yaml")
     if os.path.basename(folder) != "checkpoints" or not os.path.exists(cfg_path):
@@ -172,7 +172,8 @@ def init_mismatch(src, cfg) -> tuple[str, object, object] | None:
     weights compute another function under ``cfg`` than under ``src``, else None."""
     from jaxcover.config import to_dict
 
-    pairs = [(f"network.{k}", v, to_dict(cfg.network)[k]) for k, v in to_dict(src.network).items()]
+    net = to_dict(cfg.network)
+    pairs = [(f"network.{k}", v, net[k]) for k, v in to_dict(src.network).items()]
     pairs += [(f"env.{k}", getattr(src.env, k), getattr(cfg.env, k)) for k in _INIT_ENV_KEYS]
     if cfg.network.residual:
         pairs += [
@@ -259,13 +260,18 @@ def save_policy(path: str, actor_params, config_dict: dict, extra: dict | None =
     atomic_write(path, serialization.msgpack_serialize(payload))
 
 
+def _policy_config(payload):
+    """The TrainConfig stored in a policy file's payload."""
+    from jaxcover.config import TrainConfig, from_dict  # noqa: I001  (avoid an import cycle)
+
+    return from_dict(TrainConfig, json.loads(payload["config"]))
+
+
 def load_policy(path: str):
     """Read a policy file (or a run directory holding ``policy.msgpack``).
 
     Returns (actor_params, TrainConfig, extra).
     """
-    from jaxcover.config import from_dict, TrainConfig  # noqa: I001  (avoid an import cycle)
-
     if os.path.isdir(path):
         path = os.path.join(path, "policy.msgpack")
     try:
@@ -278,7 +284,7 @@ def load_policy(path: str):
     if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
         raise ValueError(f"{path!r} is not a jaxcover policy file (format {POLICY_FORMAT})")
     try:
-        cfg = from_dict(TrainConfig, json.loads(payload["config"]))
+        cfg = _policy_config(payload)
         extra = json.loads(payload.get("extra", "{}"))
         params = jax.tree.map(np.asarray, payload["actor_params"])
     except (KeyError, TypeError, ValueError) as e:  # ConfigError and JSON errors included

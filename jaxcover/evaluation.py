@@ -268,7 +268,7 @@ def run_episodes(env, episode_fn, key, domain_list, n_agents, episodes) -> Episo
     )
 
 
-CLOSE_APPROACH = 0.5  # m: eval.py's default --separation
+CLOSE_APPROACH = metrics.CLOSE_APPROACH  # m: eval.py's default --separation
 
 
 def summarize_episodes(
@@ -658,7 +658,7 @@ def write_results(rows, excluded, out_json=None, out_dir=None, extra=None, notes
         ]
     if out_json:
         files.append((out_json, as_json))
-    failed = []
+    failed = {}  # path -> why
     for path, write in files:
         try:
             d = os.path.dirname(path)
@@ -667,11 +667,11 @@ def write_results(rows, excluded, out_json=None, out_dir=None, extra=None, notes
             with open(path, "w") as f:
                 write(f)
         except OSError as e:
-            failed.append(f"{path} ({e.strerror or e})")
+            failed[path] = e.strerror or str(e)
     if failed:
-        written = [p for p, _ in files if not any(x.startswith(p + " (") for x in failed)]
+        written = [p for p, _ in files if p not in failed]
         raise OSError(
             "could not write "
-            + "; ".join(failed)
+            + "; ".join(f"{p} ({why})" for p, why in failed.items())
             + (f" (written: {', '.join(written)})" if written else "")
         )

@@ -21,6 +21,7 @@ from flax import struct
 from jaxcover.env import pair_mask
 
 PHI_THRESHOLD = 0.15
+CLOSE_APPROACH = 0.5  # m: the default close-approach distance of the motion statistics
 
 
 def success_and_time(phi, dt: float, threshold: float = PHI_THRESHOLD):

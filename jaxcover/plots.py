@@ -636,10 +636,11 @@ def make_all_figures(
     seed=0,
     gif=True,
     verbose=False,
-    separation=0.5,
+    separation=None,
 ):
     """Run the recorded rollouts and write every figure into ``out_dir`` (``separation``: the
-    distance marked in the closest-approach figure, m).
+    distance marked in the closest-approach figure, m; default
+    :data:`jaxcover.metrics.CLOSE_APPROACH`).
 
     ``pols`` maps method names to ``policy(key, obs, env_params) -> action`` (``"controller"``
     and possibly ``"policy"``). One jit-compiled, vmapped rollout per method covers all cases
@@ -652,6 +653,7 @@ def make_all_figures(
     from jaxcover import tasks
     from jaxcover.controller import make_controller_policy
     from jaxcover.env import CoverageEnv
+    from jaxcover.metrics import CLOSE_APPROACH
     from jaxcover.rollout import rollout
 
     t_start = time.perf_counter()
@@ -704,7 +706,7 @@ def make_all_figures(
             P("separation_square9.png"),
             both("square9"),
             dt=dt,
-            distance=separation,
+            distance=CLOSE_APPROACH if separation is None else separation,
             title="square, 9 agents: closest approach of two agents",
         )
     for tag, fname, key in (
