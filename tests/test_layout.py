@@ -368,13 +368,14 @@ def test_eval_cli_layout_switch_on_the_controller(tmp_path, capsys):
         main(["--policy", "planner", "--layout", "switch", "--no-figures"])
 
 
-def test_layout_speed_bench_prints_usable_shares(capsys):
+def test_layout_speed_bench_prints_usable_shares(capsys, monkeypatch):
     """bench/layout_speed.py on a tiny setting: 9 agents in the square plan the 3x3 grid on every
     start line (100% usable) with the defaults and with a named setting; bad settings are named."""
     import importlib.util
     import pathlib
 
     path = pathlib.Path(__file__).parents[1] / "bench" / "layout_speed.py"
+    monkeypatch.syspath_prepend(str(path.parent))  # as `python bench/...` runs it (_common)
     spec = importlib.util.spec_from_file_location("layout_speed", path)
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
