@@ -567,6 +567,27 @@ def _shapely_rays(ring, pts, n_rays, max_range):
     return out
 
 
+def _grazing(verts, pts, n_rays, tol):
+    """(P, K) rays that touch a vertex without crossing there: within ``tol`` of a vertex whose
+    two neighbours lie on the same side of the ray. The first hit jumps there (the reading is
+    the tip's distance or the next edge's), so float32 rounding decides it and no reference
+    can: shapely on the float64 ray missed a tip 3.6e-7 away that the kernel counted (0.079
+    against 3.087), from a hypothesis draw in session 33's CI."""
+    ang = 2 * np.pi * np.arange(n_rays) / n_rays
+    dirs = np.stack([np.cos(ang), np.sin(ang)], 1)  # (K, 2)
+    prev, nxt = np.roll(verts, 1, 0), np.roll(verts, -1, 0)
+    cross = lambda u, w: u[..., 0] * w[..., 1] - u[..., 1] * w[..., 0]
+    out = np.zeros((len(pts), n_rays), bool)
+    for i, p in enumerate(pts):
+        w = verts - p  # (V, 2)
+        for k, u in enumerate(dirs):
+            along = w @ u
+            near = (along > 0) & (np.abs(cross(u, w)) < tol)  # the ray passes the vertex
+            same_side = cross(u, prev - p) * cross(u, nxt - p) > 0  # tangent there
+            out[i, k] = np.any(near & same_side)
+    return out
+
+
 @settings(
     max_examples=40, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow]
 )
@@ -583,7 +604,8 @@ def test_ray_distances_vs_shapely(v, seed):
     max_range = 2.0 * s
     got = np.asarray(_rays_one(pg, jnp.asarray(pts, jnp.float32), 16, max_range))
     want = _shapely_rays(ring, pts, 16, max_range)
-    np.testing.assert_allclose(got, want, atol=1e-4 * s, rtol=0)
+    ok = ~_grazing(v32.astype(np.float64), pts, 16, 1e-5 * s)  # every other ray is compared
+    np.testing.assert_allclose(got[ok], want[ok], atol=1e-4 * s, rtol=0)
     assert np.isfinite(got).all()
 
 
