@@ -12,6 +12,11 @@ environment (``JAXCOVER_TEST_XLA_FLAGS`` for the ones that build their own ``XLA
 The README's command runs the suite on two pytest-xdist workers with ``--dist loadfile``: each
 module stays on one worker, so the compiled functions a module shares (module-level jits and
 fixtures) are compiled once, as in a serial run. Serial ``python -m pytest -q`` also works.
+
+The property tests (hypothesis) draw the same examples in every run (profile ``ci``,
+derandomized), so a CI run cannot fail on a draw that no earlier run saw.
+``JAXCOVER_HYPOTHESIS=explore`` draws fresh examples in each run to look for new failures; a
+failure it finds prints a blob for ``@reproduce_failure``.
 """
 
 import os
@@ -39,6 +44,11 @@ if "JAXCOVER_TEST_XLA_FLAGS" not in os.environ:  # decided once; pytest may load
 
 import jax  # noqa: E402  (after XLA_FLAGS: the backend reads them when it starts)
 import pytest  # noqa: E402
+from hypothesis import settings  # noqa: E402
+
+settings.register_profile("ci", derandomize=True, database=None)
+settings.register_profile("explore", database=None, print_blob=True)
+settings.load_profile(os.environ.get("JAXCOVER_HYPOTHESIS", "ci"))
 
 sys.path.insert(0, os.path.dirname(__file__))  # so tests can `import reference_numpy`
 

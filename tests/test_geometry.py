@@ -216,7 +216,6 @@ def _polygon_or_skip(v):
 @settings(
     max_examples=150,
     deadline=None,
-    database=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
 )
 @given(v=star_polygons(), seed=st.integers(0, 2**32 - 1))
@@ -588,9 +587,7 @@ def _grazing(verts, pts, n_rays, tol):
     return out
 
 
-@settings(
-    max_examples=40, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow]
-)
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(v=star_polygons(), seed=st.integers(0, 2**32 - 1))
 def test_ray_distances_vs_shapely(v, seed):
     pg, v32 = _polygon_or_skip(v)
