@@ -72,6 +72,44 @@ def evaluate_methods(
     )
 
 
+# eval.py --controller presets: the calibrated defaults, and eqn:fi with unit gains on both
+# potentials (the paper's law; c = 0.5, the best unit-gain damping of the calibration).
+CONTROLLER_PRESETS = {"calibrated": {}, "paper": {"c": 0.5, "a_h": 1.0, "a_i": 1.0}}
+_CONTROLLER_KEYS = ("c", "a_h", "a_i", "noise")
+
+
+def parse_controller(spec: str) -> ControllerConfig:
+    """``eval.py --controller``: a preset (``calibrated``, ``paper``) or ``NAME=VALUE,...`` over
+    :class:`ControllerConfig`'s gains (``c``, ``a_h``, ``a_i``, ``noise``), e.g.
+    ``c=0.5,a_h=1,a_i=1``. Gains not named keep the calibrated defaults."""
+    spec = spec.strip()
+    if spec in CONTROLLER_PRESETS:
+        kw = dict(CONTROLLER_PRESETS[spec])
+    else:
+        kw = {}
+        for item in filter(None, (x.strip() for x in spec.split(","))):
+            name, eq, val = item.partition("=")
+            name = name.strip()
+            if not eq or name not in _CONTROLLER_KEYS:
+                raise ValueError(
+                    f"controller: {item!r} is neither a preset ({', '.join(CONTROLLER_PRESETS)}) "
+                    f"nor NAME=VALUE with NAME one of {', '.join(_CONTROLLER_KEYS)}"
+                )
+            if name in kw:
+                raise ValueError(f"controller: {name} given twice")
+            try:
+                kw[name] = float(val)
+            except ValueError:
+                raise ValueError(f"controller: {name} must be a number, got {val!r}") from None
+            if not (np.isfinite(kw[name]) and kw[name] >= 0):
+                raise ValueError(f"controller: {name} must be finite and >= 0, got {val!r}")
+        if not kw:
+            raise ValueError("controller: empty specification")
+    if kw.get("c", 1.0) <= 0:
+        raise ValueError("controller: the damping c must be > 0 (eqn:fi)")
+    return ControllerConfig(**kw)
+
+
 def parse_settle(spec: str) -> tuple[float, float | None]:
     """``"R"`` or ``"R:K"`` -> (residual_settle, residual_settle_ratio or None)."""
     try:
@@ -392,6 +430,14 @@ def main(argv=None):
         help="seed of the episodes' start lines, the same for every method",
     )
     ap.add_argument(
+        "--controller",
+        default=None,
+        metavar="PRESET|NAME=VALUE,...",
+        help="gains of the classical controller column (eqn:fi): 'calibrated' (the default: "
+        "c=2, a_h=8, a_i=8), 'paper' (unit gains on both potentials, c=0.5), or e.g. "
+        "'c=0.5,a_h=1,a_i=1'. A residual actor keeps the base it was trained with",
+    )
+    ap.add_argument(
         "--gate",
         type=float,
         default=None,
@@ -517,6 +563,10 @@ def main(argv=None):
         avoid = S.parse_avoid(a.avoid) if a.avoid else S.AvoidConfig()
     except ValueError as e:
         sys.exit(f"error: --{e}")
+    try:
+        baseline = None if a.controller is None else parse_controller(a.controller)
+    except ValueError as e:
+        sys.exit(f"error: --{e}")
     settle = None
     if a.settle is not None:
         if policy_path in ("controller", "planner"):
@@ -559,6 +609,11 @@ def main(argv=None):
                 pols = {lab: pol for lab, (pol, _) in zip(labels, loaded, strict=True)}
                 pols["controller"] = controller
                 fig_pols = {"policy": loaded[0][0], "controller": controller}
+        if baseline is not None:  # the baseline column's gains; a residual base keeps its own
+            ctrl_cfg = dataclasses.replace(baseline, obs_direction=env_cfg.obs_direction)
+            pols["controller"] = make_controller_policy(ctrl_cfg)
+            if fig_pols is not None:
+                fig_pols["controller"] = pols["controller"]
         if a.layout is not None:
             pols = with_layout(pols, a.layout, lcfg)
             fig_pols = None if fig_pols is None else with_layout(fig_pols, a.layout, lcfg)
@@ -603,6 +658,7 @@ def main(argv=None):
         "domains": a.domains,
         "seed": a.seed,
         "feasibility": not a.no_feasibility,
+        "controller": {k: getattr(ctrl_cfg, k) for k in _CONTROLLER_KEYS},
         "eval_seconds": wall,
     }
     if a.gate is not None:
@@ -623,6 +679,9 @@ def main(argv=None):
         summary = summarize_across_seeds(rows, labels)
         extra.update(policies=dict(zip(labels, paths, strict=True)), across_policies=summary)
     notes = [f"Every method with {avoid.describe()} (jaxcover.safety)."] if avoid else []
+    if baseline is not None:
+        gains = ", ".join(f"{k}={getattr(ctrl_cfg, k):g}" for k in _CONTROLLER_KEYS)
+        notes.append(f"The controller column runs eqn:fi with {gains} (--controller).")
     if noise:
         notes.append(f"Every method under {noise.describe()} (jaxcover.robustness).")
     try:  # every file is attempted; the tables are printed below either way

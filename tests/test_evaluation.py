@@ -731,3 +731,52 @@ def test_motion_statistics_match_numpy_on_recorded_positions():
     assert gaps.min() < np.linalg.norm(start[0] - start[1]) - 0.7  # closest at the end
     assert float(creep.motion.path_length) == pytest.approx(0.72 / 6, rel=1e-4)
     assert float(creep.motion.effort) == pytest.approx(0.01 / 6, rel=1e-4)
+
+
+def test_controller_gains_option(tmp_path, capsys):
+    """--controller sets the baseline column's gains (eqn:fi) and records them; a residual
+    actor keeps the base it was trained with, so its rows do not change."""
+    import os
+
+    from jaxcover.controller import ControllerConfig
+    from jaxcover.evalcli import SHIPPED_POLICY, parse_controller
+
+    assert parse_controller("paper") == ControllerConfig(c=0.5, a_h=1.0, a_i=1.0)
+    assert parse_controller("calibrated") == ControllerConfig()
+    assert parse_controller("a_h=2, c=0.2") == ControllerConfig(c=0.2, a_h=2.0)
+    for bad, msg in [
+        ("gain=1", "neither a preset"),
+        ("c", "neither a preset"),
+        ("c=1,c=2", "c given twice"),
+        ("a_i=x", "a_i must be a number"),
+        ("a_h=nan", "finite and >= 0"),
+        ("c=0", "damping c must be > 0"),
+        ("", "empty"),
+    ]:
+        with pytest.raises(ValueError, match=msg):
+            parse_controller(bad)
+    with pytest.raises(SystemExit, match="--controller: 'obs_direction=inward' is neither"):
+        main(["--controller", "obs_direction=inward", "--no-figures"])
+    if not os.path.exists(SHIPPED_POLICY):
+        pytest.skip("no shipped policy")
+
+    def run(*extra):
+        out = tmp_path / f"r{len(extra)}.json"
+        args = ["--episodes", "3", "--agents", "9", "--domains", "square", "--no-figures"]
+        main([*args, "--out", str(tmp_path / "o"), "--json", str(out), *extra])
+        data = json.loads(out.read_text())
+        return data, {r["method"]: r for r in data["rows"]}
+
+    base, rows = run()
+    paper, rows_p = run("--controller", "paper")
+    assert base["controller"] == {"c": 2.0, "a_h": 8.0, "a_i": 8.0, "noise": 0.0}
+    assert paper["controller"] == {"c": 0.5, "a_h": 1.0, "a_i": 1.0, "noise": 0.0}
+    # the residual actor runs on its own base: only its comparisons with the column change
+    vs_column = lambda k: "ratio" in k or "paired" in k or k == "meets_paper_claim"
+    own = lambda r: {k: v for k, v in r.items() if not vs_column(k)}
+    assert {"success_rate", "convergence_time_mean", "per_domain"} <= set(own(rows["policy"]))
+    assert own(rows_p["policy"]) == own(rows["policy"])
+    assert (
+        rows_p["controller"]["convergence_time_mean"] != rows["controller"]["convergence_time_mean"]
+    )
+    assert "controller column runs eqn:fi with c=0.5, a_h=1, a_i=1" in capsys.readouterr().out
