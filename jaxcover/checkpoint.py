@@ -167,13 +167,20 @@ def source_config(path: str, raw=None):
     return load_config(cfg_path)
 
 
-def init_mismatch(src, cfg) -> tuple[str, object, object] | None:
+# The network settings that only the critic reads: a source without a critic (a policy file)
+# leaves them to the new run, whose critic starts fresh.
+_CRITIC_ONLY_KEYS = ("critic_model", "critic_key", "critic_ff", "critic_head", "critic_time")
+
+
+def init_mismatch(src, cfg, critic: bool = True) -> tuple[str, object, object] | None:
     """(key, the source's value, this run's value) of the first setting that makes the same
-    weights compute another function under ``cfg`` than under ``src``, else None."""
+    weights compute another function under ``cfg`` than under ``src``, else None. With
+    ``critic=False`` (the source brings the actor alone) the critic's settings are not compared."""
     from jaxcover.config import to_dict
 
     net = to_dict(cfg.network)
-    pairs = [(f"network.{k}", v, net[k]) for k, v in to_dict(src.network).items()]
+    skip = () if critic else _CRITIC_ONLY_KEYS
+    pairs = [(f"network.{k}", v, net[k]) for k, v in to_dict(src.network).items() if k not in skip]
     pairs += [(f"env.{k}", getattr(src.env, k), getattr(cfg.env, k)) for k in _INIT_ENV_KEYS]
     if cfg.network.residual:
         pairs += [
@@ -240,7 +247,7 @@ def load_init_params(path: str, template, config=None):
             raise ValueError(
                 f"init_from {path!r}: cannot read the config it was trained with: {e}"
             ) from None
-        bad = init_mismatch(src, config) if src is not None else None
+        bad = init_mismatch(src, config, critic=not policy_file) if src is not None else None
         if bad:
             raise ValueError(
                 f"init_from {path!r} was trained with {bad[0]}={bad[1]!r}, this run sets "

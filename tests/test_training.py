@@ -224,6 +224,9 @@ def test_init_from_refuses_settings_that_change_what_the_weights_compute(tmp_pat
             ckpt.load_init_params(str(p), one, cfg)
         loose = load_config(None, TINY + [change, "init_from_strict=false"])
         ckpt.load_init_params(str(p), one, loose)
+    # a policy file brings no critic: the new run's critic settings are its own
+    for change in ("network.critic_time=true", "network.critic_head=16"):
+        ckpt.load_init_params(str(p), one, load_config(None, TINY + [change]))
     # a residual actor's base controller counts too
     res = tmp_path / "residual.msgpack"
     ckpt.save_policy(
