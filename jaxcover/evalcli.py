@@ -433,9 +433,10 @@ def main(argv=None):
         "--controller",
         default=None,
         metavar="PRESET|NAME=VALUE,...",
-        help="gains of the classical controller column (eqn:fi): 'calibrated' (the default: "
-        "c=2, a_h=8, a_i=8), 'paper' (unit gains on both potentials, c=0.5), or e.g. "
-        "'c=0.5,a_h=1,a_i=1'. A residual actor keeps the base it was trained with",
+        help="gains of the classical controller column (eqn:fi): 'calibrated' (c=2, a_h=8, "
+        "a_i=8), 'paper' (unit gains on both potentials, c=0.5), or e.g. 'c=0.5,a_h=1,a_i=1' "
+        "(default: the policy's training config's gains; calibrated for the shipped policy "
+        "and the controller). A residual actor keeps the base it was trained with",
     )
     ap.add_argument(
         "--gate",
