@@ -5,6 +5,7 @@ All losses average over real agents only (``mask``), so padded agents carry no w
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from jaxcover.metrics import PHI_THRESHOLD
@@ -44,6 +45,22 @@ def time_reward(phi, agent_mask, threshold: float = PHI_THRESHOLD):
     n = jnp.maximum(jnp.sum(mask, axis=-1, keepdims=True), 1.0)
     above = (phi >= threshold).astype(jnp.float32)[..., None]
     return -above * mask / n
+
+
+def gae_advantages(rewards, values, gamma: float, lam: float):
+    """Generalised advantage estimates along axis 0 (time), with no bootstrap after the last
+    step (the 30 s horizon): delta_t = r_t + gamma V_{t+1} - V_t (V_T = 0) and
+    A_t = delta_t + gamma lam A_{t+1}. Returns (advantages, value targets A_t + V_t).
+    lam = 1 gives the Monte-Carlo returns minus V, lam = 0 the one-step TD residuals."""
+    nxt = jnp.concatenate([values[1:], jnp.zeros_like(values[:1])])
+    delta = rewards + gamma * nxt - values
+
+    def body(carry, d):
+        carry = d + gamma * lam * carry
+        return carry, carry
+
+    _, adv = jax.lax.scan(body, jnp.zeros_like(delta[0]), delta, reverse=True)
+    return adv, adv + values
 
 
 def bc_loss(mean, expert_action, mask):

@@ -350,15 +350,7 @@ def make_train(
             target = bc.discounted_returns(scaled, cfg_ppo.gamma)
             adv = target - values
         else:
-            nxt = jnp.concatenate([values[1:], jnp.zeros_like(values[:1])])
-            delta = scaled + cfg_ppo.gamma * nxt - values
-
-            def gae(carry, d):
-                carry = d + cfg_ppo.gamma * cfg_ppo.gae_lambda * carry
-                return carry, carry
-
-            _, adv = jax.lax.scan(gae, jnp.zeros_like(delta[0]), delta, reverse=True)
-            target = adv + values
+            adv, target = losses.gae_advantages(scaled, values, cfg_ppo.gamma, cfg_ppo.gae_lambda)
         if cfg_ppo.normalize_advantage:
             # over the whole batch, or per time step so each step weighs equally (T, B, A)
             axes = (1, 2) if cfg_ppo.per_timestep_advantage else None

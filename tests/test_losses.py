@@ -1,0 +1,116 @@
+"""The losses and advantage estimates on hand-computed cases and against a float64 NumPy loop.
+
+Padded agents must carry no weight: every loss is checked with a padded agent whose inputs are
+absurd, and must equal the loss over the real agents alone.
+"""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxcover import bc, losses
+from jaxcover.networks import gaussian_log_prob
+
+
+def _gae_numpy(r, v, gamma, lam):
+    """A_t = delta_t + gamma lam A_{t+1}, a float64 loop over time (axis 0), V_T = 0."""
+    r, v = np.asarray(r, np.float64), np.asarray(v, np.float64)
+    adv = np.zeros_like(r)
+    nxt_adv = np.zeros_like(r[0])
+    for t in reversed(range(len(r))):
+        nxt_v = v[t + 1] if t + 1 < len(r) else np.zeros_like(v[0])
+        nxt_adv = r[t] + gamma * nxt_v - v[t] + gamma * lam * nxt_adv
+        adv[t] = nxt_adv
+    return adv
+
+
+def test_gae_hand_computed():
+    # three unit rewards, zero values, gamma 0.5, lambda 1: the discounted returns
+    adv, target = losses.gae_advantages(jnp.ones(3), jnp.zeros(3), 0.5, 1.0)
+    np.testing.assert_allclose(adv, [1.75, 1.5, 1.0])
+    np.testing.assert_allclose(target, [1.75, 1.5, 1.0])
+    # lambda 0: the one-step TD residuals r_t + gamma V_{t+1} - V_t, no bootstrap at the end
+    v = jnp.array([1.0, 2.0, 4.0])
+    adv, target = losses.gae_advantages(jnp.ones(3), v, 0.5, 0.0)
+    np.testing.assert_allclose(adv, [1 + 1 - 1, 1 + 2 - 2, 1 - 4])
+    np.testing.assert_allclose(target, adv + v)
+
+
+@pytest.mark.parametrize("gamma,lam", [(0.99, 0.95), (0.9, 1.0), (0.7, 0.0), (1.0, 0.5)])
+def test_gae_matches_numpy_loop_and_mc_returns(gamma, lam):
+    kr, kv = jax.random.split(jax.random.PRNGKey(0))
+    r = jax.random.normal(kr, (40, 3, 4))  # (T, B, A)
+    v = jax.random.normal(kv, (40, 3, 4))
+    adv, target = losses.gae_advantages(r, v, gamma, lam)
+    chex.assert_shape((adv, target), (40, 3, 4))
+    np.testing.assert_allclose(adv, _gae_numpy(r, v, gamma, lam), rtol=1e-4, atol=1e-4)
+    if lam == 1.0:  # an independent implementation: bc's Monte-Carlo returns
+        np.testing.assert_allclose(target, bc.discounted_returns(r, gamma), rtol=1e-4, atol=1e-4)
+
+
+def _actor_inputs(advantage, ratio=None):
+    mean = jnp.array([[0.1, -0.2], [0.3, 0.0], [5.0, -7.0]])
+    log_std = jnp.full((2,), -1.0)
+    action = jnp.array([[0.2, -0.1], [0.1, 0.4], [-3.0, 9.0]])
+    logp = gaussian_log_prob(mean, log_std, action)
+    old = logp if ratio is None else logp - jnp.log(jnp.asarray(ratio))
+    return mean, log_std, action, old, jnp.asarray(advantage, jnp.float32)
+
+
+def test_ppo_actor_loss_ignores_padded_agents():
+    mask = jnp.array([True, True, False])
+    mean, log_std, action, old, adv = _actor_inputs([1.0, 3.0, 1000.0])
+    loss, (ent, kl, frac) = losses.ppo_actor_loss(mean, log_std, action, old, adv, mask, 0.2, 0.0)
+    np.testing.assert_allclose(loss, -(1.0 + 3.0) / 2, rtol=1e-6)  # ratio 1: -mean advantage
+    np.testing.assert_allclose([kl, frac], [0.0, 0.0], atol=1e-7)
+    # the padded agent's advantage, action and mean change nothing, and get no gradient
+    other = losses.ppo_actor_loss(
+        mean.at[2].set(-40.0),
+        log_std,
+        action.at[2].set(12.0),
+        old,
+        adv.at[2].set(-5.0),
+        mask,
+        0.2,
+        0.0,
+    )[0]
+    np.testing.assert_allclose(other, loss, rtol=1e-6)
+    g = jax.grad(lambda m: losses.ppo_actor_loss(m, log_std, action, old, adv, mask, 0.2, 0.0)[0])
+    grad = np.asarray(g(mean))
+    assert np.all(grad[2] == 0) and np.abs(grad[:2]).max() > 0
+
+
+def test_ppo_actor_loss_clips_the_ratio():
+    """eqn:clip: min(rA, clip(r, 1-eps, 1+eps) A), one agent at a time."""
+    one = jnp.array([True, False, False])
+    cases = [  # (ratio, advantage, surrogate)
+        (np.exp(0.4), 1.0, 1.2),  # above 1 + eps with A > 0: clipped
+        (0.5, -1.0, -0.8),  # below 1 - eps with A < 0: clipped
+        (0.5, 1.0, 0.5),  # below 1 - eps with A > 0: the unclipped term is the minimum
+        (1.1, -1.0, -1.1),  # inside the band
+    ]
+    for ratio, a, surr in cases:
+        mean, log_std, action, old, adv = _actor_inputs([a, 0.0, 0.0], ratio=[ratio, 1.0, 1.0])
+        loss, (_, _, frac) = losses.ppo_actor_loss(mean, log_std, action, old, adv, one, 0.2, 0.0)
+        np.testing.assert_allclose(loss, -surr, rtol=1e-5, err_msg=f"ratio {ratio}, A {a}")
+        assert float(frac) == float(abs(ratio - 1) > 0.2)
+    # the entropy bonus enters with its coefficient
+    mean, log_std, action, old, adv = _actor_inputs([0.0, 0.0, 0.0])
+    loss, (ent, _, _) = losses.ppo_actor_loss(mean, log_std, action, old, adv, one, 0.2, 0.5)
+    np.testing.assert_allclose(loss, -0.5 * ent, rtol=1e-6)
+    np.testing.assert_allclose(ent, 2 * (-1.0 + 0.5 * np.log(2 * np.pi * np.e)), rtol=1e-6)
+
+
+def test_value_and_bc_losses_ignore_padded_agents():
+    mask = jnp.array([[True, False], [True, True]])
+    values = jnp.array([[0.0, 0.0], [1.0, 2.0]])
+    targets = jnp.array([[1.0, 100.0], [3.0, 2.0]])
+    np.testing.assert_allclose(losses.value_loss(values, targets, mask), (1 + 4 + 0) / 3)
+    mean = jnp.zeros((2, 2, 2))
+    expert = jnp.array([[[1.0, 0.0], [50.0, 50.0]], [[0.0, 2.0], [1.0, 1.0]]])
+    np.testing.assert_allclose(losses.bc_loss(mean, expert, mask), (1 + 4 + 2) / 3)
+    # no real agent at all: zero, not NaN
+    none = jnp.zeros_like(mask)
+    assert float(losses.value_loss(values, targets, none)) == 0.0
