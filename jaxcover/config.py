@@ -350,6 +350,30 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
     return data
 
 
+def parse_settings(spec: str, kinds: dict[str, type], what: str) -> dict[str, Any]:
+    """``"a=1, b=2"`` -> ``{"a": kinds["a"]("1"), "b": ...}``: the ``NAME=VALUE,...`` lists of
+    the command line (``eval.py --layout-config``, ``--noise``, ``--controller``). An unknown
+    name, a missing value, a name given twice and an unreadable value raise ValueError naming
+    ``what`` and the item."""
+    out: dict[str, Any] = {}
+    for item in filter(None, (s.strip() for s in spec.split(","))):
+        name, eq, value = (s.strip() for s in item.partition("="))
+        if name not in kinds:
+            raise ValueError(f"unknown {what} setting {name!r}: expected one of {sorted(kinds)}")
+        if name in out:
+            raise ValueError(f"{what} setting {name} given twice in {spec!r}")
+        try:
+            if not eq:
+                raise ValueError
+            out[name] = kinds[name](value)
+        except ValueError:
+            kind = {int: "an int", float: "a float"}.get(kinds[name], "a")
+            raise ValueError(
+                f"{what} setting {name} needs {kind} value (name=value), got {item!r}"
+            ) from None
+    return out
+
+
 def load_config(path: str | None = None, overrides: list[str] | None = None) -> TrainConfig:
     data: dict[str, Any] = {}
     if path is not None:

@@ -24,6 +24,7 @@ from jaxcover import evaluation as EV
 from jaxcover import parallel
 from jaxcover import robustness as R
 from jaxcover import safety as S
+from jaxcover.config import parse_settings
 from jaxcover.controller import ControllerConfig, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig
 from jaxcover.layout import LayoutConfig, PlannedPolicy, parse_layout_config
@@ -86,27 +87,17 @@ def parse_controller(spec: str) -> ControllerConfig:
     if spec in CONTROLLER_PRESETS:
         kw = dict(CONTROLLER_PRESETS[spec])
     else:
-        kw = {}
-        for item in filter(None, (x.strip() for x in spec.split(","))):
-            name, eq, val = item.partition("=")
-            name = name.strip()
-            if not eq or name not in _CONTROLLER_KEYS:
-                raise ValueError(
-                    f"controller: {item!r} is neither a preset ({', '.join(CONTROLLER_PRESETS)}) "
-                    f"nor NAME=VALUE with NAME one of {', '.join(_CONTROLLER_KEYS)}"
-                )
-            if name in kw:
-                raise ValueError(f"controller: {name} given twice")
-            try:
-                kw[name] = float(val)
-            except ValueError:
-                raise ValueError(f"controller: {name} must be a number, got {val!r}") from None
-            if not (np.isfinite(kw[name]) and kw[name] >= 0):
-                raise ValueError(f"controller: {name} must be finite and >= 0, got {val!r}")
+        try:
+            kw = parse_settings(spec, dict.fromkeys(_CONTROLLER_KEYS, float), "controller")
+        except ValueError as e:
+            raise ValueError(f"{e}; or a preset: {', '.join(CONTROLLER_PRESETS)}") from None
         if not kw:
-            raise ValueError("controller: empty specification")
+            raise ValueError(f"empty: a preset ({', '.join(CONTROLLER_PRESETS)}) or NAME=VALUE")
+        bad = [k for k, v in kw.items() if not (np.isfinite(v) and v >= 0)]
+        if bad:
+            raise ValueError(f"controller setting {bad[0]} must be finite and >= 0")
     if kw.get("c", 1.0) <= 0:
-        raise ValueError("controller: the damping c must be > 0 (eqn:fi)")
+        raise ValueError("the damping c must be > 0 (eqn:fi)")
     return ControllerConfig(**kw)
 
 
@@ -559,7 +550,7 @@ def main(argv=None):
     try:
         noise = R.parse_noise(a.noise)
     except ValueError as e:
-        sys.exit(f"error: --{e}")
+        sys.exit(f"error: --noise: {e}")
     try:
         avoid = S.parse_avoid(a.avoid) if a.avoid else S.AvoidConfig()
     except ValueError as e:
@@ -567,7 +558,7 @@ def main(argv=None):
     try:
         baseline = None if a.controller is None else parse_controller(a.controller)
     except ValueError as e:
-        sys.exit(f"error: --{e}")
+        sys.exit(f"error: --controller: {e}")
     settle = None
     if a.settle is not None:
         if policy_path in ("controller", "planner"):

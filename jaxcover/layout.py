@@ -45,6 +45,7 @@ import numpy as np
 from flax import struct
 
 from jaxcover import geometry, parallel
+from jaxcover.config import parse_settings
 from jaxcover.env import EnvParams
 from jaxcover.metrics import PHI_THRESHOLD
 from jaxcover.planner import assignment, tracking_action
@@ -108,22 +109,7 @@ def parse_layout_config(spec: str, base: LayoutConfig | None = None) -> LayoutCo
     defaults). Unknown fields and unreadable values raise ValueError naming them."""
     cfg = base or LayoutConfig()
     kinds = {f.name: type(getattr(cfg, f.name)) for f in dataclasses.fields(LayoutConfig)}
-    kw = {}
-    for item in filter(None, (s.strip() for s in spec.split(","))):
-        name, eq, value = (s.strip() for s in item.partition("="))
-        if name not in kinds:
-            raise ValueError(f"unknown layout setting {name!r}: expected one of {sorted(kinds)}")
-        if name in kw:
-            raise ValueError(f"layout setting {name} given twice in {spec!r}")
-        try:
-            if not eq:
-                raise ValueError
-            kw[name] = kinds[name](value)
-        except ValueError:
-            kind = {int: "an int", float: "a float"}.get(kinds[name], "a")
-            raise ValueError(
-                f"layout setting {name} needs {kind} value (name=value), got {item!r}"
-            ) from None
+    kw = parse_settings(spec, kinds, "layout")
     return dataclasses.replace(cfg, **kw)
 
 

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
+from jaxcover.config import parse_settings
 from jaxcover.env import CoverageEnv, EnvParams, EnvState, Observation
 from jaxcover.layout import wrap_policy
 
@@ -55,19 +56,8 @@ class NoiseConfig:
 
 def parse_noise(spec: str) -> NoiseConfig:
     """``"pos=0.1,vel=0.05,act=0.5"`` (any subset; unnamed fields 0) -> :class:`NoiseConfig`."""
-    names = [f.name for f in dataclasses.fields(NoiseConfig)]
-    vals = {}
-    for part in filter(None, (p.strip() for p in spec.split(","))):
-        name, eq, value = part.partition("=")
-        name = name.strip()
-        if not eq or name not in names:
-            raise ValueError(f"noise: expected NAME=VALUE with NAME in {names}, got {part!r}")
-        if name in vals:
-            raise ValueError(f"noise: {name} given twice in {spec!r}")
-        try:
-            vals[name] = float(value)
-        except ValueError:
-            raise ValueError(f"noise: {name} must be a number, got {value!r}") from None
+    kinds = {f.name: float for f in dataclasses.fields(NoiseConfig)}
+    vals = parse_settings(spec, kinds, "noise")
     return NoiseConfig(**vals)
 
 

@@ -745,17 +745,19 @@ def test_controller_gains_option(tmp_path, capsys):
     assert parse_controller("calibrated") == ControllerConfig()
     assert parse_controller("a_h=2, c=0.2") == ControllerConfig(c=0.2, a_h=2.0)
     for bad, msg in [
-        ("gain=1", "neither a preset"),
-        ("c", "neither a preset"),
+        ("gain=1", "unknown controller setting 'gain'"),
+        ("c", "controller setting c needs a float value"),
         ("c=1,c=2", "c given twice"),
-        ("a_i=x", "a_i must be a number"),
+        ("a_i=x", "a_i needs a float value"),
         ("a_h=nan", "finite and >= 0"),
         ("c=0", "damping c must be > 0"),
         ("", "empty"),
     ]:
         with pytest.raises(ValueError, match=msg):
             parse_controller(bad)
-    with pytest.raises(SystemExit, match="--controller: 'obs_direction=inward' is neither"):
+    with pytest.raises(
+        SystemExit, match="--controller: unknown controller setting 'obs_direction'"
+    ):
         main(["--controller", "obs_direction=inward", "--no-figures"])
     if not os.path.exists(SHIPPED_POLICY):
         pytest.skip("no shipped policy")

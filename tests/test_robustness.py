@@ -99,9 +99,9 @@ def test_parse_noise_and_its_errors():
     assert R.parse_noise("") == R.NoiseConfig() and not R.parse_noise("pos=0")
     assert R.parse_noise(" pos=0.1, act=2 ") == R.NoiseConfig(pos=0.1, act=2.0)
     for spec, msg in (
-        ("pos", "NAME=VALUE"),
-        ("jitter=1", "NAME=VALUE"),
-        ("pos=a", "pos must be a number"),
+        ("pos", "noise setting pos needs a float value"),
+        ("jitter=1", "unknown noise setting 'jitter'"),
+        ("pos=a", "pos needs a float value"),
         ("pos=1,pos=2", "pos given twice"),
         ("act=-1", "finite std >= 0"),
         ("vel=inf", "finite std >= 0"),
@@ -119,7 +119,7 @@ def test_eval_cli_noise(tmp_path, capsys):
     table = (out / "table.md").read_text()
     assert table.startswith("Every method under sensor noise 0.05 m (positions)")
     assert "| 6 | controller | 4 |" in table
-    with pytest.raises(SystemExit, match="--noise: pos must be a number"):
+    with pytest.raises(SystemExit, match="--noise: noise setting pos needs a float value"):
         main(args + ["--no-figures", "--out", str(tmp_path / "bad"), "--noise", "pos=x"])
     assert not (tmp_path / "bad").exists()
 
