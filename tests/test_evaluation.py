@@ -79,6 +79,9 @@ def test_feasible_domains_filter():
     assert [d.name for d in keep] == ["pentagon"] and [d.name for d in drop] == ["square"]
     keep, drop = EV.feasible_domains(doms, 5, None)
     assert len(keep) == 2 and not drop
+    # a domain the table does not cover is kept (no estimate, no exclusion)
+    keep, drop = EV.feasible_domains(doms, 5, {"square:5": {"feasible": False}})
+    assert [d.name for d in keep] == ["pentagon"] and [d.name for d in drop] == ["square"]
 
 
 def test_eval_cli_controller_json(tmp_path, capsys):

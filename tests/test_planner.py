@@ -151,3 +151,11 @@ def test_bc_from_the_planner():
     _, m = jax.jit(tr.pretrain)(rs, jax.random.PRNGKey(1))
     la = np.asarray(m["bc_actor_loss"])
     assert np.all(np.isfinite(la)) and la[-10:].mean() < 0.7 * la[:10].mean()
+
+
+def test_assignment_rank_matching_in_x():
+    """Without swap sweeps, the k-th agent from the left gets the k-th target from the left."""
+    pos = jnp.array([[3.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
+    targets = jnp.array([[10.0, 0.0], [30.0, 0.0], [20.0, 0.0]])
+    perm = planner.assignment(pos, targets, jnp.ones(3, bool), sweeps=0)
+    np.testing.assert_array_equal(perm, [1, 0, 2])

@@ -146,3 +146,21 @@ def test_a_planned_policy_under_noise_plans_exactly_and_acts_on_measured_states(
     whole = jax.jit(jax.vmap(lambda k, p: rollout(ENV, noisy, k, p).phi))(keys, params)
     np.testing.assert_allclose(split, whole, rtol=1e-3, atol=1e-3)
     assert not np.allclose(split, exact, atol=1e-3)
+
+
+def test_sensor_noises_are_independent_and_actuation_noise_comes_before_the_clip():
+    env = CoverageEnv(EnvConfig(max_agents=4))
+    p = jax.tree.map(lambda x: x[0], tasks.params_from_specs(env.config, ["square:3"]))
+    _, obs = env.reset(jax.random.PRNGKey(0), p)  # at rest
+    seen = R.measured_observation(env, obs, p, jax.random.PRNGKey(4), 0.3, 0.3)
+    dp = np.asarray(seen.own[:3, 0:2] - obs.own[:3, 0:2])
+    dv = np.asarray(seen.own[:3, 2:4])
+    assert np.abs(dp).min() > 0 and np.abs(dv).min() > 0
+    assert np.abs(dp - dv).max() > 0.05  # two draws, not one
+    # a command beyond a_max keeps its noise around it; the environment clips afterwards
+    a_max = env.config.a_max
+    push = lambda key, o, params: jnp.where(o.agent_mask[:, None], 5.0 * a_max, 0.0)
+    noisy = R.with_noise(env, push, act=0.7)
+    acts = jax.vmap(lambda k: noisy(k, obs, p))(jax.random.split(jax.random.PRNGKey(1), 200))
+    np.testing.assert_allclose(np.asarray(acts[:, :3]).mean(), 5.0 * a_max, atol=0.1)
+    assert np.all(np.asarray(acts[:, 3]) == 0)  # the padded agent

@@ -127,3 +127,17 @@ def test_bc_expert_with_the_layer():
         assert np.allclose(want, ctrl(key, obs, PARAMS)) != close
     with pytest.raises(ConfigError, match="bc.expert_avoid"):
         load_config("configs/smoke.yaml", ["bc.expert_avoid=-1"])
+
+
+def test_override_weight_includes_the_stopping_gap():
+    """Two agents closing at w = 2 m/s (a_max 2, dt 0.1): gap w^2/(4 a_max) + w dt = 0.7 m, so
+    with D = 0.5 the weight is clip((1.5 D + 0.7 - r) / (0.5 D), 0, 1); a third agent far away
+    and a padded one on top of agent 0 get none."""
+    vel = jnp.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    mask = jnp.array([True, True, True, False])
+    for r, want in ((1.325, 0.5), (1.5, 0.0), (1.2, 1.0)):
+        pos = jnp.array([[-r / 2, 0.0], [r / 2, 0.0], [0.0, 5.0], [-r / 2, 0.0]])
+        lam, acc = S.separation_override(pos, vel, mask, 0.5, 2.0, 0.1)
+        np.testing.assert_allclose(lam, [want, want, 0.0, 0.0], atol=1e-5, err_msg=f"r = {r}")
+        if want > 0:  # away from each other, at a_max
+            np.testing.assert_allclose(acc[:2], [[-2.0, 0.0], [2.0, 0.0]], atol=1e-5)

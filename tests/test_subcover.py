@@ -170,3 +170,35 @@ def test_descend_final_and_best_points_and_padding():
     p0, phi0 = subcover.descend(pos0, mask, params, 0, 1.0)
     np.testing.assert_array_equal(np.asarray(p0), np.asarray(pos0))
     assert float(phi0) == phi_start
+
+
+def test_cache_entries_of_other_search_settings_are_recomputed(tmp_path, monkeypatch):
+    """The cache key holds the search settings: another steps, starts, lr or seed is a new
+    estimate, the same ones are read back."""
+    calls = []
+    monkeypatch.setattr(subcover, "min_potential", lambda *a, **k: calls.append(a) or 0.5)
+    path = str(tmp_path / "sub.json")
+    table = lambda **kw: subcover.load_or_compute_table(
+        [domains.square()], [9], path, shipped_path=None, **kw
+    )
+    settings = [{"steps": 50}, {"steps": 60}, {"starts": 3}, {"lr": 0.1}, {"seed": 1}]
+    for i, kw in enumerate(settings):
+        table(**kw)
+        assert len(calls) == i + 1, kw
+        table(**kw)
+        assert len(calls) == i + 1, kw  # read back
+    assert len(json.loads(open(path).read())) == len(settings)
+
+
+def test_min_potential_keeps_the_best_point_seen():
+    """With a step far too large the descent overshoots; the estimate is still at most Phi at
+    the start point, which counts as seen."""
+    from jaxcover.env import EnvConfig, make_params, total_potential
+
+    poly, key = domains.square().polygon(), jax.random.PRNGKey(0)
+    params = make_params(EnvConfig(max_agents=9), poly, 9)
+    start = subcover.sample_inside(params.polygon, key, (1, 9))[0]
+    phi0 = float(total_potential(start, np.ones(9, bool), params))
+    for lr in (5.0, 20.0):
+        got = subcover.min_potential(poly, 9, key, starts=1, steps=3, lr=lr)
+        assert got <= phi0 + 1e-4, (lr, got, phi0)

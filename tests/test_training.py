@@ -770,3 +770,29 @@ def test_layout_basins_lloyd_spreads_a_line_into_the_square_grid():
     assert np.max(np.linalg.norm(out - grid[nearest], axis=-1)) < 0.5, np.round(out, 2)
     plain, cvt = probe.basins(params, jnp.asarray(line)[None], samples, n=9, iters=100)
     assert float(cvt[0]) < 1e-6 and float(plain[0]) > 0.15, (plain, cvt)
+
+
+def test_latest_checkpoint_is_the_newest_and_seeds_load_one_to_one(jitted, tmp_path):
+    """--resume continues from the newest readable checkpoint; init_from a K-seed checkpoint
+    gives seed k the source's seed k."""
+    rs0 = jitted["init"](jax.random.PRNGKey(7))
+    ckpt.save_checkpoint(str(tmp_path), rs0, 0)
+    later = rs0.replace(iteration=jnp.asarray(3, jnp.asarray(rs0.iteration).dtype))
+    ckpt.save_checkpoint(str(tmp_path), later, 3)
+    it, _ = ckpt.latest_checkpoint(str(tmp_path), rs0)
+    assert it == 3
+    two = jax.vmap(jitted["init"])(jax.random.split(jax.random.PRNGKey(4), 2))
+    src = tmp_path / "two"
+    ckpt.save_checkpoint(str(src), two, 0)
+    actor, critic = ckpt.load_init_params(str(src), two)
+    for got, want in ((actor, two.actor_params), (critic, two.critic_params)):
+        leaves = jax.tree.leaves(want)
+        assert any(not np.array_equal(w[0], w[1]) for w in leaves)  # the seeds differ
+        for g, w in zip(jax.tree.leaves(got), leaves, strict=True):
+            np.testing.assert_array_equal(g, w)
+
+
+def test_config_refuses_bools_for_numbers():
+    for key in ("ppo.iterations", "ppo.gamma", "env.max_agents"):
+        with pytest.raises(ConfigError, match=re.escape(key)):
+            load_config(None, [f"{key}=true"])
