@@ -217,3 +217,16 @@ def test_random_figure_panels_show_pairs_that_admit_a_subcover():
     for tag in ("poly8", "poly9", "final_random8", "final_random9"):
         d, n = cases[tag]
         assert feasibility_table([d], (n,))[f"{d.name}:{n}"]["feasible"], (tag, d.name, n)
+
+
+def test_visible_window_holds_the_tail_and_the_current_sample():
+    """The axis window of a frame covers samples t - tail .. t inclusive, real agents only: an
+    agent far out at sample t (only) must be inside it."""
+    pos = np.zeros((10, 3, 2))
+    pos[6, 0] = (40.0, -40.0)  # at the frame's own sample
+    mask = np.array([True, True, False])
+    pos[:, 2] = 99.0  # padded: never in the window
+    got = plots._visible(pos, mask, 6, 3)
+    assert got.shape == (4, 2, 2)  # samples 3, 4, 5, 6
+    assert got[:, :, 0].max() == 40.0 and got[:, :, 1].min() == -40.0 and got.max() < 99
+    assert plots._visible(pos, mask, 2, 5).shape == (3, 2, 2)  # clipped at the start
