@@ -1,7 +1,8 @@
 """Exact definitions that the structural tests (shapes, padding invariance, falling losses) do
 not pin down: the residual gate's form, the critic's input scale, BC's loss over real agents,
 DAgger's rollouts by the learner, Phi at t = 0 and the Phi figure's time axis. Each test fails
-on a mutant that the rest of the suite let through (session 34's third mutation round)."""
+on a mutant that the rest of the suite let through, or (Phi at t = 0) caught only through the
+README snippet's test (session 34's third mutation round)."""
 
 import dataclasses
 
