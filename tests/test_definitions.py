@@ -1,80 +1,18 @@
 """Exact definitions that the structural tests (shapes, padding invariance, falling losses) do
-not pin down: the residual gate's form, the critic's input scale, BC's loss over real agents,
-DAgger's rollouts by the learner, Phi at t = 0 and the Phi figure's time axis. Each test fails
-on a mutant that the rest of the suite let through, or (Phi at t = 0) caught only through the
-README snippet's test (session 34's third mutation round)."""
-
-import dataclasses
+not pin down: BC's loss over real agents, DAgger's rollouts by the learner, Phi at t = 0 and
+the Phi figure's time axis (the residual gate's form and the critic's input scale are in
+test_networks.py). Each test fails on a mutant that the rest of the suite let through, or (Phi
+at t = 0) caught only through the README snippet's test (session 34's third mutation round)."""
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import optax
+from test_networks import CFG, _perturb
 
 from jaxcover import bc, domains, losses, rollout, tasks
 from jaxcover.controller import ControllerConfig, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig, make_params
-from jaxcover.networks import Actor, Critic, NetworkConfig, init_networks
-
-SMALL = NetworkConfig(lstm_hidden=8, lstm_embed=8, actor_hidden=(16, 16), critic_model=8,
-                      critic_key=8, critic_ff=16, critic_head=16)  # fmt: skip
-
-
-def _perturbed(cfg, max_agents, seed=0):
-    pa, pc = init_networks(cfg, jax.random.PRNGKey(seed), max_agents)
-
-    def pert(p, s):
-        leaves, tree = jax.tree.flatten(p)
-        ks = jax.random.split(jax.random.PRNGKey(s), len(leaves))
-        return jax.tree.unflatten(
-            tree, [x + 0.3 * jax.random.normal(k, x.shape) for x, k in zip(leaves, ks, strict=True)]
-        )
-
-    return pert(pa, 1), pert(pc, 2)
-
-
-def _obs(max_agents=6, n=4, seed=0):
-    env = CoverageEnv(EnvConfig(max_agents=max_agents))
-    params = make_params(env.config, domains.square().polygon(), n)
-    pos = jax.random.uniform(jax.random.PRNGKey(seed), (max_agents, 2), minval=-6.0, maxval=6.0)
-    vel = jax.random.normal(jax.random.PRNGKey(seed + 1), (max_agents, 2))
-    state, _ = env.reset_to(pos, params, vel=vel)
-    return env, env.observe(state, params), params
-
-
-def test_residual_gate_is_tanh_of_speed_over_g():
-    """corr(g) = corr(ungated) * tanh(|v| / g), per agent (speed-only gate)."""
-    _, obs, params = _obs()
-    cfg = dataclasses.replace(
-        SMALL, residual=True, residual_scale=2.0, residual_gate_on_action=False
-    )
-    pa, _ = _perturbed(cfg, 6)
-    base = jnp.zeros((6, 2))
-
-    def mean(g):
-        c = dataclasses.replace(cfg, residual_gate=g)
-        return np.asarray(
-            Actor(c).apply(pa, obs.own, obs.others, obs.others_mask, params.l_d, base)[0]
-        )
-
-    g = 3.0
-    speed = np.linalg.norm(np.asarray(obs.own)[:, 2:4], axis=-1)
-    np.testing.assert_allclose(
-        mean(g)[:4], mean(0.0)[:4] * np.tanh(speed / g)[:4, None], rtol=1e-5, atol=1e-7
-    )
-
-
-def test_critic_input_scale_is_a_rescaling_of_the_input():
-    """input_scale s on `own` == input_scale 1 on `s * own` (same weights)."""
-    _, obs, params = _obs()
-    _, pc = _perturbed(SMALL, 6)
-    v_s = Critic(dataclasses.replace(SMALL, input_scale=0.2)).apply(pc, obs.own, obs.agent_mask)
-    v_1 = Critic(dataclasses.replace(SMALL, input_scale=1.0)).apply(
-        pc, 0.2 * obs.own, obs.agent_mask
-    )
-    np.testing.assert_allclose(v_s, v_1, rtol=1e-5, atol=1e-6)
-    v_raw = Critic(dataclasses.replace(SMALL, input_scale=1.0)).apply(pc, obs.own, obs.agent_mask)
-    assert not np.allclose(v_s, v_raw)
+from jaxcover.networks import Actor, init_networks
 
 
 def _bc_setup():
@@ -88,13 +26,14 @@ def _bc_setup():
 def test_bc_actor_loss_is_the_mean_over_real_agents():
     """With learning rate 0 the first BC loss is bc_loss on the first minibatch over real agents."""
     env, ctrl, data = _bc_setup()
-    pa, pc = _perturbed(SMALL, 4)
-    run = bc.make_bc_run(env, ctrl, SMALL, optax.sgd(0.0), optax.sgd(0.0), 16)
+    pa, pc = init_networks(CFG, jax.random.PRNGKey(0), 4)
+    pa = _perturb(pa, 1)  # so that no mean is trivially zero
+    run = bc.make_bc_run(env, ctrl, CFG, optax.sgd(0.0), optax.sgd(0.0), 16)
     key = jax.random.PRNGKey(3)
     _, _, loss_a, _ = run(pa, pc, data, key, 1)
     obs, label, _, _, l_d, _ = bc.sample_batch(env, ctrl, data, jax.random.split(key, 1)[0], 16)
     assert not np.asarray(obs.agent_mask).all()
-    mean, _ = Actor(SMALL).apply(pa, obs.own, obs.others, obs.others_mask, l_d[:, None])
+    mean, _ = Actor(CFG).apply(pa, obs.own, obs.others, obs.others_mask, l_d[:, None])
     want = losses.bc_loss(mean, label, obs.agent_mask)  # masked_mean over real agents
     np.testing.assert_allclose(loss_a[0], want, rtol=1e-5)
 
@@ -117,8 +56,8 @@ def test_dagger_rollouts_are_the_learners():
         dagger_trajectories=2,
         dagger_steps=1,
     )
-    pa, pc = init_networks(SMALL, jax.random.PRNGKey(0), 4)
-    out = jax.jit(lambda k: bc.pretrain(env, ctrl, SMALL, cfg, task, k, pa, pc, 0.99, 0.01))(
+    pa, pc = init_networks(CFG, jax.random.PRNGKey(0), 4)
+    out = jax.jit(lambda k: bc.pretrain(env, ctrl, CFG, cfg, task, k, pa, pc, 0.99, 0.01))(
         jax.random.PRNGKey(1)
     )
     expert = bc.generate_expert_data(env, ctrl, jax.random.PRNGKey(2), task, 0.99, 0.01)

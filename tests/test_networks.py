@@ -372,3 +372,36 @@ def test_settling_base_holds_a_kink_minimum():
 
     assert last_10s(make_controller_policy(ctrl)) > PHI_THRESHOLD
     assert last_10s(settling) < PHI_THRESHOLD
+
+
+def test_residual_gate_is_tanh_of_speed_over_g():
+    """The speed-only gate: corr(g) = corr(ungated) * tanh(|v| / g), agent by agent."""
+    obs, params = _obs(9)
+    cfg = dataclasses.replace(CFG, residual=True, residual_scale=2.0, residual_gate_on_action=False)
+    pa = _perturb(init_networks(cfg, jax.random.PRNGKey(0), 9)[0], 1)
+    base = jnp.zeros((9, 2))
+
+    def mean(g):
+        c = dataclasses.replace(cfg, residual_gate=g)
+        return np.asarray(
+            Actor(c).apply(pa, obs.own, obs.others, obs.others_mask, params.l_d, base)[0]
+        )
+
+    speed = np.linalg.norm(np.asarray(obs.own)[:N, 2:4], axis=-1)
+    np.testing.assert_allclose(
+        mean(3.0)[:N], mean(0.0)[:N] * np.tanh(speed / 3.0)[:, None], rtol=1e-5, atol=1e-7
+    )
+
+
+def test_critic_input_scale_is_a_rescaling_of_the_input(nets):
+    """input_scale s on (own, l_d) == input_scale 1 on (s own, s l_d), with the same weights."""
+    obs, params = _obs(9)
+    pc = _perturb(nets[1], 2)
+    crit = lambda s, own, l_d: Critic(dataclasses.replace(CFG, input_scale=s)).apply(
+        pc, own, obs.agent_mask, l_d
+    )
+    v_s = crit(0.2, obs.own, params.l_d)
+    np.testing.assert_allclose(
+        v_s, crit(1.0, 0.2 * obs.own, 0.2 * params.l_d), rtol=1e-5, atol=1e-6
+    )
+    assert not np.allclose(v_s, crit(1.0, obs.own, params.l_d))
