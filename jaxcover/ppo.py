@@ -201,16 +201,16 @@ def make_train(
     if cfg_bc.enabled:
         bc_pairs = tasks.spread_specs(cfg_bc.envs, cfg_bc.trajectories)
         bc_task = tasks.params_for(cfg_env, bc_pairs)
-    built = {}  # the BC expert, built when pretrain is first traced: a planner expert computes
-    # its minimum-Phi targets on the host (seconds per pair), which a resume or an export of a
-    # run past BC never uses
 
+    # The BC expert, built on the first call (when pretrain is first traced): a planner expert
+    # computes its minimum-Phi targets on the host (seconds per pair), which a resume or an
+    # export of a run past BC never uses.
+    @functools.cache
     def bc_expert():
-        if "expert" not in built:
-            use = cfg_bc.enabled and not config.init_from
-            with jax.ensure_compile_time_eval():  # computed now, on the host, not traced
-                built["expert"] = make_bc_expert(config, bc_pairs) if use else None
-        return built["expert"]
+        if not cfg_bc.enabled or config.init_from:
+            return None
+        with jax.ensure_compile_time_eval():  # computed now, on the host, not traced
+            return make_bc_expert(config, bc_pairs)
 
     actor, critic = Actor(cfg_net), Critic(cfg_net)
     steps_per_iter = cfg_ppo.epochs * cfg_ppo.minibatches
