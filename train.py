@@ -9,7 +9,7 @@ bc_metrics.json, checkpoints/ (atomic, every ``checkpoint_every`` iterations), p
 round RR) and eval/ (the success/convergence table beside the
 controller). ``--resume`` continues from the newest readable checkpoint;
 ``--set init_from=RUN_DIR_OR_CKPT`` starts PPO from another run's actor and critic (BC skipped);
-a policy file (e.g. ``policies/shipped.msgpack``) gives the actor only, with a fresh critic
+a policy file (e.g. ``policies/residual.msgpack``) gives the actor only, with a fresh critic
 (``--set ppo.actor_warmup=K`` fits it alone for the first K iterations).
 
 ``--devices N`` (default: all visible) trains data-parallel: the environment batch is split over

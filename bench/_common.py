@@ -235,12 +235,12 @@ def sweep_parser(doc: str):
     """The sweeps' shared options: --episodes, --agents, --policy, --domains, --seed."""
     import argparse
 
-    from jaxcover.evalcli import SHIPPED_POLICY, _agents
+    from jaxcover.evalcli import RESIDUAL_POLICY, _agents
 
     ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--agents", type=_agents, default=(5, 6, 7, 8, 9))
-    ap.add_argument("--policy", default=SHIPPED_POLICY)
+    ap.add_argument("--policy", default=RESIDUAL_POLICY)
     ap.add_argument("--domains", default="train")
     ap.add_argument("--seed", type=int, default=0)
     return ap

@@ -14,7 +14,7 @@ evaluation over the feasible training pairs, ``--episodes`` per agent count, the
 beside it):
 
     python train.py --config configs/planner.yaml --set seed=1 --out runs/p-seed1  # ~20 min
-    python bench/ensemble_probe.py --members policies/shipped.msgpack,runs/p-seed1 \\
+    python bench/ensemble_probe.py --members policies/residual.msgpack,runs/p-seed1 \\
         --sigmas 0 0.5 0.15 --episodes 1000
 
 (``bench/results/ensemble_probe.txt``; the shipped policy is the same config's seed 0.)

@@ -14,7 +14,7 @@ is a ring of six with one agent in the middle (like heptagon/8's ring of seven p
 controller ends there in most episodes, while the actor fills the ring first and leaves the
 middle empty (Phi about 0.35, a rest point the controller then holds).
 
-    python bench/final_layouts.py [--policy policies/shipped.msgpack] [--pairs heptagon/7 ...]
+    python bench/final_layouts.py [--policy policies/residual.msgpack] [--pairs heptagon/7 ...]
         [--episodes 200]
 """
 
@@ -52,7 +52,7 @@ def inner_count(polygon, pos, l_d) -> np.ndarray:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument(
-        "--policy", default=evalcli.SHIPPED_POLICY, help="policy files, comma-separated"
+        "--policy", default=evalcli.RESIDUAL_POLICY, help="policy files, comma-separated"
     )
     ap.add_argument(
         "--pairs", type=parse_pair, nargs="+", default=[("heptagon", 7), ("heptagon", 8)]

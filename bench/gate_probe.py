@@ -6,7 +6,7 @@ whether a failure comes from rest points where the correction holds the agents a
 controller's force (session 8: the ungated planner-cloned actor on pentagon/7). For each gate
 and (domain, n) pair, ``--episodes`` episodes from the same start lines (key ``--seed``):
 
-    git show c71059d:policies/shipped.msgpack > /tmp/session7.msgpack
+    git show c71059d:policies/residual.msgpack > /tmp/session7.msgpack
     python bench/gate_probe.py --policy /tmp/session7.msgpack --gates 0 0.2 1 2 4 \\
         --pairs pentagon/7 hexagon/7 train_random104/7 square/8 pentagon/8 square/9
 
@@ -38,7 +38,7 @@ from _common import parse_pair  # noqa: E402
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--policy", default="policies/shipped.msgpack")
+    ap.add_argument("--policy", default="policies/residual.msgpack")
     ap.add_argument("--gates", type=float, nargs="+", default=[0.0, 1.0, 2.0])
     ap.add_argument("--pairs", type=parse_pair, nargs="+", default=[("pentagon", 7), ("square", 8)])
     ap.add_argument("--episodes", type=int, default=100, help="episodes per pair")

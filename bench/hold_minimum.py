@@ -18,7 +18,7 @@ controller's potential force f scaled by clip(K c |v| / |f|, R, 1)), and a third
 that base alone (the actor without its learned correction). ``--gains G ...`` adds the controller
 with both potential gains set to G (the calibrated default is 8).
 
-    python bench/hold_minimum.py [--policy policies/shipped.msgpack|none] [--counts 5 6 7 8 9]
+    python bench/hold_minimum.py [--policy policies/residual.msgpack|none] [--counts 5 6 7 8 9]
         [--sigma 0 0.01] [--starts 8] [--settle R:K] [--gains 1 2 4]
 """
 
@@ -57,7 +57,7 @@ def make_hold_fn(env: CoverageEnv, policy):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--policy", default=evalcli.SHIPPED_POLICY, help="policy file, or 'none'")
+    ap.add_argument("--policy", default=evalcli.RESIDUAL_POLICY, help="policy file, or 'none'")
     ap.add_argument("--domains", default="train")
     ap.add_argument("--counts", type=int, nargs="+", default=[5, 6, 7, 8, 9])
     ap.add_argument("--sigma", type=float, nargs="+", default=[0.0, 0.01], help="start noise (m)")

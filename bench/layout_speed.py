@@ -39,7 +39,7 @@ def main(argv=None):
         cfgs = [parse_layout_config(s) for s in args.config]
     except ValueError as e:
         raise SystemExit(f"error: {e}") from None
-    _, pcfg, _ = ckpt.load_policy(evalcli.SHIPPED_POLICY)
+    _, pcfg, _ = ckpt.load_policy(evalcli.RESIDUAL_POLICY)
     env = CoverageEnv(pcfg.env)
     print(f"# seed {args.seed}, {args.episodes} episodes per count, jax {jax.default_backend()}")
     cells = {s: [] for s in args.config}

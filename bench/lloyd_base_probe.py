@@ -16,7 +16,7 @@ the actor, the Lloyd planner where its layout is below 0.15 and the controller e
 actor on that base, and the Lloyd planner where its layout is below 0.15 and the actor
 elsewhere (a switch between a classical planner and the trained actor).
 
-    python bench/lloyd_base_probe.py [--policy policies/shipped.msgpack] [--episodes 1000]
+    python bench/lloyd_base_probe.py [--policy policies/residual.msgpack] [--episodes 1000]
         [--domains train] [--track 8,0.4]
 """
 
@@ -77,7 +77,7 @@ def make_runner(env, net, ctrl_cfg, actor_params, layout_cfg):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--policy", default=evalcli.SHIPPED_POLICY)
+    ap.add_argument("--policy", default=evalcli.RESIDUAL_POLICY)
     ap.add_argument("--episodes", type=int, default=1000, help="episodes per agent count")
     ap.add_argument("--counts", type=int, nargs="+", default=[5, 6, 7, 8, 9])
     ap.add_argument("--domains", default="train", help="as eval.py's --domains")

@@ -6,7 +6,7 @@ pairwise cosine between the actor updates it makes is printed. The actor's optim
 fresh, so Adam's first steps follow the elementwise sign of the gradient: for an update that
 is mostly noise the cosine is near 0, for one dominated by the expected gradient near 1.
 
-    python bench/ppo_signal.py [--config configs/planner.yaml] [--init-from policies/shipped.msgpack]
+    python bench/ppo_signal.py [--config configs/planner.yaml] [--init-from policies/residual.msgpack]
         [--episodes 4 16] [--objective time potential] [--warmup 20] [--repeats 4] [--tiny]
         [--set KEY=VALUE ...]
 
@@ -82,7 +82,7 @@ def update_cosines(cfg_warm, cfg, warmup: int, seeds):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--config", default="configs/planner.yaml")
-    ap.add_argument("--init-from", default="policies/shipped.msgpack", help="actor (and critic)")
+    ap.add_argument("--init-from", default="policies/residual.msgpack", help="actor (and critic)")
     ap.add_argument("--episodes", type=int, nargs="+", default=[4, 16], help="per environment")
     ap.add_argument("--objective", nargs="+", default=["time", "potential"])
     ap.add_argument("--warmup", type=int, default=20, help="critic-only iterations first")

@@ -9,7 +9,7 @@ settle_scale`). This probe evaluates, beside the classical controller and on Tab
 * ``policy+settle R:K``: the same weights on the settling base;
 * ``base R:K``: the settling base alone (the controller with the force cut; no correction).
 
-    python bench/settle_probe.py [--policy policies/shipped.msgpack] [--settle 0.125:4 ...]
+    python bench/settle_probe.py [--policy policies/residual.msgpack] [--settle 0.125:4 ...]
         [--agents 5,6,7,8,9] [--episodes 1000] [--domains train|heldout_large|...]
 
 Prints success%, mean convergence time, the paired time ratio to the controller and per-pair
@@ -28,7 +28,7 @@ from jaxcover.networks import make_base_policy
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--policy", default=evalcli.SHIPPED_POLICY, help="a residual actor")
+    ap.add_argument("--policy", default=evalcli.RESIDUAL_POLICY, help="a residual actor")
     ap.add_argument("--settle", nargs="+", default=["0.125:4"], metavar="R:K")
     ap.add_argument("--agents", default="5,6,7,8,9")
     ap.add_argument("--episodes", type=int, default=1000)

@@ -4,8 +4,8 @@
 # controller within planner.blend of the target (bench/oracle_planner.py: the centralised
 # version covers every feasible pair at 0.46-0.82x the controller's time). The residual actor
 # (controller + learned correction) imitates it from its own observation on the paper's
-# training pairs (6, 8, 9 agents), then DAgger rounds on its own states. This is the shipped
-# policy (policies/shipped.msgpack): python train.py --config configs/planner.yaml
+# training pairs (6, 8, 9 agents), then DAgger rounds on its own states. This was the shipped
+# policy until session 34 (policies/residual.msgpack): python train.py --config configs/planner.yaml
 # Since session 8 the correction is gated by the agent's own speed only (tanh(|v| / 1 m/s)):
 # at rest the actor is the controller, so it can only settle at the controller's rest points;
 # this took zero-shot n = 7 from 31.7% to 51.6% and the held-out domains from 0% to 59-99%.

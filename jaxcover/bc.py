@@ -18,14 +18,16 @@ those states are the learner's Monte-Carlo returns.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
 
-from jaxcover import losses, metrics
+from jaxcover import layout, losses, metrics
 from jaxcover.controller import ControllerConfig, controller_action, make_controller_policy
-from jaxcover.env import CoverageEnv, EnvParams
+from jaxcover.env import CoverageEnv, EnvParams, own_width
 from jaxcover.networks import Actor, Critic, NetworkConfig, base_action, make_actor_policy
 
 
@@ -36,6 +38,9 @@ class ExpertData:
     returns: jax.Array  # (N, T, A) individual discounted returns of scaled rewards
     task: EnvParams  # batched (N,)
     phi: jax.Array  # (N, T + 1) Phi at reset and after every step (the rollout's success)
+    # each trajectory's layout plan (jaxcover.layout.Plan, batched (N,)) when the policy that
+    # generated it plans (network.obs_plan); None otherwise
+    plan: object = None
 
 
 def discounted_returns(rewards, gamma):
@@ -58,20 +63,33 @@ def generate_data(
     reward_scale: float,
     reward_log_scale: float = 0.0,
     objective: str = "potential",
+    plan_chunk: int = 16,
 ) -> ExpertData:
     """Roll ``policy(key, obs, params)`` out on every task in the batch (one trajectory each).
 
+    A planned policy (``init_plan``, :mod:`jaxcover.layout`) plans each trajectory from its
+    start state first (``plan_chunk`` episodes at a time under ``vmap``, so an episode waits
+    only for its chunk's restarts) and is called as ``policy(key, obs, params, plan)``; the
+    plans are kept in ``ExpertData.plan``.
     The return targets use the env's reward, or with ``objective="time"`` the time-above-
     threshold reward :func:`losses.time_reward` (``ppo.objective``)."""
+    n = jax.tree.leaves(task)[0].shape[0]
+    keys = jax.random.split(key, n)
+    init_plan = getattr(policy, "init_plan", None)
+    plans = None
+    if init_plan is not None:
+        starts = jax.vmap(lambda k, p: env.reset(jax.random.split(k)[0], p)[0])(keys, task)
+        plans = jax.lax.map(lambda sp: init_plan(*sp), (starts, task), batch_size=plan_chunk)
 
-    def one(k, params):
+    def one(k, params, plan):
         k_reset, k_run = jax.random.split(k)
         state, obs = env.reset(k_reset, params)
         phi0 = env.potential(state, params)
+        act = policy if plan is None else functools.partial(policy, plan=plan)
 
         def body(carry, kk):
             state, obs = carry
-            a = policy(kk, obs, params)
+            a = act(kk, obs, params)
             new_state, obs, r, _, info = env.step(state, a, params)
             if objective == "time":
                 r = losses.time_reward(info["phi"], state.agent_mask)
@@ -86,9 +104,8 @@ def generate_data(
             jnp.concatenate([phi0[None], phi]),
         )
 
-    n = jax.tree.leaves(task)[0].shape[0]
-    pos, vel, ret, phi = jax.vmap(one)(jax.random.split(key, n), task)
-    return ExpertData(pos=pos, vel=vel, returns=ret, task=task, phi=phi)
+    pos, vel, ret, phi = jax.vmap(one)(keys, task, plans)
+    return ExpertData(pos=pos, vel=vel, returns=ret, task=task, phi=phi, plan=plans)
 
 
 def generate_expert_data(
@@ -130,7 +147,11 @@ def sample_batch(
     (:func:`jaxcover.networks.base_action` for ``net``; the controller's without it), return
     targets.
 
-    ``expert(obs, params) -> action`` labels the states; None is the classical controller."""
+    ``expert(obs, params) -> action`` labels the states; None is the classical controller.
+    Where ``data`` holds plans, ``expert`` is ``expert(obs, params, plan)``
+    (:func:`jaxcover.layout.planned_expert`) and the returned observations carry
+    :func:`jaxcover.layout.plan_features` after s^i (the actor's input; the base and the
+    labels use the observation without them)."""
     n, t = data.pos.shape[:2]
     k1, k2 = jax.random.split(key)
     i = jax.random.randint(k1, (batch_size,), 0, n)
@@ -140,11 +161,20 @@ def sample_batch(
     mask = jax.vmap(env.agent_mask)(task)
     obs = jax.vmap(lambda p, v, m, pr: env._observe(p, v, m, pr)[0])(pos, vel, mask, task)
     controller = jax.vmap(lambda o, pr: controller_action(o, pr, ctrl))
-    label = controller(obs, task) if expert is None else jax.vmap(expert)(obs, task)
+    plan = None if data.plan is None else jax.tree.map(lambda x: x[i], data.plan)
+    if expert is None:
+        label = controller(obs, task)
+    elif plan is None:
+        label = jax.vmap(expert)(obs, task)
+    else:
+        label = jax.vmap(expert)(obs, task, plan)
     if net is not None and net.residual:
         base = jax.vmap(lambda o, pr: base_action(net, ctrl, o, pr))(obs, task)
     else:  # the controller's: the label itself unless an expert labels the states
         base = label if expert is None else controller(obs, task)
+    if plan is not None:
+        extra = jax.vmap(layout.plan_features)(obs, plan)
+        obs = obs.replace(own=jnp.concatenate([obs.own, extra], -1))
     return obs, label, base, data.returns[i, j], task.l_d, j / t
 
 
@@ -153,6 +183,7 @@ def make_bc_run(
 ):
     """``run(actor_params, critic_params, data, key, steps)``: ``steps`` BC updates in a scan."""
     actor, critic = Actor(net), Critic(net)
+    width = own_width(env.config)
 
     def run(pa, pc, data: ExpertData, key, steps):
         def step(carry, k):
@@ -167,8 +198,9 @@ def make_bc_run(
                 mean, _ = actor.apply(p, obs.own, obs.others, obs.others_mask, l_d[:, None], b)
                 return losses.bc_loss(mean, label, mask)
 
-            def lc(p):
-                return losses.value_loss(critic.apply(p, obs.own, mask, l_d, tfrac), ret, mask)
+            def lc(p):  # the critic reads s^i without the actor's plan features
+                own = obs.own[..., :width]
+                return losses.value_loss(critic.apply(p, own, mask, l_d, tfrac), ret, mask)
 
             loss_a, ga = jax.value_and_grad(la)(pa)
             ua, oa = actor_tx.update(ga, oa, pa)
@@ -208,7 +240,11 @@ def pretrain(
     then run ``bc_cfg.dagger_rounds`` DAgger rounds (module docstring).
 
     ``expert(obs, params) -> action`` is the demonstrator (e.g. :mod:`jaxcover.planner`);
-    None is the classical controller, as in the paper.
+    None is the classical controller, as in the paper. For an ``obs_plan`` actor every
+    trajectory, the expert's and the learner's, is planned from its start line (the default
+    :class:`jaxcover.layout.LayoutConfig`) and the demonstrator is
+    :func:`jaxcover.layout.planned_expert` of it: the tracking law toward the target the actor
+    reads where the layout is usable, ``expert`` elsewhere.
     Returns (actor_params, critic_params, actor_loss_curve, critic_loss_curve, learner) where
     ``learner`` holds, with DAgger, the success rate and mean convergence time of the actor's
     own rollouts (mean action, the round's tasks) after each fit: ``success_rate`` and
@@ -222,7 +258,15 @@ def pretrain(
     Jit-able.
     """
     k_data, k_fit, k_dagger = jax.random.split(key, 3)
-    demo = make_controller_policy(ctrl) if expert is None else (lambda k, o, p: expert(o, p))
+    if net.obs_plan:  # the demonstrator tracks the target the actor reads (layout.planned_expert)
+        lcfg = layout.LayoutConfig()
+        inner = expert or (lambda o, p: controller_action(o, p, ctrl))
+        expert = layout.planned_expert(inner, lcfg)
+        demo = layout.PlannedDemo(expert, lcfg)
+    elif expert is None:
+        demo = make_controller_policy(ctrl)
+    else:
+        demo = lambda k, o, p: expert(o, p)  # noqa: E731
     data = generate_data(env, demo, k_data, task, gamma, reward_scale, reward_log_scale, objective)
     run = make_bc_run(
         env,
@@ -242,6 +286,8 @@ def pretrain(
 
     def learner_rollout(pa, k):
         learner = make_actor_policy(net, pa, deterministic=True, ctrl_cfg=ctrl)
+        if net.obs_plan:
+            learner = layout.plan_observing(learner)
         new = generate_data(
             env, learner, k, dagger_task, gamma, reward_scale, reward_log_scale, objective
         )

@@ -227,6 +227,11 @@ class TrainConfig:
             raise ConfigError("checkpoint_every must be positive")
         if self.log_every <= 0:
             raise ConfigError("log_every must be positive")
+        if self.network.obs_plan and self.ppo.iterations > 0:
+            raise ConfigError(
+                "network.obs_plan is trained by BC/DAgger only: set ppo.iterations to 0 (the PPO "
+                "rollouts do not plan)"
+            )
         checked = [("ppo.envs", self.ppo.envs)]  # the tasks make_train builds
         if self.bc.enabled:
             checked.append(("bc.envs", self.bc.envs))

@@ -27,12 +27,15 @@ from jaxcover import safety as S
 from jaxcover.config import parse_settings
 from jaxcover.controller import ControllerConfig, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig
-from jaxcover.layout import LayoutConfig, PlannedPolicy, parse_layout_config
+from jaxcover.layout import LayoutConfig, PlannedPolicy, parse_layout_config, plan_observing
 from jaxcover.networks import make_actor_policy
 
-SHIPPED_POLICY = os.path.join(
-    os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "policies", "shipped.msgpack"
-)
+_POLICIES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "policies")
+# python eval.py's default: the actor that reads its layout target (configs/plan_obs.yaml)
+SHIPPED_POLICY = os.path.join(_POLICIES, "shipped.msgpack")
+# the residual actor cloned from the planner expert (configs/planner.yaml; shipped until
+# session 34): the benches of the residual actor's gate, settling base and hold default to it
+RESIDUAL_POLICY = os.path.join(_POLICIES, "residual.msgpack")
 
 
 def feasibility_table(domain_list, agent_counts):
@@ -142,7 +145,10 @@ def load_policy_for_eval(
     if settle is not None:
         net = with_settle(net, settle)
     cfg = dataclasses.replace(cfg, network=net)
-    return make_actor_policy(cfg.network, params, ctrl_cfg=cfg.controller), cfg
+    policy = make_actor_policy(cfg.network, params, ctrl_cfg=cfg.controller)
+    if net.obs_plan:  # it reads its layout target: each episode planned from its start line
+        policy = plan_observing(policy)
+    return policy, cfg
 
 
 def with_layout(pols: dict, mode: str, cfg: LayoutConfig) -> dict:
@@ -585,6 +591,11 @@ def main(argv=None):
             for p, (_, c) in zip(paths, loaded, strict=True):
                 if a.layout == "base" and not c.network.residual:
                     raise ValueError(f"--layout base: {p!r} is not a residual actor (no base)")
+                if a.layout is not None and c.network.obs_plan:
+                    raise ValueError(
+                        f"--layout: {p!r} plans its own layout (network.obs_plan); evaluate it "
+                        "without --layout"
+                    )
             cfg = loaded[0][1]
             for p, (_, c) in zip(paths[1:], loaded[1:], strict=True):
                 if (c.env, c.controller) != (cfg.env, cfg.controller):

@@ -1,6 +1,6 @@
 """Export the actor of one checkpoint of a run as a policy file.
 
-python -m jaxcover.export RUN_DIR --iteration 10 --out policies/shipped.msgpack [--seed-index 0]
+python -m jaxcover.export RUN_DIR --iteration 10 --out my_policy.msgpack [--seed-index 0]
 """
 
 from __future__ import annotations

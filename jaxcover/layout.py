@@ -303,7 +303,55 @@ def restarts_drawn(plans: Plan, cfg: LayoutConfig) -> np.ndarray:
     return np.where(usable, kept + 1, cfg.restarts)
 
 
-PLAN_MODES = ("switch", "base")
+PLAN_MODES = ("switch", "base", "observe")
+
+
+def plan_features(obs, plan: Plan):
+    """(A, 2) each agent's offset to its target, target - p (0 for padded agents): what an
+    ``obs_plan`` actor (:class:`jaxcover.networks.NetworkConfig`) reads beside s^i."""
+    return jnp.where(obs.agent_mask[:, None], plan.targets - obs.own[:, 0:2], 0.0)
+
+
+def tracking_law(obs, params: EnvParams, plan: Plan, cfg: LayoutConfig):
+    """(A, 2) the tracking law toward each agent's target
+    (:func:`jaxcover.planner.tracking_action` with ``cfg``'s gain, alpha and settle)."""
+    p, v = obs.own[:, 0:2], obs.own[:, 2:4]
+    a, _ = tracking_action(
+        plan.targets - p, v, params.v_max, params.a_max, cfg.gain, cfg.alpha, cfg.settle
+    )
+    return a
+
+
+def planned_expert(expert, cfg: LayoutConfig):
+    """``expert(obs, params) -> action`` as ``expert(obs, params, plan)``: where the plan is
+    usable, the tracking law toward the agent's target, elsewhere ``expert`` (the demonstrator
+    of an ``obs_plan`` actor: ``switch``'s law, the target the actor reads)."""
+
+    def planned(obs, params, plan: Plan):
+        a = jnp.where(plan.usable, tracking_law(obs, params, plan, cfg), expert(obs, params))
+        return jnp.where(obs.agent_mask[:, None], a, 0.0)
+
+    return planned
+
+
+class PlannedDemo:
+    """``expert(obs, params, plan)`` (:func:`planned_expert`) as a planned policy, for rollouts
+    (:func:`jaxcover.bc.generate_data`)."""
+
+    def __init__(self, expert, cfg: LayoutConfig):
+        self.expert, self.cfg = expert, cfg
+
+    def init_plan(self, state, params: EnvParams) -> Plan:
+        return make_plan(state.pos, state.agent_mask, params, self.cfg)
+
+    def __call__(self, key, obs, params: EnvParams, plan: Plan):
+        return self.expert(obs, params, plan)
+
+
+def plan_observing(actor, cfg: LayoutConfig | None = None) -> PlannedPolicy:
+    """An ``obs_plan`` actor (:func:`jaxcover.networks.make_actor_policy`) as a planned policy:
+    each episode planned from its start line, the actor reading its offset to its target."""
+    return PlannedPolicy("observe", cfg or LayoutConfig(), actor=actor)
 
 
 class PlannedPolicy:
@@ -317,13 +365,18 @@ class PlannedPolicy:
     * ``"base"``: a residual actor whose base is that tracking law where the plan is usable (its
       own base elsewhere); its learned correction is added as trained, gated by speed, so at rest
       the agent holds its target.
+    * ``"observe"``: an actor trained with ``network.obs_plan``, which reads its offset to its
+      target (:func:`plan_features`) and acts on every episode, usable plan or not
+      (:func:`plan_observing`).
     """
 
     def __init__(self, mode: str, cfg: LayoutConfig, policy=None, actor=None):
         if mode not in PLAN_MODES:
             raise ValueError(f"unknown plan mode {mode!r}: expected one of {PLAN_MODES}")
-        if (mode == "switch") == (policy is None) or (mode == "base") == (actor is None):
-            raise ValueError("plan mode 'switch' wraps a policy, 'base' a residual actor")
+        if (mode == "switch") == (policy is None) or (mode != "switch") == (actor is None):
+            raise ValueError(
+                "plan mode 'switch' wraps a policy, 'base' a residual actor, 'observe' an actor"
+            )
         self.mode, self.cfg, self.policy, self.actor = mode, cfg, policy, actor
 
     def init_plan(self, state, params: EnvParams) -> Plan:
@@ -339,14 +392,11 @@ class PlannedPolicy:
         return jnp.where(obs.agent_mask[:, None], self.tracking(obs, params, plan), 0.0)
 
     def tracking(self, obs, params: EnvParams, plan: Plan):
-        p, v = obs.own[:, 0:2], obs.own[:, 2:4]
-        c = self.cfg
-        a, _ = tracking_action(
-            plan.targets - p, v, params.v_max, params.a_max, c.gain, c.alpha, c.settle
-        )
-        return a
+        return tracking_law(obs, params, plan, self.cfg)
 
     def __call__(self, key, obs, params: EnvParams, plan: Plan):
+        if self.mode == "observe":
+            return self.actor(key, obs, params, own_extra=plan_features(obs, plan))
         track = self.tracking(obs, params, plan)
         if self.mode == "switch":
             a = jnp.where(plan.usable, track, self.policy(key, obs, params))

@@ -97,6 +97,12 @@ class NetworkConfig:
     # train_random107/5). A positive factor on -grad Phi keeps the controller's rest points.
     residual_settle: float = 1.0
     residual_settle_ratio: float = 4.0
+    # Beyond the paper: the actor also reads its offset to its own target in a per-episode Lloyd
+    # layout (jaxcover.layout.plan_features: PLAN_FEATURES more columns at the end of s^i, in
+    # input_scale metres, or l_d with ld_units), planned once from the start line with the
+    # default jaxcover.layout.LayoutConfig. The layout exists at every n and on every polygon,
+    # so the input carries to an unseen agent count; the critic does not read it.
+    obs_plan: bool = False
 
     def __post_init__(self):
         if self.actor_encoder not in ENCODERS:
@@ -326,18 +332,23 @@ def gaussian_entropy(log_std):
     return jnp.sum(log_std + 0.5 * np.log(2 * np.pi * np.e), axis=-1)
 
 
+PLAN_FEATURES = 2  # network.obs_plan: the offset to the agent's layout target
+
+
 def init_networks(cfg: NetworkConfig, key, max_agents: int, own_features: int = OWN_FEATURES):
     """Initial (actor_params, critic_params) for agents padded to max_agents; ``own_features``
-    is the observation's own width (:func:`jaxcover.env.own_width`)."""
+    is the observation's own width (:func:`jaxcover.env.own_width`; the actor's is
+    PLAN_FEATURES wider with ``obs_plan``)."""
     actor, critic = Actor(cfg), Critic(cfg)
     k1, k2 = jax.random.split(key)
     own = jnp.zeros((1, max_agents, own_features))
+    own_actor = jnp.zeros((1, max_agents, own_features + PLAN_FEATURES * cfg.obs_plan))
     others = jnp.zeros((1, max_agents, max_agents - 1, 2))
     omask = jnp.ones((1, max_agents, max_agents - 1), bool)
     amask = jnp.ones((1, max_agents), bool)
     ld = jnp.ones((1,))
     base = jnp.zeros((1, max_agents, 2))
-    pa = actor.init(k1, own, others, omask, ld[:, None], base)
+    pa = actor.init(k1, own_actor, others, omask, ld[:, None], base)
     pc = critic.init(k2, own, amask, ld, jnp.zeros((1,)))
     return pa, pc
 
@@ -385,17 +396,26 @@ def make_actor_policy(cfg: NetworkConfig, actor_params, deterministic: bool = Tr
     """A trained actor as ``policy(key, obs, env_params) -> action`` (eval/rollouts).
 
     ``base_fn(base) -> base`` (optional) replaces a residual actor's base action, e.g. by a
-    planner's (:class:`jaxcover.layout.PlannedPolicy`)."""
+    planner's (:class:`jaxcover.layout.PlannedPolicy`). ``own_extra`` (A, k) is appended to the
+    actor's s^i (``obs_plan``: :func:`jaxcover.layout.plan_features`; the base and the
+    controller read the observation as it is). An ``obs_plan`` actor needs it: run it as
+    :func:`jaxcover.layout.plan_observing`, which plans each episode."""
     actor = Actor(cfg)
 
-    def policy(key, obs, params, base_fn=None):
+    def policy(key, obs, params, base_fn=None, own_extra=None):
+        if cfg.obs_plan and own_extra is None:
+            raise ValueError(
+                "network.obs_plan: the actor reads its layout target; run it as "
+                "jaxcover.layout.plan_observing(policy), which plans each episode"
+            )
         base = base_action(cfg, ctrl_cfg, obs, params)
         if base_fn is not None:
             if base is None:
                 raise ValueError("base_fn needs a residual actor (network.residual)")
             base = base_fn(base)
+        own = obs.own if own_extra is None else jnp.concatenate([obs.own, own_extra], -1)
         mean, log_std = actor.apply(
-            actor_params, obs.own, obs.others, obs.others_mask, params.l_d, base
+            actor_params, own, obs.others, obs.others_mask, params.l_d, base
         )
         if deterministic:
             a = mean

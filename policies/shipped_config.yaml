@@ -1,3 +1,5 @@
+# The config of policies/shipped.msgpack (session 35): configs/plan_obs.yaml, seed 0.
+# python train.py --config configs/plan_obs.yaml reproduces it.
 seed: 0
 env:
   max_agents: 9
@@ -42,12 +44,18 @@ network:
   max_log_std: -0.69
   a_max: 2.0
   use_ld: true
-  residual: true
+  actor_encoder: lstm
+  lstm_nearest: 0
+  ld_units: false
+  residual: false
   critic_time: false
-  residual_scale: 4.0
-  residual_gate: 2.0
+  residual_scale: 1.0
+  residual_gate: 0.0
   residual_gate_phi: 0.0
-  residual_gate_on_action: false
+  residual_gate_on_action: true
+  residual_settle: 1.0
+  residual_settle_ratio: 4.0
+  obs_plan: true
 bc:
   enabled: true
   trajectories: 1020
@@ -71,6 +79,7 @@ bc:
   dagger_trajectories: 256
   dagger_steps: 2000
   expert: planner
+  expert_avoid: 0.0
 ppo:
   iterations: 0
   envs:
@@ -118,3 +127,4 @@ eval:
 checkpoint_every: 25
 log_every: 1
 init_from: null
+init_from_strict: true

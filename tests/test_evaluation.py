@@ -270,7 +270,7 @@ def test_eval_cli_user_domains_and_errors(tmp_path, capsys):
         assert match in capsys.readouterr().err
     with pytest.raises(SystemExit, match="admits an l_d-subcover"):  # square/5: none
         main([*quick[:-3], "--agents", "5", "--domains", "square", "--no-figures"])
-    shipped = os.path.join(ROOT, "policies", "shipped.msgpack")
+    shipped = os.path.join(ROOT, "policies", "residual.msgpack")
     with pytest.raises(SystemExit, match="more than once"):
         main(["--policy", f"{shipped},{shipped}", "--no-figures"])
 
@@ -282,7 +282,7 @@ def test_broken_policy_files_are_named(tmp_path):
     from jaxcover import checkpoint as ckpt
 
     raw = serialization.msgpack_restore(
-        open(os.path.join(ROOT, "policies", "shipped.msgpack"), "rb").read()
+        open(os.path.join(ROOT, "policies", "residual.msgpack"), "rb").read()
     )
     no_cfg = tmp_path / "no_config.msgpack"
     no_cfg.write_bytes(
@@ -477,13 +477,13 @@ def test_eval_gate_override():
 
     from jaxcover.controller import make_controller_policy
     from jaxcover.env import CoverageEnv
-    from jaxcover.evalcli import SHIPPED_POLICY, load_policy_for_eval
+    from jaxcover.evalcli import RESIDUAL_POLICY, load_policy_for_eval
 
-    if not os.path.exists(SHIPPED_POLICY):
+    if not os.path.exists(RESIDUAL_POLICY):
         pytest.skip("no shipped policy")
-    trained, cfg = load_policy_for_eval(SHIPPED_POLICY)
-    regated, cfg2 = load_policy_for_eval(SHIPPED_POLICY, gate=2.5)
-    ungated, _ = load_policy_for_eval(SHIPPED_POLICY, gate=0.0)
+    trained, cfg = load_policy_for_eval(RESIDUAL_POLICY)
+    regated, cfg2 = load_policy_for_eval(RESIDUAL_POLICY, gate=2.5)
+    ungated, _ = load_policy_for_eval(RESIDUAL_POLICY, gate=0.0)
     assert cfg.network.residual_gate not in (0.0, 2.5) and not cfg.network.residual_gate_on_action
     assert cfg2.network.residual_gate == 2.5 and cfg2.env == cfg.env
     env = CoverageEnv(cfg.env)
@@ -502,7 +502,7 @@ def test_eval_gate_override():
     with pytest.raises(SystemExit, match=r"--gate must be >= 0 \(m/s\), got -1"):
         main(["--gate", "-1", "--no-figures"])
     with pytest.raises(ValueError, match=r"gate must be >= 0 \(m/s\), got -1"):
-        load_policy_for_eval(SHIPPED_POLICY, gate=-1.0)
+        load_policy_for_eval(RESIDUAL_POLICY, gate=-1.0)
 
 
 def test_eval_settle_override():
@@ -513,13 +513,13 @@ def test_eval_settle_override():
     import jax
 
     from jaxcover.env import CoverageEnv
-    from jaxcover.evalcli import SHIPPED_POLICY, load_policy_for_eval, parse_settle
+    from jaxcover.evalcli import RESIDUAL_POLICY, load_policy_for_eval, parse_settle
 
-    if not os.path.exists(SHIPPED_POLICY):
+    if not os.path.exists(RESIDUAL_POLICY):
         pytest.skip("no shipped policy")
-    trained, cfg = load_policy_for_eval(SHIPPED_POLICY)
-    same, _ = load_policy_for_eval(SHIPPED_POLICY, settle=(1.0, None))
-    settled, cfg2 = load_policy_for_eval(SHIPPED_POLICY, settle=parse_settle("0.25:0.5"))
+    trained, cfg = load_policy_for_eval(RESIDUAL_POLICY)
+    same, _ = load_policy_for_eval(RESIDUAL_POLICY, settle=(1.0, None))
+    settled, cfg2 = load_policy_for_eval(RESIDUAL_POLICY, settle=parse_settle("0.25:0.5"))
     assert cfg.network.residual_settle == 1.0  # the shipped actor was trained without it
     assert (cfg2.network.residual_settle, cfg2.network.residual_settle_ratio) == (0.25, 0.5)
     env = CoverageEnv(cfg.env)
@@ -537,7 +537,7 @@ def test_eval_settle_override():
     with pytest.raises(SystemExit, match="--settle applies to a residual actor"):
         main(["--policy", "controller", "--settle", "0.5", "--no-figures"])
     with pytest.raises(SystemExit, match=r"residual_settle must be in \(0, 1\]"):
-        main(["--settle", "0", "--no-figures"])
+        main(["--policy", RESIDUAL_POLICY, "--settle", "0", "--no-figures"])
 
 
 def test_paired_times_on_hand_made_episodes():
@@ -742,7 +742,7 @@ def test_controller_gains_option(tmp_path, capsys):
     import os
 
     from jaxcover.controller import ControllerConfig
-    from jaxcover.evalcli import SHIPPED_POLICY, parse_controller
+    from jaxcover.evalcli import RESIDUAL_POLICY, parse_controller
 
     assert parse_controller("paper") == ControllerConfig(c=0.5, a_h=1.0, a_i=1.0)
     assert parse_controller("calibrated") == ControllerConfig()
@@ -762,12 +762,22 @@ def test_controller_gains_option(tmp_path, capsys):
         SystemExit, match="--controller: unknown controller setting 'obs_direction'"
     ):
         main(["--controller", "obs_direction=inward", "--no-figures"])
-    if not os.path.exists(SHIPPED_POLICY):
+    if not os.path.exists(RESIDUAL_POLICY):
         pytest.skip("no shipped policy")
 
     def run(*extra):
         out = tmp_path / f"r{len(extra)}.json"
-        args = ["--episodes", "3", "--agents", "9", "--domains", "square", "--no-figures"]
+        args = [
+            "--policy",
+            RESIDUAL_POLICY,
+            "--episodes",
+            "3",
+            "--agents",
+            "9",
+            "--domains",
+            "square",
+            "--no-figures",
+        ]
         main([*args, "--out", str(tmp_path / "o"), "--json", str(out), *extra])
         data = json.loads(out.read_text())
         return data, {r["method"]: r for r in data["rows"]}

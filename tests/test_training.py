@@ -488,7 +488,8 @@ def test_shipped_configs_load():
     for name in names:
         load_config(os.path.join(ROOT, "configs", name))
     # the shipped policies were trained with these configs as they stand
-    for policy, config in (("shipped", "planner"), ("fast_ppo", "fast_ppo")):
+    pairs = (("shipped", "plan_obs"), ("residual", "planner"), ("fast_ppo", "fast_ppo"))
+    for policy, config in pairs:
         shipped = load_config(os.path.join(ROOT, "policies", f"{policy}_config.yaml"))
         assert to_dict(shipped) == to_dict(
             load_config(os.path.join(ROOT, "configs", f"{config}.yaml"))
