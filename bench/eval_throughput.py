@@ -29,7 +29,7 @@ from jaxcover import evaluation as EV
 from jaxcover.controller import make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig
 from jaxcover.evalcli import SHIPPED_POLICY, feasibility_table, load_policy_for_eval
-from jaxcover.layout import PLAN_MODES, LayoutConfig
+from jaxcover.layout import HYBRID_MODES, LayoutConfig
 
 
 def _untagged(policy):
@@ -53,7 +53,7 @@ def main():
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--agents", type=evalcli._agents, default=(5, 6, 7, 8, 9))
     ap.add_argument("--baseline", action="store_true", help="also time the plain path")
-    ap.add_argument("--layout", choices=PLAN_MODES, help="time eval.py --layout MODE's hybrid")
+    ap.add_argument("--layout", choices=HYBRID_MODES, help="time eval.py --layout MODE's hybrid")
     a = ap.parse_args()
     agents = list(a.agents)
     if a.policy:

@@ -27,7 +27,13 @@ from jaxcover import safety as S
 from jaxcover.config import parse_settings
 from jaxcover.controller import ControllerConfig, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig
-from jaxcover.layout import LayoutConfig, PlannedPolicy, parse_layout_config, plan_observing
+from jaxcover.layout import (
+    HYBRID_MODES,
+    LayoutConfig,
+    PlannedPolicy,
+    parse_layout_config,
+    plan_observing,
+)
 from jaxcover.networks import make_actor_policy
 
 _POLICIES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "policies")
@@ -453,7 +459,7 @@ def main(argv=None):
     )
     ap.add_argument(
         "--layout",
-        choices=("switch", "base"),
+        choices=HYBRID_MODES,
         default=None,
         help="plan each episode's Lloyd layout from its start line (jaxcover.layout; no "
         "per-pair search, any n) and, where it is below Phi = 0.15, track it: 'switch' instead "

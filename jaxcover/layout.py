@@ -304,6 +304,7 @@ def restarts_drawn(plans: Plan, cfg: LayoutConfig) -> np.ndarray:
 
 
 PLAN_MODES = ("switch", "base", "observe")
+HYBRID_MODES = ("switch", "base")  # eval.py --layout: a classical layout around any policy
 
 
 def plan_features(obs, plan: Plan):

@@ -31,6 +31,7 @@ from jaxcover.env import OWN_FEATURES
 from jaxcover.geometry import safe_norm
 
 ENCODERS = ("lstm", "set", "attention", "lstm+set", "lstm+attention")
+PLAN_FEATURES = 2  # network.obs_plan: the offset to the agent's layout target
 
 
 @dataclass(frozen=True)
@@ -103,6 +104,11 @@ class NetworkConfig:
     # default jaxcover.layout.LayoutConfig. The layout exists at every n and on every polygon,
     # so the input carries to an unseen agent count; the critic does not read it.
     obs_plan: bool = False
+    # With obs_plan and a non-residual actor: the MLP's output at the same observation with the
+    # agent at rest on its target (velocity and target offset 0) is subtracted before the tanh,
+    # so an agent at rest on its target gets exactly zero action, as from the tracking law it
+    # imitates, instead of settling where a learned bias balances the offset's pull.
+    plan_anchor: bool = False
 
     def __post_init__(self):
         if self.actor_encoder not in ENCODERS:
@@ -113,6 +119,8 @@ class NetworkConfig:
             raise ValueError(
                 f"lstm_nearest limits the LSTM, but actor_encoder {self.actor_encoder!r} has none"
             )
+        if self.plan_anchor and (not self.obs_plan or self.residual):
+            raise ValueError("plan_anchor needs obs_plan and a non-residual actor (residual: false)")
         if self.residual_gate < 0:
             raise ValueError(f"residual_gate must be >= 0, got {self.residual_gate}")
         if self.residual_gate_phi < 0:
@@ -255,10 +263,20 @@ class Actor(nn.Module):
         if c.use_ld:
             feats.append(jnp.broadcast_to(l_d * s, own.shape[:-1])[..., None])
         x = jnp.concatenate(feats, axis=-1)
-        for k, width in enumerate(c.actor_hidden):
-            x = nn.Dense(width)(x)
-            x = nn.relu(x) if k == 0 else nn.hard_swish(x)
-        head = jnp.tanh(nn.Dense(2, kernel_init=nn.initializers.orthogonal(0.01))(x))
+        layers = [nn.Dense(width) for width in c.actor_hidden]
+        out = nn.Dense(2, kernel_init=nn.initializers.orthogonal(0.01))
+
+        def pre(x):  # the MLP up to the tanh
+            for k, layer in enumerate(layers):
+                x = layer(x)
+                x = nn.relu(x) if k == 0 else nn.hard_swish(x)
+            return out(x)
+
+        u = pre(x)
+        if c.plan_anchor:  # minus the same MLP at rest on the target: there the action is 0
+            z_own = own_in.at[..., 2:4].set(0.0).at[..., -PLAN_FEATURES:].set(0.0)
+            u = u - pre(jnp.concatenate([feats[0], z_own, *feats[2:]], axis=-1))
+        head = jnp.tanh(u)
         if c.residual:
             corr = c.residual_scale * head
             if c.residual_gate > 0:
@@ -330,9 +348,6 @@ def gaussian_log_prob(mean, log_std, x):
 
 def gaussian_entropy(log_std):
     return jnp.sum(log_std + 0.5 * np.log(2 * np.pi * np.e), axis=-1)
-
-
-PLAN_FEATURES = 2  # network.obs_plan: the offset to the agent's layout target
 
 
 def init_networks(cfg: NetworkConfig, key, max_agents: int, own_features: int = OWN_FEATURES):

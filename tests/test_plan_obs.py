@@ -185,3 +185,27 @@ def test_tiny_obs_plan_run_learns_saves_loads_and_evaluates(tiny_run, tmp_path, 
     assert np.all(np.isfinite(np.asarray(tr.phi)))
     with pytest.raises(SystemExit, match="plans its own layout"):
         evalcli.main(["--policy", path, "--layout", "switch", "--episodes", "2", "--agents", "4"])
+
+
+def test_plan_anchor_gives_zero_action_at_rest_on_the_target():
+    """network.plan_anchor: an agent at rest on its target gets exactly no action, whatever the
+    weights and the others; moving, or off its target, it gets the MLP's difference."""
+    from jaxcover.env import OWN_FEATURES
+
+    net = dataclasses.replace(NET, plan_anchor=True)
+    env, params, state, obs = _obs()
+    pa, _ = init_networks(net, jax.random.PRNGKey(3), 6, obs.own.shape[-1])
+    # weights far from the near-zero output init, so that the anchor has a bias to remove
+    pa = jax.tree.map(lambda x: x + 0.3 * jax.random.normal(jax.random.PRNGKey(4), x.shape), pa)
+    pol = layout.plan_observing(make_actor_policy(net, pa), CFG)
+    plan = pol.init_plan(state, params)
+    at_target = plan.replace(targets=state.pos)  # every agent on its target, at rest (reset)
+    chex.assert_trees_all_equal(state.vel, jnp.zeros_like(state.vel))
+    np.testing.assert_array_equal(np.asarray(pol(None, obs, params, at_target)), 0.0)
+    assert np.abs(np.asarray(pol(None, obs, params, plan))[:6]).min() > 1e-3
+    plain = layout.plan_observing(make_actor_policy(NET, pa), CFG)
+    assert np.abs(np.asarray(plain(None, obs, params, at_target))[:6]).max() > 1e-2
+    assert obs.own.shape[-1] == OWN_FEATURES
+    for bad in ({"obs_plan": False}, {"residual": True}):
+        with pytest.raises(ValueError, match="plan_anchor needs obs_plan"):
+            NetworkConfig(plan_anchor=True, **{"obs_plan": True, **bad})
