@@ -14,6 +14,9 @@ env:
 network:
   obs_plan: true  # the actor reads its offset to its target in the episode's Lloyd layout
   residual: false  # the actor's own action, a_max tanh(.): no controller underneath
+  # minus the MLP at rest on the target: zero action there (without it, seed 0 and 1 rested
+  # 1.6-7 cm off near-threshold targets on unseen polygons: 73.0% and 63.5% at n = 8)
+  plan_anchor: true
   use_ld: true
 planner:
   gain: 4.0

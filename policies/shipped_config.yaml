@@ -56,6 +56,7 @@ network:
   residual_settle: 1.0
   residual_settle_ratio: 4.0
   obs_plan: true
+  plan_anchor: true
 bc:
   enabled: true
   trajectories: 1020
