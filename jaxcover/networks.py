@@ -120,7 +120,9 @@ class NetworkConfig:
                 f"lstm_nearest limits the LSTM, but actor_encoder {self.actor_encoder!r} has none"
             )
         if self.plan_anchor and (not self.obs_plan or self.residual):
-            raise ValueError("plan_anchor needs obs_plan and a non-residual actor (residual: false)")
+            raise ValueError(
+                "plan_anchor needs obs_plan and a non-residual actor (residual: false)"
+            )
         if self.residual_gate < 0:
             raise ValueError(f"residual_gate must be >= 0, got {self.residual_gate}")
         if self.residual_gate_phi < 0:
