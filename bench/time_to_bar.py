@@ -27,6 +27,7 @@ from jaxcover import checkpoint as ckpt
 from jaxcover import evalcli
 from jaxcover import evaluation as EV
 from jaxcover.controller import make_controller_policy
+from jaxcover.layout import actor_policy
 
 
 def round_files(run_dir: str, seed_index: int = 0) -> list[tuple[int, str]]:
@@ -66,7 +67,7 @@ def main(argv=None):
     for r, f in files:
         params, c, extra = ckpt.load_policy(f)
         cfg = cfg or c
-        policies[f"round {r}"], _ = evalcli.load_policy_for_eval(f)  # obs_plan: planned
+        policies[f"round {r}"] = actor_policy(c.network, params, ctrl_cfg=c.controller)
         info[f"round {r}"] = extra
     policies["controller"] = make_controller_policy(cfg.controller)
     rows, _ = evalcli.evaluate_methods(

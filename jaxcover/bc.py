@@ -28,7 +28,7 @@ from flax import struct
 from jaxcover import layout, losses, metrics
 from jaxcover.controller import ControllerConfig, controller_action, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvParams, own_width
-from jaxcover.networks import Actor, Critic, NetworkConfig, base_action, make_actor_policy
+from jaxcover.networks import Actor, Critic, NetworkConfig, base_action
 
 
 @struct.dataclass
@@ -148,8 +148,7 @@ def sample_batch(
     targets.
 
     ``expert(obs, params) -> action`` labels the states; None is the classical controller.
-    Where ``data`` holds plans, ``expert`` is ``expert(obs, params, plan)``
-    (:func:`jaxcover.layout.planned_expert`) and the returned observations carry
+    Where ``data`` holds plans, ``expert`` is ``expert(obs, params, plan)`` and the returned observations carry
     :func:`jaxcover.layout.plan_features` after s^i (the actor's input; the base and the
     labels use the observation without them)."""
     n, t = data.pos.shape[:2]
@@ -243,8 +242,8 @@ def pretrain(
     None is the classical controller, as in the paper. For an ``obs_plan`` actor every
     trajectory, the expert's and the learner's, is planned from its start line (the default
     :class:`jaxcover.layout.LayoutConfig`) and the demonstrator is
-    :func:`jaxcover.layout.planned_expert` of it: the tracking law toward the target the actor
-    reads where the layout is usable, ``expert`` elsewhere.
+    :class:`jaxcover.layout.PlannedPolicy` ``"switch"`` around ``expert``: the tracking law toward
+    the target the actor reads where the layout is usable, ``expert`` elsewhere.
     Returns (actor_params, critic_params, actor_loss_curve, critic_loss_curve, learner) where
     ``learner`` holds, with DAgger, the success rate and mean convergence time of the actor's
     own rollouts (mean action, the round's tasks) after each fit: ``success_rate`` and
@@ -258,11 +257,11 @@ def pretrain(
     Jit-able.
     """
     k_data, k_fit, k_dagger = jax.random.split(key, 3)
-    if net.obs_plan:  # the demonstrator tracks the target the actor reads (layout.planned_expert)
+    if net.obs_plan:  # the demonstrator tracks the target the actor reads (mode "switch")
         lcfg = layout.LayoutConfig()
         inner = expert or (lambda o, p: controller_action(o, p, ctrl))
-        expert = layout.planned_expert(inner, lcfg)
-        demo = layout.PlannedDemo(expert, lcfg)
+        demo = layout.PlannedPolicy("switch", lcfg, policy=lambda k, o, p: inner(o, p))
+        expert = lambda o, p, plan: demo(None, o, p, plan)  # noqa: E731
     elif expert is None:
         demo = make_controller_policy(ctrl)
     else:
@@ -285,9 +284,7 @@ def pretrain(
     dagger_task = spread_subset(task, bc_cfg.dagger_trajectories)
 
     def learner_rollout(pa, k):
-        learner = make_actor_policy(net, pa, deterministic=True, ctrl_cfg=ctrl)
-        if net.obs_plan:
-            learner = layout.plan_observing(learner)
+        learner = layout.actor_policy(net, pa, ctrl_cfg=ctrl)
         new = generate_data(
             env, learner, k, dagger_task, gamma, reward_scale, reward_log_scale, objective
         )

@@ -31,10 +31,9 @@ from jaxcover.layout import (
     HYBRID_MODES,
     LayoutConfig,
     PlannedPolicy,
+    actor_policy,
     parse_layout_config,
-    plan_observing,
 )
-from jaxcover.networks import make_actor_policy
 
 _POLICIES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "policies")
 # python eval.py's default: the actor that reads its layout target (configs/plan_obs.yaml)
@@ -151,10 +150,7 @@ def load_policy_for_eval(
     if settle is not None:
         net = with_settle(net, settle)
     cfg = dataclasses.replace(cfg, network=net)
-    policy = make_actor_policy(cfg.network, params, ctrl_cfg=cfg.controller)
-    if net.obs_plan:  # it reads its layout target: each episode planned from its start line
-        policy = plan_observing(policy)
-    return policy, cfg
+    return actor_policy(cfg.network, params, ctrl_cfg=cfg.controller), cfg
 
 
 def with_layout(pols: dict, mode: str, cfg: LayoutConfig) -> dict:

@@ -48,6 +48,7 @@ from jaxcover import geometry, parallel
 from jaxcover.config import parse_settings
 from jaxcover.env import EnvParams
 from jaxcover.metrics import PHI_THRESHOLD
+from jaxcover.networks import make_actor_policy
 from jaxcover.planner import assignment, tracking_action
 from jaxcover.subcover import descend
 
@@ -313,46 +314,17 @@ def plan_features(obs, plan: Plan):
     return jnp.where(obs.agent_mask[:, None], plan.targets - obs.own[:, 0:2], 0.0)
 
 
-def tracking_law(obs, params: EnvParams, plan: Plan, cfg: LayoutConfig):
-    """(A, 2) the tracking law toward each agent's target
-    (:func:`jaxcover.planner.tracking_action` with ``cfg``'s gain, alpha and settle)."""
-    p, v = obs.own[:, 0:2], obs.own[:, 2:4]
-    a, _ = tracking_action(
-        plan.targets - p, v, params.v_max, params.a_max, cfg.gain, cfg.alpha, cfg.settle
-    )
-    return a
-
-
-def planned_expert(expert, cfg: LayoutConfig):
-    """``expert(obs, params) -> action`` as ``expert(obs, params, plan)``: where the plan is
-    usable, the tracking law toward the agent's target, elsewhere ``expert`` (the demonstrator
-    of an ``obs_plan`` actor: ``switch``'s law, the target the actor reads)."""
-
-    def planned(obs, params, plan: Plan):
-        a = jnp.where(plan.usable, tracking_law(obs, params, plan, cfg), expert(obs, params))
-        return jnp.where(obs.agent_mask[:, None], a, 0.0)
-
-    return planned
-
-
-class PlannedDemo:
-    """``expert(obs, params, plan)`` (:func:`planned_expert`) as a planned policy, for rollouts
-    (:func:`jaxcover.bc.generate_data`)."""
-
-    def __init__(self, expert, cfg: LayoutConfig):
-        self.expert, self.cfg = expert, cfg
-
-    def init_plan(self, state, params: EnvParams) -> Plan:
-        return make_plan(state.pos, state.agent_mask, params, self.cfg)
-
-    def __call__(self, key, obs, params: EnvParams, plan: Plan):
-        return self.expert(obs, params, plan)
-
-
 def plan_observing(actor, cfg: LayoutConfig | None = None) -> PlannedPolicy:
     """An ``obs_plan`` actor (:func:`jaxcover.networks.make_actor_policy`) as a planned policy:
     each episode planned from its start line, the actor reading its offset to its target."""
     return PlannedPolicy("observe", cfg or LayoutConfig(), actor=actor)
+
+
+def actor_policy(net, actor_params, ctrl_cfg=None, deterministic: bool = True):
+    """A trained actor as a policy (:func:`jaxcover.networks.make_actor_policy`), planned
+    (:func:`plan_observing`) when it reads its layout target (``net.obs_plan``)."""
+    policy = make_actor_policy(net, actor_params, deterministic, ctrl_cfg)
+    return plan_observing(policy) if net.obs_plan else policy
 
 
 class PlannedPolicy:
@@ -393,7 +365,12 @@ class PlannedPolicy:
         return jnp.where(obs.agent_mask[:, None], self.tracking(obs, params, plan), 0.0)
 
     def tracking(self, obs, params: EnvParams, plan: Plan):
-        return tracking_law(obs, params, plan, self.cfg)
+        p, v = obs.own[:, 0:2], obs.own[:, 2:4]
+        c = self.cfg
+        a, _ = tracking_action(
+            plan.targets - p, v, params.v_max, params.a_max, c.gain, c.alpha, c.settle
+        )
+        return a
 
     def __call__(self, key, obs, params: EnvParams, plan: Plan):
         if self.mode == "observe":

@@ -81,12 +81,13 @@ def test_observe_mode_feeds_the_offsets_to_the_actor():
         layout.PlannedPolicy("observe", CFG)
 
 
-def test_planned_expert_tracks_a_usable_plan_and_defers_elsewhere():
+def test_switch_demonstrator_tracks_a_usable_plan_and_defers_elsewhere():
     env, params, state, obs = _obs()
     plan = layout.make_plan(state.pos, state.agent_mask, params, CFG)
     assert bool(plan.usable)
     inner = lambda o, p: controller_action(o, p, ControllerConfig())  # noqa: E731
-    expert = layout.planned_expert(inner, CFG)
+    switch = layout.PlannedPolicy("switch", CFG, policy=lambda k, o, p: inner(o, p))
+    expert = lambda o, p, plan: switch(None, o, p, plan)  # noqa: E731
     e = plan.targets - state.pos
     track, _ = tracking_action(
         e, state.vel, params.v_max, params.a_max, CFG.gain, CFG.alpha, CFG.settle
@@ -109,8 +110,8 @@ def test_generate_data_keeps_each_trajectorys_plan_and_sample_batch_reads_it():
         *[make_params(env.config, p, n) for p, n in ((sq, 4), (pent, 6), (sq, 5))],
     )
     inner = lambda o, p: controller_action(o, p, ControllerConfig())  # noqa: E731
-    expert = layout.planned_expert(inner, CFG)
-    demo = layout.PlannedDemo(expert, CFG)
+    demo = layout.PlannedPolicy("switch", CFG, policy=lambda k, o, p: inner(o, p))
+    expert = lambda o, p, plan: demo(None, o, p, plan)  # noqa: E731
     data = jax.jit(lambda k: bc.generate_data(env, demo, k, task, 0.99, 1.0, plan_chunk=2))(
         jax.random.PRNGKey(2)
     )
@@ -132,8 +133,7 @@ def test_generate_data_keeps_each_trajectorys_plan_and_sample_batch_reads_it():
     obs, label, _, _, _, _ = bc.sample_batch(
         env, ControllerConfig(), data, jax.random.PRNGKey(3), 16, expert
     )
-    width = data.pos.shape[-2], 8
-    chex.assert_shape(obs.own, (16, *width[:1], 8 + 2))
+    chex.assert_shape(obs.own, (16, 6, 8 + 2))  # A = 6 agent slots, s^i and the offsets
     plain = obs.replace(own=obs.own[..., :8])
     offsets = obs.own[..., 8:]
     # recover each sample's plan from its offsets: targets = p + offset on the real agents
