@@ -43,6 +43,13 @@ class Logger:
         self.bar = None  # opened at the first PPO iteration, so that BC's output comes first
         self.last = time.perf_counter()
 
+    def write(self, m):
+        """One row as it is (e.g. the BC start's evaluation, iteration 0)."""
+        m = {k: (float(v) if np.ndim(v) == 0 else np.asarray(v).tolist()) for k, v in m.items()}
+        m["seed"], m["iteration"], m["time"] = int(m["seed"]), int(m["iteration"]), time.time()
+        self.f.write(json.dumps(m) + "\n")
+        self.f.flush()
+
     def __call__(self, m):
         m = {k: (float(v) if np.ndim(v) == 0 else np.asarray(v).tolist()) for k, v in m.items()}
         m["seed"] = int(m["seed"])
@@ -62,6 +69,7 @@ class Logger:
                 ret=f"{m['episode_return']:.0f}",
                 phi=f"{m['final_phi']:.3f}",
                 succ=f"{m['success_rate']:.2f}",
+                eval=f"{m.get('eval_success_rate', float('nan')):.2f}",
                 sps=f"{m['env_steps_per_s']:.0f}",
             )
         if m["iteration"] % self.every and m["iteration"] != self.total:
@@ -376,6 +384,10 @@ def main(argv=None):
         if main_proc:
             ckpt.save_checkpoint(out, host_state, 0)
             save_clock(0)
+            if cfg.ppo.eval_every > 0 and cfg.ppo.iterations > 0:  # the start is iteration 0
+                m0 = parallel.to_host(jax.jit(jax.vmap(trainer.evaluate))(state))
+                for s in range(K):
+                    logger.write({k: np.asarray(v)[s] for k, v in m0.items()})
     # the iteration goes in unbatched, so that ppo.actor_warmup skips the frozen actor's passes
     run = jax.jit(jax.vmap(trainer.run, in_axes=(0, None, None)), static_argnums=1)
     it = start

@@ -134,6 +134,14 @@ class PPOConfig:
     # Normalise advantages per time step rather than over the whole batch, so the late,
     # small-reward phase of an episode is not drowned by the early outside penalties.
     per_timestep_advantage: bool = False
+    # Scope of the advantage standardisation: "batch" (all samples), "env" (per environment,
+    # the released code's choice) or "timestep" (what per_timestep_advantage selects).
+    advantage_norm: Literal["batch", "env", "timestep"] = "batch"
+    # Every eval_every iterations (0: never) the actor's mean action is rolled out on the
+    # training environments from fixed start states (seed eval_seed): eval_success_rate and
+    # eval_convergence_time in metrics.jsonl.
+    eval_every: int = 1
+    eval_seed: int = 12345
     reward_scale: float = 0.01  # rewards are multiplied by this before returns are formed
     # > 0: returns use -log(1 + |R^i| / reward_log_scale) (losses.shape_reward; beyond the paper)
     reward_log_scale: float = 0.0
@@ -162,6 +170,12 @@ class PPOConfig:
             raise ConfigError(
                 f"ppo.objective must be 'potential' or 'time', got {self.objective!r}"
             )
+        if self.advantage_norm not in ("batch", "env", "timestep"):
+            raise ConfigError(
+                f"ppo.advantage_norm must be 'batch', 'env' or 'timestep', got {self.advantage_norm!r}"
+            )
+        if self.eval_every < 0:
+            raise ConfigError(f"ppo.eval_every must be >= 0, got {self.eval_every}")
         if self.advantage not in ("mc", "gae"):
             raise ConfigError(f"ppo.advantage must be 'mc' or 'gae', got {self.advantage!r}")
         if not self.envs:

@@ -19,6 +19,39 @@ def masked_mean(x, mask, axis=None, keepdims=False):
     return total / jnp.maximum(jnp.sum(mask, axis=axis, keepdims=keepdims), 1.0)
 
 
+def normalize_advantages(adv, mask, scope: str, episodes_per_env: int = 1):
+    """Advantages (T, B, A) standardised over the real agents, per ``scope``:
+    "batch" (all samples), "env" (per environment: the ``episodes_per_env`` consecutive
+    episodes of one task, as the authors' released code does) or "timestep" (per time step)."""
+    t, b, a = adv.shape
+    if scope == "env":
+        k = episodes_per_env
+        x = jnp.moveaxis(adv.reshape(t, b // k, k, a), 1, 0)  # (E, T, K, A)
+        m = jnp.moveaxis(mask.reshape(t, b // k, k, a), 1, 0)
+        axes = (1, 2, 3)
+    else:
+        x, m = adv, mask
+        axes = (1, 2) if scope == "timestep" else None
+    mu = masked_mean(x, m, axes, keepdims=True)
+    sd = jnp.sqrt(masked_mean(jnp.square(x - mu), m, axes, keepdims=True))
+    x = (x - mu) / (sd + 1e-8)
+    if scope == "env":
+        x = jnp.moveaxis(x, 0, 1).reshape(t, b, a)
+    return x
+
+
+def explained_variance(values, targets, mask):
+    """1 - Var[target - V] / Var[target] over the entries where ``mask`` is set (NaN if none
+    vary)."""
+    mask = mask.astype(jnp.float32)
+    mu = masked_mean(targets, mask)
+    var_t = masked_mean(jnp.square(targets - mu), mask)
+    err = targets - values
+    mu_e = masked_mean(err, mask)
+    var_e = masked_mean(jnp.square(err - mu_e), mask)
+    return jnp.where(var_t > 0, 1.0 - var_e / jnp.where(var_t > 0, var_t, 1.0), jnp.nan)
+
+
 def shape_reward(reward, scale: float, log_scale: float = 0.0):
     """Reward as the returns see it: ``scale * r``, or with ``log_scale = s > 0`` (an option
     beyond the paper) ``scale * -log(1 + |r| / s)``.

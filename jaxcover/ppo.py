@@ -102,6 +102,7 @@ class Trainer(NamedTuple):
     update: Callable  # (RunnerState[, iteration]) -> (RunnerState, metrics)
     run: Callable  # (RunnerState, n_iterations[, start]) -> (RunnerState, stacked metrics)
     train: Callable  # key -> (RunnerState, metrics)
+    evaluate: Callable  # RunnerState -> eval_* metrics of its actor's mean action
     mesh: object = None  # jax.sharding.Mesh of a data-parallel trainer, else None
     # () -> the BC expert (None: the controller), built on the first call (pretrain's trace,
     # or before it, to keep the planner's host-side target search out of BC's timing)
@@ -225,6 +226,7 @@ def make_train(
     shard = lambda tree, axis=0: parallel.shard_batch(tree, mesh, axis)  # no-ops without a mesh
     replicated = lambda tree: parallel.replicate_constraint(tree, mesh)
     T = cfg_env.max_steps
+    advantage_norm = "timestep" if cfg_ppo.per_timestep_advantage else cfg_ppo.advantage_norm
     n_states = max(int(n_env * T * cfg_ppo.subsample), 1)  # states used per epoch (update)
     if cfg_ppo.minibatches > n_states:
         raise ValueError(
@@ -330,6 +332,36 @@ def make_train(
         (_, _), traj = jax.lax.scan(body, (state, obs), jax.random.split(k_run, T))
         return traj, phi0
 
+    eval_key = jax.random.PRNGKey(cfg_ppo.eval_seed)  # the same start states at every iteration
+
+    def evaluate_mean(pa):
+        """(success rate, mean convergence time) of the actor's mean action on ``task``'s
+        environments from fixed start states: the deterministic policy that eval.py measures."""
+        state, obs = jax.vmap(env.reset)(shard(jax.random.split(eval_key, n_env)), shard(task))
+        phi0 = jax.vmap(env.potential)(state, task)
+        l_d = task.l_d[:, None]
+
+        def body(carry, _):
+            state, obs = shard(carry)
+            mean, _ = policy_dist(pa, obs, l_d, base_actions(obs))
+            mean = jnp.where(obs.agent_mask[..., None], mean, 0.0)
+            state2, obs2, _, _, info = jax.vmap(env.step)(state, mean, task)
+            return (state2, obs2), info["phi"]
+
+        _, phi = jax.lax.scan(body, (state, obs), None, length=T)
+        succ, ctime = metrics.success_and_time(jnp.concatenate([phi0[None], phi]).T, cfg_env.dt)
+        return jnp.mean(succ.astype(jnp.float32)), jnp.nanmean(ctime)
+
+    def evaluate(rs: RunnerState):
+        """The ``eval_*`` metrics of ``rs``'s actor, e.g. of the BC start (iteration 0)."""
+        e_s, e_t = evaluate_mean(rs.actor_params)
+        return {
+            "seed": rs.tag,
+            "iteration": rs.iteration,
+            "eval_success_rate": e_s,
+            "eval_convergence_time": e_t,
+        }
+
     # ---------------------------------------------------------------- update
     def update(rs: RunnerState, iteration=None):
         """One PPO iteration. ``iteration``, if given, is ``rs.iteration`` passed unbatched, so
@@ -352,11 +384,11 @@ def make_train(
         else:
             adv, target = losses.gae_advantages(scaled, values, cfg_ppo.gamma, cfg_ppo.gae_lambda)
         if cfg_ppo.normalize_advantage:
-            # over the whole batch, or per time step so each step weighs equally (T, B, A)
-            axes = (1, 2) if cfg_ppo.per_timestep_advantage else None
-            mu = losses.masked_mean(adv, agent_mask, axes, keepdims=True)
-            sd = jnp.sqrt(losses.masked_mean(jnp.square(adv - mu), agent_mask, axes, keepdims=True))
-            adv = (adv - mu) / (sd + 1e-8)
+            adv = losses.normalize_advantages(
+                adv, agent_mask, advantage_norm, cfg_ppo.episodes_per_env
+            )
+        ev_all = losses.explained_variance(values, target, agent_mask)
+        ev_in = losses.explained_variance(values, target, agent_mask & (own[..., 7] < 0))
 
         flat = lambda x: x.reshape((-1,) + x.shape[2:])
         batch = Batch(
@@ -451,7 +483,15 @@ def make_train(
             "entropy": ent.mean(),
             "approx_kl": kl.mean(),
             "clip_frac": cf.mean(),
+            "explained_variance": ev_all,
+            "explained_variance_inside": ev_in,
+            "log_std": jnp.mean(pa["params"]["log_std"]),
         }
+        if cfg_ppo.eval_every > 0:  # the mean action on fixed start states (readable curves)
+            due = (rs.iteration + 1) % cfg_ppo.eval_every == 0
+            nan = jnp.full((), jnp.nan)
+            e_s, e_t = jax.lax.cond(due, lambda p: evaluate_mean(p), lambda p: (nan, nan), pa)
+            m["eval_success_rate"], m["eval_convergence_time"] = e_s, e_t
         if log_fn is not None:
             jax.debug.callback(log_fn, m)
         rs = rs.replace(
@@ -486,6 +526,7 @@ def make_train(
         update=update,
         run=run,
         train=train,
+        evaluate=evaluate,
         mesh=mesh,
         bc_expert=bc_expert,
     )
