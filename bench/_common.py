@@ -1,5 +1,6 @@
 """Shared helpers for the benchmarks: timing and a NumPy reference environment.
 
+* :func:`time_call2`: median wall and process-CPU seconds per call (env_throughput, scaling).
 * :class:`NumpyCoverage` re-implements ``CoverageEnv.step`` + ``controller_action`` in NumPy
   with the same maths (boundary projection onto every edge + argmin, crossing-number parity,
   stable argsort of the relative positions, potentials, reward). It works on arrays with any
@@ -7,7 +8,7 @@
   gym-style reference, stepped in a Python loop over environments) or ``(B, A, ...)`` for a
   fully batched NumPy step.
 
-The batch-minor JAX kernel that this file's prototype used to hold is now
+``bench/env_throughput.py`` times it as the ``numpy`` rows; the batch-minor JAX kernel is
 :mod:`jaxcover.batched`.
 """
 
@@ -17,17 +18,6 @@ import time
 
 import jax
 import numpy as np
-
-
-def parse_pair(spec: str) -> tuple[str, int]:
-    """argparse type for a ``DOMAIN/N`` pair (the probes' ``--pairs``): ``(domain name, n)``."""
-    import argparse
-
-    name, _, n = spec.partition("/")
-    if not n.isdigit():
-        raise argparse.ArgumentTypeError(f"pair must be DOMAIN/N, got {spec!r}")
-    return name, int(n)
-
 
 # --------------------------------------------------------------------------------------------
 # Timing
@@ -52,17 +42,6 @@ def time_call2(fn, *args, min_time: float = 0.3, max_reps: int = 50) -> tuple[fl
         walls.append(time.perf_counter() - t0)
         cpus.append(time.process_time() - c0)
     return float(np.median(walls)), float(np.median(cpus))
-
-
-def success_time_cells(succ, tconv, groups, counts, pct=".0f", t=".1f"):
-    """Markdown cells "success% / mean convergence time" for each agent count (episodes with
-    ``groups == n``) and over all episodes ("mean", always 0.1% / 0.01 s); failed episodes
-    carry NaN times (:func:`jaxcover.metrics.success_and_time`)."""
-    cells = [
-        f"{100 * succ[groups == n].mean():{pct}}% / {np.nanmean(tconv[groups == n]):{t}}"
-        for n in counts
-    ]
-    return cells, f"{100 * succ.mean():.1f}% / {np.nanmean(tconv):.2f}"
 
 
 # --------------------------------------------------------------------------------------------
@@ -192,55 +171,3 @@ class NumpyCoverage:
     def run_loop(self, states, steps):
         """Python loop over environments, each stepped with (A, ...) arrays."""
         return [self.run(*s, steps) for s in states]
-
-
-# --------------------------------------------------------------------------------------------
-# Sweeps over a traced level (noise stds, separation distances) on Table 1's episodes
-# --------------------------------------------------------------------------------------------
-
-
-def sweep_runner(env, policy_at, out, motion=False):
-    """jit: (levels (L, ...), keys (E,), params (E,)) -> ``out(trajectory)`` per level and
-    episode, leading axes (L, E). ``policy_at(level)`` is the policy of one level, which may
-    be traced: one compiled program for the whole sweep."""
-    from jaxcover.rollout import rollout
-
-    def one(level, key, params):
-        return out(rollout(env, policy_at(level), key, params, motion=motion))
-
-    over_episodes = jax.vmap(one, in_axes=(None, 0, 0))
-    return jax.jit(jax.vmap(over_episodes, in_axes=(0, None, None)))
-
-
-def table1_episodes(env, domain_spec: str, agents, episodes: int, seed: int = 0):
-    """Table 1's episodes (``eval.py``'s start lines) per agent count with a feasible pair of
-    ``domain_spec``: yields (n, the env trimmed to n agents, keys (E,), params (E,))."""
-    from jaxcover import domains
-    from jaxcover import evaluation as EV
-    from jaxcover.evalcli import feasibility_table
-
-    dl = domains.load_domains(domain_spec)
-    feas = feasibility_table(dl, agents)
-    for n in agents:
-        keep, _ = EV.feasible_domains(dl, n, feas)
-        if not keep:
-            continue
-        env_n = EV.trimmed_env(env, n)
-        params = EV.episode_params(env_n.config, keep, n, episodes)
-        keys = jax.random.split(EV.count_key(jax.random.PRNGKey(seed), n), episodes)
-        yield n, env_n, keys, params
-
-
-def sweep_parser(doc: str):
-    """The sweeps' shared options: --episodes, --agents, --policy, --domains, --seed."""
-    import argparse
-
-    from jaxcover.evalcli import RESIDUAL_POLICY, _agents
-
-    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--episodes", type=int, default=200)
-    ap.add_argument("--agents", type=_agents, default=(5, 6, 7, 8, 9))
-    ap.add_argument("--policy", default=RESIDUAL_POLICY)
-    ap.add_argument("--domains", default="train")
-    ap.add_argument("--seed", type=int, default=0)
-    return ap

@@ -251,7 +251,7 @@ def main(argv=None):
     print()
     print(
         f"## controller sweep: {args.episodes} episodes per (setting, n), 300 steps of dt 0.1, "
-        "success = Phi < 0.15 until 30 s; time = mean convergence time (s) over successes"
+        "success = Phi < 0.15 to the end (30 s); time = mean convergence time (s) over successes"
     )
     print()
     head = "| c | a_max | v_max | a_h | a_i | noise | "

@@ -8,10 +8,10 @@ default evaluation path (each agent count with exactly n agent slots, the contro
 batch-minor kernel). ``--baseline`` also times, in the same run, the plain path (every count
 padded to max_agents, the controller through the vmapped env) and prints the ratio.
 ``--layout`` times ``eval.py --layout``'s hybrid instead of the policy (default planner
-settings); its ``--baseline`` is session 28's evaluation of it: the same trimmed path with the
+settings); its ``--baseline`` is the naive evaluation of it: the same trimmed path with the
 plans made inside the jitted, vmapped rollout (so in switch every episode computes both the
 tracking law and the actor), the lowest Phi of 12 restarts and the sqrt tracking profile
-alone (session 28's defaults: ``restarts=12,select=lowest,settle=0``).
+alone (``restarts=12,select=lowest,settle=0``).
 """
 
 from __future__ import annotations
@@ -84,7 +84,7 @@ def main():
         # with --layout, the hybrid's plans inside the jitted rollout (trimmed as the default)
         run_pols = pols
         if not fast and a.layout:
-            old = LayoutConfig(restarts=12, select="lowest", settle=0.0)  # session 28's
+            old = LayoutConfig(restarts=12, select="lowest", settle=0.0)  # the naive planner
             run_pols = evalcli.with_layout(base_pols, a.layout, old)
             run_pols = {m: p if m == "controller" else _PlanInJit(p) for m, p in run_pols.items()}
             fast = True

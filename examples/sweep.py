@@ -126,7 +126,7 @@ def plot(metrics, lrs, name, path):
     positive = [lr for lr in lrs if lr > 0]
     if len(positive) == len(lrs):
         ax2.set_xscale("log")
-    elif positive:  # lr 0 (a frozen actor) as well: linear around 0, logarithmic beyond
+    elif positive:  # lr 0 (a frozen actor) as well: linear near 0, logarithmic beyond
         ax2.set_xscale("symlog", linthresh=min(positive))
     ax2.set_xlabel("actor learning rate")
     ax2.set_ylabel(f"{name} at iteration {y.shape[-1]}")

@@ -53,7 +53,8 @@ class EnvConfig:
     # Unit vector feature: "paper" d/|d| with d = p - P(p); "inward" points into the domain.
     obs_direction: Literal["paper", "inward"] = "paper"
     # Initial line below the domain: height gap + span * r below the lowest vertex, spacing
-    # l_d - 1 + 2 r (REFERENCE.md), plus a per-agent Gaussian offset of std init_jitter.
+    # l_d - 1 + 2 r (the authors' released code), plus a per-agent Gaussian offset of std
+    # init_jitter.
     init_gap: float = 5.0
     init_span: float = 4.0
     init_jitter: float = 0.1
@@ -296,7 +297,7 @@ class CoverageEnv:
         return self._observe(state.pos, state.vel, state.agent_mask, params)[0]
 
     def initial_positions(self, key, params: EnvParams):
-        """Agents on a near-horizontal line below the domain, at rest (REFERENCE.md)."""
+        """Agents on a near-horizontal line below the domain, at rest (as the authors' code)."""
         c = self.config
         a = c.max_agents
         k_r, k_j = jax.random.split(key)

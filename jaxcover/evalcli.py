@@ -38,8 +38,7 @@ from jaxcover.layout import (
 _POLICIES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "policies")
 # python eval.py's default: the actor that reads its layout target (configs/plan_obs.yaml)
 SHIPPED_POLICY = os.path.join(_POLICIES, "shipped.msgpack")
-# the residual actor cloned from the planner expert (configs/planner.yaml; shipped until
-# session 34): the benches of the residual actor's gate, settling base and hold default to it
+# the residual actor cloned from the planner expert (configs/planner.yaml; no layout input)
 RESIDUAL_POLICY = os.path.join(_POLICIES, "residual.msgpack")
 
 
@@ -476,8 +475,7 @@ def main(argv=None):
         default="",
         metavar="NAME=VALUE,...",
         help="--layout: planner settings (jaxcover.layout.LayoutConfig fields, e.g. "
-        "'restarts=12,select=lowest,settle=0', session 28's; "
-        "'grid=64,lloyd_iters=60,descent_steps=2000,restarts=1,select=lowest,settle=0', 27's)",
+        "'restarts=12,select=lowest,settle=0')",
     )
     ap.add_argument(
         "--noise",

@@ -28,8 +28,6 @@ base (or the whole action) becomes the tracking law toward the agent's target
 (:func:`jaxcover.planner.tracking_action`, with a linear ``settle`` profile at the end so that
 the sampled loop comes to rest on the target); elsewhere the wrapped policy acts unchanged.
 :func:`plan_batch` plans a batch of episodes host-side, drawing restarts only where needed.
-``bench/layout_basins.py`` and ``bench/lloyd_base_probe.py`` measure both steps,
-``bench/layout_speed.py`` the planner's cost and usable share per setting.
 """
 
 from __future__ import annotations
@@ -55,10 +53,10 @@ from jaxcover.subcover import descend
 
 @dataclass(frozen=True)
 class LayoutConfig:
-    # Defaults chosen on seed 1's start lines (bench/layout_speed.py; Table 1's are seed 0):
-    # session 27's 64 / 60 / 2000 with 1 restart planned 64% of the n = 7 episodes usable in
-    # 16 s; these with 12 restarts 97.6% in 26 s (select "lowest") or 6.2 s ("first"), and with
-    # up to 48 ("first") 100.0% in 7.3 s, 2.5 restarts drawn per episode.
+    # Defaults chosen on seed 1's start lines (Table 1's are seed 0): a 64-point lattice, 60
+    # Lloyd iterations and 2000 descent steps with 1 restart planned 64% of the n = 7 episodes
+    # usable in 16 s; these with 12 restarts 97.6% in 26 s (select "lowest") or 6.2 s
+    # ("first"), and with up to 48 ("first") 100.0% in 7.3 s, 2.5 restarts drawn per episode.
     grid: int = 32  # lattice points per side for the Voronoi cells
     jitter: float = 0.05  # fixed offsets (x l_d) that break a collinear start's symmetry
     restarts: int = 48  # at most this many fixed offset draws (see select)
@@ -66,15 +64,15 @@ class LayoutConfig:
     descent_steps: int = 250
     lr: float = 0.05  # Adam's initial step (m), cosine-decayed to 1e-3 of it
     select: str = "first"  # "first" usable restart in draw order, or the "lowest" Phi of all
-    # A layout is usable below Phi = 0.15 - margin. 0 since the settle profile below ended the
-    # tracking chatter that failed near-threshold plans; 0.01 made train_random107/5 (min Phi
-    # 0.1447) unusable: 50% at n = 5 on seed 1.
+    # A layout is usable below Phi = 0.15 - margin. 0: the settle profile below ends the
+    # tracking chatter that would fail near-threshold plans; 0.01 makes train_random107/5 (min
+    # Phi 0.1447) unusable: 50% at n = 5 on seed 1.
     margin: float = 0.0
     sweeps: int = 10  # assignment swap passes per agent (enough to converge from a start line)
     gain: float = 8.0  # tracking law: k (1/s)
     alpha: float = 0.4  # tracking law: braking margin
     # tracking law: v_ref <= settle |e| near the target (1/s; 0: the sqrt profile alone, which
-    # chatters by ~4 mm at dt = 0.1 s and failed near-threshold layouts; session 29)
+    # chatters by ~4 mm at dt = 0.1 s and fails near-threshold layouts)
     settle: float = 6.0
 
     def __post_init__(self):

@@ -59,7 +59,7 @@ _T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 
 
 
 def t_quantile_975(df: int) -> float:
-    """t_{0.975, df}: the table up to 30, then the Cornish-Fisher expansion around 1.96
+    """t_{0.975, df}: the table up to 30, then the Cornish-Fisher expansion about 1.96
     (within 1e-4 from df = 30 up; 1.96 in the limit)."""
     if df < 1:
         raise ValueError(f"t quantile needs df >= 1, got {df}")

@@ -19,8 +19,7 @@ The targets are looked up in a :class:`TargetTable` by the domain's signature (f
 mean squared vertex radius, vertex count) and the agent count, so one jit-compiled expert serves
 a batch of mixed tasks. A (domain, n) pair missing from the table (an unseen domain, an agent
 count without targets) gets the classical controller's action.
-``bench/oracle_planner.py`` measures the centralised version (assignment once at t = 0) and
-``bench/planner_bc.py`` the cloned actor.
+``python eval.py --policy planner`` evaluates it beside the controller.
 """
 
 from __future__ import annotations

@@ -15,8 +15,7 @@ The environment itself (dynamics, Phi, the success test) stays exact, so the pap
 measure what the noise does to the closed loop. A planned policy (``eval.py --layout``,
 :class:`jaxcover.layout.PlannedPolicy`) makes its plan from the exact start line (vehicles at
 rest where they were placed), then tracks it, and falls back, from measured states.
-``python eval.py --noise pos=0.1,act=0.5`` runs Table 1's protocol with every method wrapped;
-``bench/noise_robustness.py`` sweeps the levels.
+``python eval.py --noise pos=0.1,act=0.5`` runs Table 1's protocol with every method wrapped.
 """
 
 from __future__ import annotations
@@ -80,8 +79,8 @@ def with_noise(env: CoverageEnv, policy, pos=0.0, vel=0.0, act=0.0):
     ``act``); the stds may be traced scalars, so one compiled program can sweep them. The
     policy gets its own key, split off the step's; with all stds 0 a deterministic policy acts
     as unwrapped, to float32 rounding (its observation is recomputed in another compiled
-    expression; through this wrapper at zero noise, ``bench/noise_robustness.py`` gave the
-    shipped policy's Table 1 rows to the digit at 1000 episodes, session 31). A planned
+    expression; at zero noise a 1000-episode Table 1 evaluation through this wrapper gives the
+    unwrapped rows to the digit). A planned
     policy becomes a :class:`jaxcover.layout.WrappedPlanned`: the same plans (from the exact
     start state), every action (the tracking law, the fallback, the whole call) from the
     measured states."""

@@ -1,4 +1,4 @@
-# The config of policies/shipped.msgpack (session 35): configs/plan_obs.yaml, seed 0.
+# The config of policies/shipped.msgpack: configs/plan_obs.yaml, seed 0.
 # python train.py --config configs/plan_obs.yaml reproduces it.
 seed: 0
 env:

@@ -1,8 +1,9 @@
 """An independent plain-NumPy (float64) re-implementation of the coverage environment.
 
-Written from the paper (Secs. II, IV-A, IV-B, eqn:fi) and REFERENCE.md, deliberately without
-importing or calling any jaxcover code, so the tests compare two implementations rather than
-one implementation with itself. Everything is float64 and loop-clear rather than fast.
+Written from the paper (Secs. II, IV-A, IV-B, eqn:fi) and the authors' released code,
+deliberately without importing or calling any jaxcover code, so the tests compare two
+implementations rather than one implementation with itself. Everything is float64 and
+loop-clear rather than fast.
 
 Conventions:
   * d = p - P(p) points from the nearest boundary point to the agent (paper eqn:hi).

@@ -1,8 +1,8 @@
 """Exact definitions that the structural tests (shapes, padding invariance, falling losses) do
 not pin down: BC's loss over real agents, DAgger's rollouts by the learner, Phi at t = 0 and
 the Phi figure's time axis (the residual gate's form and the critic's input scale are in
-test_networks.py). Each test fails on a mutant that the rest of the suite let through, or (Phi
-at t = 0) caught only through the README snippet's test (session 34's third mutation round)."""
+test_networks.py). Each test fails on a mutant that the rest of the suite lets through, or (Phi
+at t = 0) catches only through the README snippet's test."""
 
 import jax
 import numpy as np

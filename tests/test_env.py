@@ -507,8 +507,8 @@ def test_rollout_from_a_given_start():
 
     The two rollouts are different XLA programs, so they agree only to float32 rounding, and the
     noisy closed loop amplifies a last-bit difference: under the tests' compile flags the
-    positions first differ by one ulp at step 13 and by at most 9.5e-5 m over the episode
-    (session 21), against more than 1e-2 m for other policy keys. So: the same start exactly,
+    positions first differ by one ulp at step 13 and by at most 9.5e-5 m over the episode,
+    against more than 1e-2 m for other policy keys. So: the same start exactly,
     the first 10 steps to 1e-5, the whole episode to 1e-3."""
     cfg, params, _ = _setup(domains.square(), 9, 9)
     env = _fns(cfg)[0]

@@ -349,7 +349,7 @@ def test_fast_paths_match_plain_path():
     # two are different XLA programs: the kernel's one-step and whole-episode agreement with the
     # vmapped env is tests/test_batched.py's; here the wiring (reset keys, start, Phi's first
     # sample, bounds). The closed loop amplifies last-bit differences (1e-4 relative in Phi by
-    # step 100 at ~1e-7 of the episode's largest Phi, session 22), so: the start exactly, the
+    # step 100 at ~1e-7 of the episode's largest Phi), so: the start exactly, the
     # first 40 steps to 1e-5 relative, the episode to 1e-5 of its largest Phi, times to a step.
     params = tasks.params_for(env.config, [(doms[i % 2], 6) for i in range(8)])
     (phi_a, lb_a, m_a), (phi_b, lb_b, m_b) = fast(key, params), plain(key, params)

@@ -571,7 +571,7 @@ def _grazing(verts, pts, n_rays, tol):
     two neighbours lie on the same side of the ray. The first hit jumps there (the reading is
     the tip's distance or the next edge's), so float32 rounding decides it and no reference
     can: shapely on the float64 ray missed a tip 3.6e-7 away that the kernel counted (0.079
-    against 3.087), from a hypothesis draw in session 33's CI."""
+    against 3.087) in one hypothesis draw."""
     ang = 2 * np.pi * np.arange(n_rays) / n_rays
     dirs = np.stack([np.cos(ang), np.sin(ang)], 1)  # (K, 2)
     prev, nxt = np.roll(verts, 1, 0), np.roll(verts, -1, 0)

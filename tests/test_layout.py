@@ -366,23 +366,3 @@ def test_eval_cli_layout_switch_on_the_controller(tmp_path, capsys):
         main(["--layout-restarts", "2", "--no-figures"])
     with pytest.raises(SystemExit, match="not the planner"):
         main(["--policy", "planner", "--layout", "switch", "--no-figures"])
-
-
-def test_layout_speed_bench_prints_usable_shares(capsys, monkeypatch):
-    """bench/layout_speed.py on a tiny setting: 9 agents in the square plan the 3x3 grid on every
-    start line (100% usable) with the defaults and with a named setting; bad settings are named."""
-    import importlib.util
-    import pathlib
-
-    path = pathlib.Path(__file__).parents[1] / "bench" / "layout_speed.py"
-    monkeypatch.syspath_prepend(str(path.parent))  # as `python bench/...` runs it (_common)
-    spec = importlib.util.spec_from_file_location("layout_speed", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    argv = ["--episodes", "3", "--agents", "9", "--domains", "square", "--seed", "0"]
-    bench.main([*argv, "--config", "", "restarts=2"])
-    rows = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("| ")]
-    assert [r.split(" | ")[0] for r in rows[1:]] == ["| default", "| restarts=2"]
-    assert all(r.split(" | ")[1].startswith("100.0% / ") for r in rows[1:]), rows
-    with pytest.raises(SystemExit, match="unknown layout setting 'grids'"):
-        bench.main([*argv, "--config", "grids=3"])

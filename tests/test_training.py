@@ -13,7 +13,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import reference_numpy as ref
 import yaml
 
 from jaxcover import checkpoint as ckpt
@@ -300,6 +299,30 @@ def test_ppo_iteration_finite_and_changes_params(jitted):
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(rs2.critic_params))
 
 
+# The tiny task on which PPO learns (test_ppo_learns_a_tiny_task; its actor_lr is the rate that
+# test sets, the control there sets 0).
+PPO_TINY_TASK = [
+    "env.max_agents=3",
+    "env.max_steps=30",
+    "env.init_gap=-4",  # the start line 4 m above the bottom edge, inside the square
+    "env.init_span=0",
+    "env.init_jitter=0.3",
+    "network.lstm_hidden=8",
+    "network.lstm_embed=8",
+    "network.actor_hidden=[32, 32]",
+    "network.critic_model=8",
+    "network.critic_key=8",
+    "network.critic_ff=16",
+    "network.critic_head=16",
+    "bc.enabled=false",
+    "ppo.envs=[square:3]",
+    "ppo.episodes_per_env=16",
+    "ppo.critic_lr=3e-3",
+    "ppo.actor_lr=3e-3",
+    "ppo.ent_coef=0",
+]
+
+
 def test_ppo_learns_a_tiny_task():
     """The whole loop (rollout, advantages, clipped update) improves the return it optimises.
 
@@ -307,8 +330,7 @@ def test_ppo_learns_a_tiny_task():
     step; the actor starts from random weights (no BC). The control is the same program with the
     actor's learning rate set to 0 (one compile: the rates live in the optimiser state).
     """
-    # the task's settings live in bench/ppo_signal.py, whose reference row measures it
-    cfg = load_config(None, _load_script("bench/ppo_signal.py").TINY + ["ppo.advantage=gae"])
+    cfg = load_config(None, PPO_TINY_TASK + ["ppo.advantage=gae"])
     trainer = ppo.make_train(cfg, inject_lr=True)
     run = jax.jit(trainer.run, static_argnums=1)
     s0 = jax.jit(trainer.init_bc_free)(jax.random.PRNGKey(0))
@@ -696,81 +718,6 @@ def test_shape_reward_log_keeps_order_and_compresses():
     assert abs(s[0]) / abs(s[3]) < 25 and abs(r[0]) / abs(r[3]) > 4e4
     with pytest.raises(ConfigError, match="reward_log_scale"):
         load_config(None, ["ppo.reward_log_scale=-1"])
-
-
-def test_hold_minimum_probe_holds_the_square_grid():
-    """bench/hold_minimum.py: started at the 9-agent square's minimum (the 3x3 grid, Phi = 0),
-    the controller stays there; a start 1 cm off settles back below the threshold."""
-    rows = _load_script("bench/hold_minimum.py").main(
-        [
-            "--policy",
-            "none",
-            "--domains",
-            "square",
-            "--counts",
-            "9",
-            "--sigma",
-            "0",
-            "0.01",
-            "--starts",
-            "2",
-        ]
-    )
-    assert [(r["pair"], r["sigma"]) for r in rows] == [("square/9", 0.0), ("square/9", 0.01)]
-    exact, noisy = rows
-    assert exact["min_phi"] < 1e-3
-    assert exact["controller"]["end_phi"] < 1e-3 and exact["controller"]["end_speed"] < 1e-3
-    assert noisy["controller"]["success_rate"] == 1.0
-
-
-def test_final_layouts_counts_inner_agents_of_the_square_grid():
-    """bench/final_layouts.py: in the 3x3 grid of the square (l_d = side / 3) only the centre
-    agent is deeper than l_d; pushing the centre agent onto the ring leaves none."""
-    from jaxcover import domains
-
-    inner_count = _load_script("bench/final_layouts.py").inner_count
-    sq = domains.square()
-    l_d = float(np.ptp(sq.vertices[:, 0])) / 3.0
-    grid = ref.square_grid(sq.vertices)
-    assert int(inner_count(sq.polygon(), grid, l_d)) == 1
-    ring = grid.copy()
-    ring[4] = ring[1]  # the centre agent onto an edge cell
-    both = inner_count(sq.polygon(), np.stack([grid, ring]), l_d)
-    np.testing.assert_array_equal(both, [1, 0])
-
-
-def test_ppo_signal_probe_cosines():
-    """bench/ppo_signal.py: updates from the same state and the same rollout key agree exactly
-    (cosine 1); from independent rollouts they do not."""
-    probe = _load_script("bench/ppo_signal.py")
-    cfg = load_config(None, probe.TINY + probe.ONE_STEP + ["env.max_steps=10"])
-    cos, ret, _ = probe.update_cosines(cfg, cfg, warmup=0, seeds=[1, 1, 2])  # pairs 01, 02, 12
-    assert cos.shape == (3,) and np.isfinite(ret)
-    np.testing.assert_allclose(cos[0], 1.0, rtol=1e-6)
-    assert -1.0 <= cos[1] < 0.999 and -1.0 <= cos[2] < 0.999
-
-
-def test_layout_basins_lloyd_spreads_a_line_into_the_square_grid():
-    """bench/layout_basins.py: Lloyd's algorithm takes 9 agents from a short line outside the
-    square (most cells empty at first) to a spread layout inside it, one agent per cell of the
-    3x3 grid (the sampled cells settle up to ~0.4 m off their centres); the descent from there
-    ends at the grid itself, an l_d-subcover (Phi = 0), which plain descent from the line misses."""
-    from jaxcover import domains
-    from jaxcover.env import EnvConfig, make_params
-    from jaxcover.subcover import sample_inside
-
-    probe = _load_script("bench/layout_basins.py")
-    sq = domains.square()
-    params = make_params(EnvConfig(max_agents=9), sq.polygon(), 9)
-    samples = sample_inside(params.polygon, jax.random.PRNGKey(0), (20000,))
-    line = np.stack([np.linspace(-1.0, 1.0, 9), np.full(9, -7.0)], axis=-1).astype(np.float32)
-    out = np.asarray(probe.lloyd(jnp.asarray(line), samples, 100))
-    grid = ref.square_grid(sq.vertices)
-    nearest = np.argmin(np.linalg.norm(out[:, None, :] - grid[None, :, :], axis=-1), axis=1)
-    assert sorted(nearest) == list(range(9)), np.round(out, 2)
-    assert np.max(np.linalg.norm(out - grid[nearest], axis=-1)) < 0.5, np.round(out, 2)
-    plain, cvt = probe.basins(params, jnp.asarray(line)[None], samples, n=9, iters=100)
-    assert float(cvt[0]) < 1e-6 and float(plain[0]) > 0.15, (plain, cvt)
 
 
 def test_latest_checkpoint_is_the_newest_and_seeds_load_one_to_one(jitted, tmp_path):
