@@ -503,43 +503,62 @@ def read_metrics(path) -> list[dict]:
     return [rows[k] for k in sorted(rows)]
 
 
-def fig_training_curves(path, run_dir, keys=("episode_return", "success_rate", "final_phi")):
-    """Episode return, success rate and final Phi against the PPO iteration, one line per seed,
-    from ``run_dir/metrics.jsonl``."""
+CURVES = (  # (metrics.jsonl key, title): the rows of fig_training_curves
+    ("eval_success_rate", "success rate (mean action)"),
+    ("eval_convergence_time", "convergence time (s, mean action)"),
+    ("episode_return", "episode return (rollouts)"),
+    ("entropy", "entropy"),
+    ("approx_kl", "approx. KL"),
+    ("clip_frac", "clip fraction"),
+    ("explained_variance", "explained variance (all)"),
+    ("explained_variance_inside", "explained variance (inside)"),
+)
+
+
+def fig_training_curves(path, run_dir, keys=None):
+    """PPO's learning curves from ``run_dir/metrics.jsonl``, one line per seed: each metric of
+    ``CURVES`` (or ``keys``) against env-steps (top row of each pair) and against the wall-clock
+    since the first row (bottom). Iteration 0 is the BC start (its evaluation only)."""
     src = os.path.join(run_dir, "metrics.jsonl") if os.path.isdir(run_dir) else run_dir
     rows = read_metrics(src)
     if not rows:
         raise ValueError(f"no metrics rows in {src}")
+    labels = dict(CURVES)
+    keys = list(keys or [k for k, _ in CURVES if any(k in r for r in rows)])
     seeds = sorted({int(r.get("seed", 0)) for r in rows})
-    labels = {
-        "episode_return": "episode return",
-        "success_rate": "success rate",
-        "final_phi": r"final $\Phi$",
-        "convergence_time": "convergence time (s)",
-    }
-    fig, axes = plt.subplots(1, len(keys), figsize=(3.0 * len(keys), 2.6), squeeze=False)
-    for ax, key in zip(axes[0], keys, strict=True):
-        drawn = False
-        for s in seeds:
-            pts = [
-                (r["iteration"], r[key])
-                for r in rows
-                if int(r.get("seed", 0)) == s and isinstance(r.get(key), int | float)
-            ]
-            if not pts:
-                continue
-            it, val = np.asarray(pts, np.float64).T
-            ax.plot(it, val, lw=1.0, label=f"seed {s}")
-            drawn = True
-        if key == "final_phi" and drawn:
-            ax.axhline(PHI_THRESHOLD, color="k", lw=0.8, ls=":")
-            ax.set_yscale("log")
-        if key == "success_rate":
-            ax.set_ylim(-0.03, 1.03)
-        ax.set_xlabel("iteration", fontsize=8)
-        ax.set_title(labels.get(key, key), fontsize=8)
-        ax.tick_params(labelsize=7)
-        ax.grid(alpha=0.3, lw=0.5)
+    t0 = min(float(r.get("time", 0.0)) for r in rows)
+    cols = 4
+    pairs = -(-len(keys) // cols)
+    fig, axes = plt.subplots(2 * pairs, cols, figsize=(3.0 * cols, 2.3 * 2 * pairs), squeeze=False)
+    for idx, key in enumerate(keys):
+        r0, c = 2 * (idx // cols), idx % cols
+        for row, xname in ((r0, "env_steps"), (r0 + 1, "time")):
+            ax = axes[row, c]
+            for s in seeds:
+                pts = [
+                    (float(r.get(xname, 0.0)), r[key])
+                    for r in rows
+                    if int(r.get("seed", 0)) == s
+                    and isinstance(r.get(key), int | float)
+                    and np.isfinite(r[key])
+                ]
+                if not pts:
+                    continue
+                x, val = np.asarray(pts, np.float64).T
+                if xname == "time":
+                    x = (x - t0) / 60.0
+                ax.plot(x, val, lw=1.0, marker="." if len(x) < 30 else None, label=f"seed {s}")
+            if key.endswith("success_rate"):
+                ax.set_ylim(-0.03, 1.03)
+            if key.startswith("explained_variance"):
+                ax.set_ylim(-1.05, 1.05)
+            ax.set_xlabel("env-steps" if xname == "env_steps" else "wall-clock (min)", fontsize=8)
+            ax.set_title(labels.get(key, key), fontsize=8)
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3, lw=0.5)
+    for idx in range(len(keys), pairs * cols):
+        for row in (2 * (idx // cols), 2 * (idx // cols) + 1):
+            axes[row, idx % cols].axis("off")
     if len(seeds) > 1:
         axes[0, 0].legend(fontsize=6)
     fig.tight_layout()

@@ -358,6 +358,7 @@ def make_train(
         return {
             "seed": rs.tag,
             "iteration": rs.iteration,
+            "env_steps": rs.iteration * (n_env * T),
             "eval_success_rate": e_s,
             "eval_convergence_time": e_t,
         }
@@ -474,6 +475,7 @@ def make_train(
         m = {
             "seed": rs.tag,
             "iteration": rs.iteration + 1,
+            "env_steps": (rs.iteration + 1) * (n_env * T),
             "episode_return": jnp.mean(jnp.sum(reward, axis=(0, 2))),
             "final_phi": jnp.mean(phi[-1]),
             "success_rate": jnp.mean(succ.astype(jnp.float32)),

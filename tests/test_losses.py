@@ -114,3 +114,41 @@ def test_value_and_bc_losses_ignore_padded_agents():
     # no real agent at all: zero, not NaN
     none = jnp.zeros_like(mask)
     assert float(losses.value_loss(values, targets, none)) == 0.0
+
+
+def test_normalize_advantages_scopes():
+    key = jax.random.PRNGKey(3)
+    t, e, k, a = 5, 3, 2, 4
+    # each environment's advantages on their own scale, padded agents with huge values
+    scale = jnp.array([1.0, 30.0, 1000.0])
+    adv = (
+        jax.random.normal(key, (t, e, k, a)) * scale[None, :, None, None]
+        + scale[None, :, None, None]
+    )
+    mask = jnp.ones((t, e, k, a), bool).at[..., -1].set(False)
+    adv = jnp.where(mask, adv, 1e6).reshape(t, e * k, a)
+    mask = mask.reshape(t, e * k, a)
+    out = losses.normalize_advantages(adv, mask, "env", episodes_per_env=k).reshape(t, e, k, a)
+    m = mask.reshape(t, e, k, a)
+    for j in range(e):  # every environment has mean 0 and std 1 over its real agents
+        x = out[:, j][m[:, j]]
+        np.testing.assert_allclose(float(x.mean()), 0.0, atol=1e-5)
+        np.testing.assert_allclose(float(x.std()), 1.0, atol=1e-4)
+    whole = losses.normalize_advantages(adv, mask, "batch")
+    np.testing.assert_allclose(float(whole[mask].std()), 1.0, atol=1e-4)
+    assert float(whole.reshape(t, e, k, a)[:, 0][m[:, 0]].std()) < 0.01  # env 0 drowned
+    step = losses.normalize_advantages(adv, mask, "timestep")
+    for i in range(t):
+        np.testing.assert_allclose(float(step[i][mask[i]].mean()), 0.0, atol=1e-5)
+
+
+def test_explained_variance():
+    key = jax.random.PRNGKey(4)
+    y = jax.random.normal(key, (100, 3))
+    mask = jnp.ones_like(y, bool)
+    assert float(losses.explained_variance(y, y, mask)) == pytest.approx(1.0)
+    assert float(losses.explained_variance(jnp.zeros_like(y), y, mask)) == pytest.approx(
+        0.0, abs=1e-6
+    )
+    assert float(losses.explained_variance(-y, y, mask)) == pytest.approx(-3.0, rel=1e-4)
+    assert np.isnan(float(losses.explained_variance(y, jnp.ones_like(y), mask)))
