@@ -26,7 +26,7 @@ from jaxcover import robustness as R
 from jaxcover import safety as S
 from jaxcover.config import parse_settings
 from jaxcover.controller import ControllerConfig, make_controller_policy
-from jaxcover.env import CoverageEnv, EnvConfig
+from jaxcover.env import CoverageEnv, EnvConfig, own_width
 from jaxcover.layout import (
     HYBRID_MODES,
     LayoutConfig,
@@ -40,6 +40,18 @@ _POLICIES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file_
 SHIPPED_POLICY = os.path.join(_POLICIES, "shipped.msgpack")
 # the residual actor cloned from the planner expert (configs/planner.yaml; no layout input)
 RESIDUAL_POLICY = os.path.join(_POLICIES, "residual.msgpack")
+# the paper's pipeline, BC from the controller then MAPPO (configs/mappo.yaml), and its BC start
+MAPPO_POLICY = os.path.join(_POLICIES, "mappo.msgpack")
+MAPPO_BC_POLICY = os.path.join(_POLICIES, "mappo_bc.msgpack")
+# python eval.py's columns beside the controller: (method name, policy file); the name says
+# how each was trained
+DEFAULT_COLUMNS = (
+    ("MAPPO (BC + PPO)", MAPPO_POLICY),
+    ("layout actor (BC + DAgger)", SHIPPED_POLICY),
+)
+# EnvConfig fields that shape only the reward: policies trained with different rewards are
+# evaluated on one environment
+_REWARD_FIELDS = ("reward", "outside_penalty", "inside_scale")
 
 
 def feasibility_table(domain_list, agent_counts):
@@ -150,6 +162,43 @@ def load_policy_for_eval(
         net = with_settle(net, settle)
     cfg = dataclasses.replace(cfg, network=net)
     return actor_policy(cfg.network, params, ctrl_cfg=cfg.controller), cfg
+
+
+def narrowed(policy, width: int):
+    """``policy`` reading only the first ``width`` columns of s^i: an actor trained without the
+    range sensor (``env.obs_rays``) run in an environment that has it (the sensor's readings
+    are appended after the paper's 8 features)."""
+
+    def run(key, obs, params, *args, **kw):
+        return policy(key, obs.replace(own=obs.own[..., :width]), params, *args, **kw)
+
+    for name in ("init_plan", "controller_config"):
+        if hasattr(policy, name):
+            setattr(run, name, getattr(policy, name))
+    return run
+
+
+def load_columns(columns):
+    """The default table's methods: {name: policy} for each (name, file) of ``columns``, run in
+    the widest of their environments, and that environment's (EnvConfig, ControllerConfig).
+    Their environments may differ in the reward and the range sensor only, and their
+    controllers not at all."""
+    loaded = [(name, path, *load_policy_for_eval(path)) for name, path in columns]
+    strip = lambda e: dataclasses.replace(  # noqa: E731
+        e, obs_rays=0, **{f: getattr(EnvConfig(), f) for f in _REWARD_FIELDS}
+    )
+    _, wide_path, _, wide = max(loaded, key=lambda x: x[3].env.obs_rays)
+    for name, path, _, c in loaded:
+        if strip(c.env) != strip(wide.env) or c.controller != wide.controller:
+            raise ValueError(
+                f"{path!r} ({name}) was trained with other env/controller settings than "
+                f"{wide_path!r}; evaluate it with --policy"
+            )
+    pols = {}
+    for name, _, pol, c in loaded:
+        width = own_width(c.env)
+        pols[name] = pol if width == own_width(wide.env) else narrowed(pol, width)
+    return pols, wide.env, wide.controller
 
 
 def with_layout(pols: dict, mode: str, cfg: LayoutConfig) -> dict:
@@ -340,6 +389,7 @@ def _check_creatable(option: str, path: str, directory: bool) -> None:
             directory or os.access(os.path.dirname(os.path.abspath(path)), os.W_OK)
         ):
             raise ValueError(f"{option} {path!r} is not writable")
+        ckpt.check_can_write(option, path if directory else os.path.dirname(os.path.abspath(path)))
         return
     up = os.path.dirname(os.path.abspath(path))
     while not os.path.exists(up):
@@ -348,6 +398,7 @@ def _check_creatable(option: str, path: str, directory: bool) -> None:
         raise ValueError(f"{option} {path!r} cannot be created: {up!r} is a file")
     if not os.access(up, os.W_OK):
         raise ValueError(f"{option} {path!r} cannot be created: {up!r} is not writable")
+    ckpt.check_can_write(f"{option} {path!r} cannot be created", up)
 
 
 def _check_outputs(out_dir: str, out_json: str | None) -> None:
@@ -532,8 +583,18 @@ def main(argv=None):
         sys.exit(f"error: {e}")
 
     policy_path = a.policy
+    columns = None  # the default table: the controller beside every shipped method
     if policy_path is None:
-        policy_path = SHIPPED_POLICY if os.path.exists(SHIPPED_POLICY) else "controller"
+        columns = [(m, p) for m, p in DEFAULT_COLUMNS if os.path.exists(p)]
+        if len(columns) < 2:
+            columns = None
+            policy_path = SHIPPED_POLICY if os.path.exists(SHIPPED_POLICY) else "controller"
+        else:
+            policy_path = ",".join(p for _, p in columns)
+            if a.gate is not None or a.settle is not None or a.layout is not None:
+                sys.exit(
+                    "error: --gate, --settle and --layout apply to one policy: name it with --policy"
+                )
     labels, paths, fig_pols = [], [], None
     if a.gate is not None and a.gate < 0:
         sys.exit(f"error: --gate must be >= 0 (m/s), got {a.gate}")
@@ -574,7 +635,12 @@ def main(argv=None):
         except ValueError as e:
             sys.exit(f"error: --{e}")
     try:
-        if policy_path == "controller":
+        if columns is not None:
+            pols, env_cfg, ctrl_cfg = load_columns(columns)
+            controller = make_controller_policy(ctrl_cfg)
+            fig_pols = {"policy": pols[columns[-1][0]], "controller": controller}
+            pols = {"controller": controller, **pols}
+        elif policy_path == "controller":
             env_cfg, ctrl_cfg = EnvConfig(), ControllerConfig()
             pols = {"controller": make_controller_policy(ctrl_cfg)}
         elif policy_path == "planner":
@@ -730,5 +796,7 @@ def main(argv=None):
             seed=a.seed,
             separation=avoid.distance or a.separation,
         )
-        note = f" (first policy: {paths[0]})" if fig_pols else ""
+        note = f" (first policy: {paths[0]})" if fig_pols and paths else ""
+        if columns is not None:
+            note = f" (policy: {columns[-1][0]}, {columns[-1][1]})"
         print(f"figures written to {a.out}/{note}")

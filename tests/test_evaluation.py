@@ -795,3 +795,26 @@ def test_controller_gains_option(tmp_path, capsys):
         rows_p["controller"]["convergence_time_mean"] != rows["controller"]["convergence_time_mean"]
     )
     assert "controller column runs eqn:fi with c=0.5, a_h=1, a_i=1" in capsys.readouterr().out
+
+
+def test_eval_default_columns(tmp_path, monkeypatch):
+    """The default table: the controller beside each shipped method, named by how it was
+    trained; an actor without the range sensor runs on the first 8 columns of s^i and gets the
+    numbers it gets alone."""
+    from jaxcover import evalcli
+
+    pols = os.path.join(os.path.dirname(os.path.dirname(__file__)), "policies")
+    no_rays, rays = os.path.join(pols, "fast_ppo.msgpack"), os.path.join(pols, "residual.msgpack")
+    monkeypatch.setattr(evalcli, "DEFAULT_COLUMNS", (("A (BC + PPO)", no_rays), ("B", rays)))
+    args = ["--episodes", "4", "--agents", "6", "--domains", "pentagon", "--no-figures"]
+    both, alone = tmp_path / "both.json", tmp_path / "alone.json"
+    main(args + ["--out", str(tmp_path / "o1"), "--json", str(both)])
+    main(args + ["--policy", no_rays, "--out", str(tmp_path / "o2"), "--json", str(alone)])
+    rows = {r["method"]: r for r in json.loads(both.read_text())["rows"]}
+    assert set(rows) == {"controller", "A (BC + PPO)", "B"}
+    single = {r["method"]: r for r in json.loads(alone.read_text())["rows"]}
+    for k in ("success_rate", "convergence_time_mean"):
+        assert rows["A (BC + PPO)"][k] == single["policy"][k]
+        assert rows["controller"][k] == single["controller"][k]
+    with pytest.raises(SystemExit, match="one policy"):
+        main(args + ["--layout", "switch"])
