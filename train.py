@@ -84,6 +84,61 @@ class Logger:
         self.f.close()
 
 
+def trim_metrics(path: str, upto: int) -> int:
+    """Drop the rows of metrics.jsonl past iteration ``upto``, atomically: on ``--resume`` they
+    were logged after the checkpoint resumed from, and the resumed run logs them again. Rows
+    without an iteration are kept as they are, as is any other line that does not parse,
+    except a last line cut off by a kill (no newline, not JSON). Returns the rows dropped."""
+    from jaxcover import checkpoint as ckpt
+
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except FileNotFoundError:
+        return 0
+    lines = data.split(b"\n")
+    torn = lines.pop()  # b"" when the file ends with a newline
+    cut = 0
+    if torn:
+        try:
+            json.loads(torn)
+            lines.append(torn)  # a whole row without its newline: judged as the others
+        except ValueError:
+            cut = 1  # a row whose write the kill cut off
+
+    def past(line):
+        try:
+            row = json.loads(line)
+        except ValueError:
+            return False
+        it = row.get("iteration") if isinstance(row, dict) else None
+        return isinstance(it, int) and not isinstance(it, bool) and it > upto
+
+    kept = [line for line in lines if not past(line)]
+    dropped = len(lines) - len(kept) + cut
+    if dropped or torn:
+        ckpt.atomic_write(path, b"".join(line + b"\n" for line in kept))
+    return dropped
+
+
+def check_out_dir(out: str) -> None:
+    """ValueError unless the run directory ``out`` can be written (or created): checked
+    before anything is built, so that an unwritable --out is a one-line error."""
+    from jaxcover import checkpoint as ckpt
+
+    if os.path.exists(out):
+        if not os.path.isdir(out):
+            raise ValueError(f"--out {out!r} is a file, not a run directory")
+        ckpt.check_can_write("--out", out)
+        return
+    up = os.path.dirname(os.path.abspath(out))
+    while not os.path.exists(up):
+        up = os.path.dirname(up)
+    if not os.path.isdir(up):
+        raise ValueError(f"--out {out!r} cannot be created: {up!r} is a file")
+    ckpt.check_can_write(f"--out {out!r} cannot be created", up)
+
+
 def parse_args(argv=None):
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -173,8 +228,10 @@ def main(argv=None):
         sys.exit(f"error: {e}")
     stem = os.path.splitext(os.path.basename(args.config))[0]
     out = args.out or os.path.join("runs", f"{stem}-seed{cfg.seed}")
-    if os.path.exists(out) and not os.path.isdir(out):
-        sys.exit(f"error: --out {out!r} is a file, not a run directory")
+    try:
+        check_out_dir(out)
+    except ValueError as e:
+        sys.exit(f"error: {e}")
     if not args.no_eval:  # the final evaluation's settings, checked before training
         try:
             from jaxcover import domains as D
@@ -296,8 +353,11 @@ def main(argv=None):
                 f"iteration's actor: python -m jaxcover.export {out} --iteration N --out FILE"
             )
     if main_proc:
-        os.makedirs(out, exist_ok=True)
-        save_config(cfg, cfg_path)
+        try:
+            os.makedirs(out, exist_ok=True)
+            save_config(cfg, cfg_path)
+        except OSError as e:
+            sys.exit(f"error: cannot write the run directory {out!r}: {e}")
         print(f"devices: {parallel.describe(mesh)}")
 
     keys, tags = parallel.replicate((keys, tags), mesh)  # inputs of the sharded programs
@@ -307,9 +367,21 @@ def main(argv=None):
         state = parallel.replicate(state, mesh)
         if main_proc:
             print(f"resumed from iteration {start} ({out}/checkpoints)")
+    metrics_path = os.path.join(out, "metrics.jsonl")
+    if main_proc and args.resume:
+        for path in ckpt.remove_stray_tmp(out):
+            print(f"--resume: removed {path} (a write that a killed run left unfinished)")
+        # rows logged after the checkpoint are logged again; iteration 0's row (the start's
+        # evaluation) is written after checkpoint 0, so a resume from there writes it again
+        dropped = trim_metrics(metrics_path, start if start > 0 else -1)
+        if dropped:
+            print(
+                f"--resume: dropped {dropped} rows of metrics.jsonl logged after the checkpoint "
+                f"at iteration {start} (they are logged again)"
+            )
     if main_proc:
         logger = Logger(
-            os.path.join(out, "metrics.jsonl"),
+            metrics_path,
             cfg.ppo.iterations,
             K,
             steps_per_iter,
@@ -384,10 +456,12 @@ def main(argv=None):
         if main_proc:
             ckpt.save_checkpoint(out, host_state, 0)
             save_clock(0)
-            if cfg.ppo.eval_every > 0 and cfg.ppo.iterations > 0:  # the start is iteration 0
-                m0 = parallel.to_host(jax.jit(jax.vmap(trainer.evaluate))(state))
-                for s in range(K):
-                    logger.write({k: np.asarray(v)[s] for k, v in m0.items()})
+    # the start is iteration 0 (also on a resume from checkpoint 0, whose row trim_metrics
+    # dropped: a kill may have come between the checkpoint and the row)
+    if main_proc and start == 0 and cfg.ppo.eval_every > 0 and cfg.ppo.iterations > 0:
+        m0 = parallel.to_host(jax.jit(jax.vmap(trainer.evaluate))(state))
+        for s in range(K):
+            logger.write({k: np.asarray(v)[s] for k, v in m0.items()})
     # the iteration goes in unbatched, so that ppo.actor_warmup skips the frozen actor's passes
     run = jax.jit(jax.vmap(trainer.run, in_axes=(0, None, None)), static_argnums=1)
     it = start

@@ -36,7 +36,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxcover import metrics
-from jaxcover.controller import ControllerConfig
+from jaxcover.controller import TIE_DIRECTION, ControllerConfig
 from jaxcover.env import (
     OWN_FEATURES,
     EnvConfig,
@@ -420,6 +420,17 @@ def step(config: EnvConfig, bstate: BatchState, action, bparams: BatchParams):
     return new, obs, reward, t >= config.max_steps, info
 
 
+def _coincident_ties(px, py, mask):
+    """:func:`jaxcover.controller.coincident_ties` on (A, B) columns: sum over the real agents
+    j != i at exactly agent i's position of sign(i - j)."""
+    rows = jax.lax.broadcasted_iota(jnp.int32, px.shape, 0)
+    tie = jnp.zeros_like(px)
+    for s in range(px.shape[0] - 1):  # slot s is j = s (< i) below the diagonal, s + 1 above
+        same = (px == _other(px, s)) & (py == _other(py, s)) & mask & _other(mask, s)
+        tie = tie + jnp.where(same, jnp.where(rows > s, 1.0, -1.0), 0.0)
+    return tie
+
+
 def controller_action(bobs: BatchObservation, bparams: BatchParams, cfg: ControllerConfig,
                       key=None):  # fmt: skip
     """The classical controller (eqn:fi) for every agent, (2, A, B), as
@@ -440,6 +451,11 @@ def controller_action(bobs: BatchObservation, bparams: BatchParams, cfg: Control
         r = safe_sqrt(x * x + y * y)
         coef = jnp.where(m, jax.nn.relu(l_d - r) / jnp.maximum(r, 1e-9), 0.0)
         sx, sy = sx + coef * x, sy + coef * y
+    # coincident agents, told apart by index (jaxcover.controller.coincident_ties)
+    tie = _coincident_ties(own[0], own[1], bobs.agent_mask)
+    ex, ey = TIE_DIRECTION
+    sx = jnp.where(tie != 0, sx + (l_d * tie) * ex, sx)
+    sy = jnp.where(tie != 0, sy + (l_d * tie) * ey, sy)
     fx = g * nx + cfg.a_i * sx - cfg.c * vx
     fy = g * ny + cfg.a_i * sy - cfg.c * vy
     if cfg.noise > 0 and key is not None:

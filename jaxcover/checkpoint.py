@@ -39,6 +39,58 @@ def atomic_write(path: str, data: bytes) -> None:
         raise
 
 
+# atomic_write's temporary name: PATH.tmp-PID-THREAD-HEX8
+_TMP_NAME = re.compile(r"^(?P<final>.+)\.tmp-(?P<pid>\d+)-\d+-[0-9a-f]{8}$")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # e.g. another user's process
+        return True
+    return True
+
+
+def remove_stray_tmp(run_dir: str) -> list[str]:
+    """Delete the temporary files of atomic writes into ``run_dir`` and its ``checkpoints/``
+    that a killed process left behind (their writer is no longer running); return their
+    paths. A write in progress (a live writer, this process included) is left alone."""
+    removed = []
+    for d in (run_dir, os.path.join(run_dir, "checkpoints")):
+        try:
+            names = os.listdir(d)
+        except OSError:
+            continue
+        for name in sorted(names):
+            m = _TMP_NAME.match(name)
+            path = os.path.join(d, name)
+            if m is None or not os.path.isfile(path) or _pid_alive(int(m["pid"])):
+                continue
+            try:
+                os.remove(path)
+                removed.append(path)
+            except FileNotFoundError:
+                pass
+    return removed
+
+
+def check_can_write(option: str, directory: str) -> None:
+    """ValueError naming ``option`` unless a file can be created in the existing ``directory``
+    (a probe file, removed at once): permission bits alone miss a read-only file system, and
+    they do not bind root."""
+    import tempfile
+
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".write-check-", dir=directory)
+    except OSError as e:
+        reason = e.strerror or type(e).__name__
+        raise ValueError(f"{option}: cannot write into {directory!r} ({reason})") from None
+    os.close(fd)
+    os.remove(probe)
+
+
 def save_checkpoint(run_dir: str, state, iteration: int) -> str:
     path = os.path.join(run_dir, "checkpoints", f"ckpt_{iteration:06d}.msgpack")
     atomic_write(path, serialization.to_bytes(jax.device_get(state)))

@@ -346,6 +346,52 @@ def to_dict(cfg) -> dict[str, Any]:
     return conv(cfg)
 
 
+class _DuplicateKey(yaml.constructor.ConstructorError):
+    pass
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """yaml.SafeLoader that refuses a key given twice in one mapping (SafeLoader keeps the last
+    value without a word)."""
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            lines: dict[Any, int] = {}  # key -> the line it first appears on
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":  # '<<: *anchor' may repeat keys
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                line = key_node.start_mark.line + 1
+                try:
+                    first = lines.get(key)
+                except TypeError:  # an unhashable key: SafeLoader's own error names it
+                    break
+                if first is not None:
+                    raise _DuplicateKey(
+                        None, None, f"duplicate key {key!r} (lines {first} and {line})"
+                    )
+                lines[key] = line
+        return super().construct_mapping(node, deep=deep)
+
+
+def _yaml_load(stream):
+    """YAML as yaml.safe_load reads it, but a duplicated mapping key is an error."""
+    return yaml.load(stream, Loader=_StrictLoader)  # a SafeLoader subclass
+
+
+def _yaml_problem(e: yaml.YAMLError) -> str:
+    """A YAML error on one line (PyYAML's own message spans several, with a caret)."""
+    if not isinstance(e, yaml.MarkedYAMLError):
+        return " ".join(str(e).split())
+    where = lambda mark: f"line {mark.line + 1}, column {mark.column + 1}"
+    text = e.problem or e.context or type(e).__name__
+    if e.problem_mark is not None:
+        text += f" at {where(e.problem_mark)}"
+    if e.problem and e.context:
+        text += f" ({e.context}" + (f" at {where(e.context_mark)})" if e.context_mark else ")")
+    return " ".join(text.split())
+
+
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
     """Apply ``a.b=value`` overrides (values parsed as YAML) to a nested dict."""
     data = dict(data)
@@ -353,7 +399,14 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
         if "=" not in item:
             raise ConfigError(f"override {item!r} must look like key=value")
         key, raw = item.split("=", 1)
-        value = yaml.safe_load(raw)
+        try:
+            value = _yaml_load(raw)
+        except _DuplicateKey as e:
+            raise ConfigError(f"override {item!r}: {_yaml_problem(e)}") from None
+        except yaml.YAMLError as e:
+            raise ConfigError(
+                f"override {item!r}: the value is not valid YAML: {_yaml_problem(e)}"
+            ) from None
         node = data
         parts = key.strip().split(".")
         for i, p in enumerate(parts[:-1]):
@@ -398,11 +451,22 @@ def load_config(path: str | None = None, overrides: list[str] | None = None) -> 
     if path is not None:
         try:
             with open(path) as f:
-                data = yaml.safe_load(f) or {}
+                data = _yaml_load(f)
         except OSError as e:
             raise ConfigError(f"cannot read config file {path!r}: {e}") from None
+        except _DuplicateKey as e:
+            raise ConfigError(f"config file {path!r}: {_yaml_problem(e)}") from None
         except yaml.YAMLError as e:
-            raise ConfigError(f"config file {path!r} is not valid YAML: {e}") from None
+            raise ConfigError(
+                f"config file {path!r} is not valid YAML: {_yaml_problem(e)}"
+            ) from None
+        if data is None:  # an empty file (or comments only) would run every default silently
+            raise ConfigError(
+                f"config file {path!r} is empty: it sets nothing, and the defaults are a full "
+                f"run ({PPOConfig.iterations} PPO iterations after BC on "
+                f"{BCConfig.trajectories} trajectories); write the settings in it (e.g. start "
+                "from configs/fast.yaml), or '{}' to train with every default"
+            )
         if not isinstance(data, dict):
             raise ConfigError(f"config file {path!r} must hold a mapping at the top level")
     data = apply_overrides(data, overrides or [])

@@ -44,8 +44,30 @@ class ControllerConfig:
             raise ValueError(f"noise must be >= 0, got {self.noise}")
 
 
+# Where two agents coincide, grad U_I has no direction (p^{ij} = 0) and, by symmetry, every
+# force on them is equal, so they never separate. The tie-break gives each coincident pair the
+# force's limit magnitude l_d along TIE_DIRECTION, signed by agent index: +1 on i from j < i,
+# -1 on i from j > i.
+TIE_DIRECTION = (1.0, 0.0)
+
+
+def coincident_ties(pos, agent_mask):
+    """sum over the real agents j != i at exactly agent i's position of sign(i - j), (A,).
+    Zero for an agent that shares its position with no one (the middle one of three, too)."""
+    a = pos.shape[0]
+    idx = jnp.arange(a)
+    same = jnp.all(pos[:, None, :] == pos[None, :, :], axis=-1)
+    same = same & agent_mask[:, None] & agent_mask[None, :] & (idx[:, None] != idx[None, :])
+    sign = jnp.where(idx[:, None] > idx[None, :], 1.0, -1.0)
+    return jnp.sum(jnp.where(same, sign, 0.0), axis=1)
+
+
 def potential_force(obs: Observation, l_d, a_h=1.0, a_i=1.0, obs_direction: str = "paper"):
-    """-a_h grad U_h - a_I sum_j grad U_I (eqn:fi without the damping term), (A, 2)."""
+    """-a_h grad U_h - a_I sum_j grad U_I (eqn:fi without the damping term), (A, 2).
+
+    Agents at exactly one point are told apart by index (:data:`TIE_DIRECTION`; the agents'
+    indices are the rows of ``obs``, their positions its ``own[:, :2]``); any other agent's
+    force is unchanged."""
     own = obs.own
     unit, dist, ind = own[:, 4:6], own[:, 6], own[:, 7]
     signed = ind * dist
@@ -55,7 +77,11 @@ def potential_force(obs: Observation, l_d, a_h=1.0, a_i=1.0, obs_direction: str 
     rel = obs.others  # (A, A-1, 2), p^i - p^j
     r = geometry.safe_norm(rel)
     coef = jnp.where(obs.others_mask, jax.nn.relu(l_d - r) / jnp.maximum(r, 1e-9), 0.0)
-    return f_h + a_i * jnp.sum(coef[..., None] * rel, axis=1)
+    push = jnp.sum(coef[..., None] * rel, axis=1)
+    tie = coincident_ties(own[:, :2], obs.agent_mask)
+    tied = push + (l_d * tie)[:, None] * jnp.asarray(TIE_DIRECTION, push.dtype)
+    push = jnp.where((tie != 0)[:, None], tied, push)
+    return f_h + a_i * push
 
 
 def controller_action(

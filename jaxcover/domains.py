@@ -208,6 +208,20 @@ def unique_domains(domains, where: str) -> list[Domain]:
     return out
 
 
+def _check_json_vertices(verts) -> None:
+    """A domains file's vertex list is a list of [x, y] pairs of JSON numbers: a string such as
+    "10" is refused, not converted (validate_vertices would read it as 10.0)."""
+    if not isinstance(verts, list):
+        raise ValueError(f"bad polygon: vertices must be a list of [x, y] pairs, got {verts!r}")
+    for i, p in enumerate(verts):
+        if not isinstance(p, list) or len(p) != 2:
+            raise ValueError(f"bad polygon: vertex {i} must be an [x, y] pair, got {p!r}")
+        for c, name in zip(p, "xy", strict=True):
+            if isinstance(c, bool) or not isinstance(c, int | float):
+                hint = " (write it without quotes)" if isinstance(c, str) else ""
+                raise ValueError(f"bad polygon: vertex {i} has {name} = {c!r}, not a number{hint}")
+
+
 def load_domains(spec: str) -> list[Domain]:
     """Resolve a domain spec: a set name (train, heldout, regular, square, ...), a random pool
     ``random:START-STOP``, a single domain name, a comma-separated list of those, or a JSON
@@ -246,7 +260,10 @@ def load_domains(spec: str) -> list[Domain]:
                         f"got {name!r}"
                     )
             try:
-                out.append(Domain(name, _ccw(validate_vertices(verts))))
+                _check_json_vertices(verts)
+                v = _ccw(validate_vertices(verts))
+                make_polygon(v)  # as stored: float32 rounding can merge vertices far out
+                out.append(Domain(name, v))
             except ValueError as e:
                 raise ValueError(f"domains file {spec!r}, polygon {k}: {e}") from None
         return unique_domains(out, f"domains file {spec!r}")
