@@ -42,6 +42,7 @@ class Logger:
         self.total, self.start = total, start
         self.bar = None  # opened at the first PPO iteration, so that BC's output comes first
         self.last = time.perf_counter()
+        self.eval_success = float("nan")
 
     def write(self, m):
         """One row as it is (e.g. the BC start's evaluation, iteration 0)."""
@@ -62,6 +63,8 @@ class Logger:
                 self.bar = tqdm(
                     total=self.total, initial=self.start, desc="ppo", unit="it", dynamic_ncols=True
                 )
+            if np.isfinite(m.get("eval_success_rate", float("nan"))):
+                self.eval_success = m["eval_success_rate"]  # the latest mean-action success
             m["env_steps_per_s"] = self.steps / max(now - self.last, 1e-9)
             self.last = now
             self.bar.update(1)
@@ -69,7 +72,7 @@ class Logger:
                 ret=f"{m['episode_return']:.0f}",
                 phi=f"{m['final_phi']:.3f}",
                 succ=f"{m['success_rate']:.2f}",
-                eval=f"{m.get('eval_success_rate', float('nan')):.2f}",
+                eval=f"{self.eval_success:.2f}",
                 sps=f"{m['env_steps_per_s']:.0f}",
             )
         if m["iteration"] % self.every and m["iteration"] != self.total:
