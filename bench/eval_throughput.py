@@ -1,16 +1,16 @@
 """Wall-clock of the default evaluation (episodes x agent counts x methods), split by method.
 
     python bench/eval_throughput.py [--policy PATH] [--episodes 1000] [--agents 5,6,7,8,9]
-                                    [--baseline] [--layout switch|base]
+                                    [--baseline] [--layout switch]
 
 Prints a Markdown table: per method and agent count, compile+run seconds and episodes/s, for the
 default evaluation path (each agent count with exactly n agent slots, the controller on the
 batch-minor kernel). ``--baseline`` also times, in the same run, the plain path (every count
 padded to max_agents, the controller through the vmapped env) and prints the ratio.
-``--layout`` times ``eval.py --layout``'s hybrid instead of the policy (default planner
+``--layout`` times ``eval.py --layout``'s hybrid instead of the policy (the policy file's layout
 settings); its ``--baseline`` is the naive evaluation of it: the same trimmed path with the
-plans made inside the jitted, vmapped rollout (so in switch every episode computes both the
-tracking law and the actor), the lowest Phi of 12 restarts and the sqrt tracking profile
+plans made inside the jitted, vmapped rollout (so every episode computes both the tracking law
+and the actor), the lowest Phi of 12 restarts and the sqrt tracking profile
 alone (``restarts=12,select=lowest,settle=0``).
 """
 
@@ -26,10 +26,10 @@ import jax
 from jaxcover import domains as D
 from jaxcover import evalcli
 from jaxcover import evaluation as EV
+from jaxcover.config import LayoutConfig
 from jaxcover.controller import make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig
 from jaxcover.evalcli import SHIPPED_POLICY, feasibility_table, load_policy_for_eval
-from jaxcover.layout import HYBRID_MODES, LayoutConfig
 
 
 def _untagged(policy):
@@ -53,22 +53,24 @@ def main():
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--agents", type=evalcli._agents, default=(5, 6, 7, 8, 9))
     ap.add_argument("--baseline", action="store_true", help="also time the plain path")
-    ap.add_argument("--layout", choices=HYBRID_MODES, help="time eval.py --layout MODE's hybrid")
+    ap.add_argument("--layout", choices=("switch",), help="time eval.py --layout's hybrid")
     a = ap.parse_args()
     agents = list(a.agents)
+    lcfg = LayoutConfig()
     if a.policy:
         policy, cfg = load_policy_for_eval(a.policy)
-        env_cfg, pols = (
+        if a.layout and cfg.network.obs_plan:  # as eval.py
+            sys.exit("--layout: this policy plans its own layout (network.obs_plan)")
+        env_cfg, lcfg, pols = (
             cfg.env,
+            cfg.layout,
             {"policy": policy, "controller": make_controller_policy(cfg.controller)},
         )
     else:
         env_cfg, pols = EnvConfig(), {"controller": make_controller_policy()}
     base_pols = pols
-    if a.layout == "base" and "policy" not in pols:  # as eval.py: base needs a residual actor
-        sys.exit("--layout base runs a residual actor on the tracking law: pass --policy")
     if a.layout:
-        pols = evalcli.with_layout(pols, a.layout, LayoutConfig())
+        pols = evalcli.with_layout(pols, lcfg)
     env = CoverageEnv(env_cfg)
     doms = D.train_domains()
     feas = feasibility_table(doms, agents)
@@ -85,7 +87,7 @@ def main():
         run_pols = pols
         if not fast and a.layout:
             old = LayoutConfig(restarts=12, select="lowest", settle=0.0)  # the naive planner
-            run_pols = evalcli.with_layout(base_pols, a.layout, old)
+            run_pols = evalcli.with_layout(base_pols, old)
             run_pols = {m: p if m == "controller" else _PlanInJit(p) for m, p in run_pols.items()}
             fast = True
         elif not fast:

@@ -67,7 +67,9 @@ def main(argv=None):
     for r, f in files:
         params, c, extra = ckpt.load_policy(f)
         cfg = cfg or c
-        policies[f"round {r}"] = actor_policy(c.network, params, ctrl_cfg=c.controller)
+        policies[f"round {r}"] = actor_policy(
+            c.network, params, ctrl_cfg=c.controller, layout_cfg=c.layout
+        )
         info[f"round {r}"] = extra
     policies["controller"] = make_controller_policy(cfg.controller)
     rows, _ = evalcli.evaluate_methods(

@@ -61,7 +61,6 @@ def generate_data(
     task: EnvParams,
     gamma: float,
     reward_scale: float,
-    reward_log_scale: float = 0.0,
     objective: str = "potential",
     plan_chunk: int = 16,
 ) -> ExpertData:
@@ -100,7 +99,7 @@ def generate_data(
         return (
             pos,
             vel,
-            discounted_returns(losses.shape_reward(rew, reward_scale, reward_log_scale), gamma),
+            discounted_returns(losses.shape_reward(rew, reward_scale), gamma),
             jnp.concatenate([phi0[None], phi]),
         )
 
@@ -115,12 +114,11 @@ def generate_expert_data(
     task: EnvParams,
     gamma: float,
     reward_scale: float,
-    reward_log_scale: float = 0.0,
     objective: str = "potential",
 ) -> ExpertData:
     """D_E: the classical controller rolled out on every task in the batch."""
     policy = make_controller_policy(ctrl)
-    return generate_data(env, policy, key, task, gamma, reward_scale, reward_log_scale, objective)
+    return generate_data(env, policy, key, task, gamma, reward_scale, objective)
 
 
 def concat_data(a: ExpertData, b: ExpertData) -> ExpertData:
@@ -229,19 +227,19 @@ def pretrain(
     critic_params,
     gamma: float,
     reward_scale: float,
-    reward_log_scale: float = 0.0,
     objective: str = "potential",
     expert=None,
     log_fn=None,
     log_tag=None,
+    layout_cfg: layout.LayoutConfig | None = None,
 ):
     """Generate D_E on ``task`` (one trajectory per entry) and fit actor and critic to it,
     then run ``bc_cfg.dagger_rounds`` DAgger rounds (module docstring).
 
     ``expert(obs, params) -> action`` is the demonstrator (e.g. :mod:`jaxcover.planner`);
     None is the classical controller, as in the paper. For an ``obs_plan`` actor every
-    trajectory, the expert's and the learner's, is planned from its start line (the default
-    :class:`jaxcover.layout.LayoutConfig`) and the demonstrator is
+    trajectory, the expert's and the learner's, is planned from its start line with
+    ``layout_cfg`` (the config's ``layout`` section, required then) and the demonstrator is
     :class:`jaxcover.layout.PlannedPolicy` ``"switch"`` around ``expert``: the tracking law toward
     the target the actor reads where the layout is usable, ``expert`` elsewhere.
     Returns (actor_params, critic_params, actor_loss_curve, critic_loss_curve, learner) where
@@ -258,15 +256,16 @@ def pretrain(
     """
     k_data, k_fit, k_dagger = jax.random.split(key, 3)
     if net.obs_plan:  # the demonstrator tracks the target the actor reads (mode "switch")
-        lcfg = layout.LayoutConfig()
+        if layout_cfg is None:
+            raise ValueError("network.obs_plan: pretrain needs layout_cfg (the layout section)")
         inner = expert or (lambda o, p: controller_action(o, p, ctrl))
-        demo = layout.PlannedPolicy("switch", lcfg, policy=lambda k, o, p: inner(o, p))
+        demo = layout.PlannedPolicy("switch", layout_cfg, policy=lambda k, o, p: inner(o, p))
         expert = lambda o, p, plan: demo(None, o, p, plan)  # noqa: E731
     elif expert is None:
         demo = make_controller_policy(ctrl)
     else:
         demo = lambda k, o, p: expert(o, p)  # noqa: E731
-    data = generate_data(env, demo, k_data, task, gamma, reward_scale, reward_log_scale, objective)
+    data = generate_data(env, demo, k_data, task, gamma, reward_scale, objective)
     run = make_bc_run(
         env,
         ctrl,
@@ -284,10 +283,8 @@ def pretrain(
     dagger_task = spread_subset(task, bc_cfg.dagger_trajectories)
 
     def learner_rollout(pa, k):
-        learner = layout.actor_policy(net, pa, ctrl_cfg=ctrl)
-        new = generate_data(
-            env, learner, k, dagger_task, gamma, reward_scale, reward_log_scale, objective
-        )
+        learner = layout.actor_policy(net, pa, ctrl_cfg=ctrl, layout_cfg=layout_cfg)
+        new = generate_data(env, learner, k, dagger_task, gamma, reward_scale, objective)
         s, t = metrics.success_and_time(new.phi, env.config.dt)
         succ.append(jnp.mean(s.astype(jnp.float32)))
         ctime.append(jnp.nanmean(t))

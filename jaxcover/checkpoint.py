@@ -20,6 +20,10 @@ import jax
 import numpy as np
 from flax import serialization
 
+from jaxcover.config import TrainConfig, from_dict, load_config, to_dict
+from jaxcover.env import own_width
+from jaxcover.networks import init_networks
+
 POLICY_FORMAT = "jaxcover-policy-v1"
 
 
@@ -208,8 +212,6 @@ def source_config(path: str, raw=None):
     """The TrainConfig that a resolved checkpoint or policy file was trained with: a policy
     file's own, or the ``config.yaml`` of the run directory holding ``checkpoints/``; None for
     a checkpoint outside a run directory."""
-    from jaxcover.config import load_config  # import cycle
-
     if isinstance(raw, dict) and raw.get("format") == POLICY_FORMAT:
         return _policy_config(raw)
     folder = os.path.dirname(os.path.abspath(path))
@@ -228,8 +230,6 @@ def init_mismatch(src, cfg, critic: bool = True) -> tuple[str, object, object] |
     """(key, the source's value, this run's value) of the first setting that makes the same
     weights compute another function under ``cfg`` than under ``src``, else None. With
     ``critic=False`` (the source brings the actor alone) the critic's settings are not compared."""
-    from jaxcover.config import to_dict
-
     net = to_dict(cfg.network)
     skip = () if critic else _CRITIC_ONLY_KEYS
     pairs = [(f"network.{k}", v, net[k]) for k, v in to_dict(src.network).items() if k not in skip]
@@ -320,9 +320,9 @@ def save_policy(path: str, actor_params, config_dict: dict, extra: dict | None =
 
 
 def _policy_config(payload):
-    """The TrainConfig stored in a policy file's payload."""
-    from jaxcover.config import TrainConfig, from_dict  # noqa: I001  (avoid an import cycle)
-
+    """The TrainConfig stored in a policy file's payload (a config saved before an option was
+    removed loads as :func:`jaxcover.config.from_dict` says; one without a ``layout`` section
+    gets the default layout, the one it was trained with)."""
     return from_dict(TrainConfig, json.loads(payload["config"]))
 
 
@@ -355,9 +355,6 @@ def load_policy(path: str):
 
 def _check_actor_params(path: str, params, cfg) -> None:
     """The stored actor must be the one its config builds (same parameter names and shapes)."""
-    from jaxcover.env import own_width
-    from jaxcover.networks import init_networks
-
     want = jax.eval_shape(
         lambda k: init_networks(cfg.network, k, cfg.env.max_agents, own_width(cfg.env))[0],
         jax.random.PRNGKey(0),

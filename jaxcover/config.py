@@ -17,8 +17,8 @@ import yaml
 
 from jaxcover.controller import ControllerConfig
 from jaxcover.env import EnvConfig
+from jaxcover.metrics import PHI_THRESHOLD
 from jaxcover.networks import NetworkConfig
-from jaxcover.planner import PlannerConfig
 from jaxcover.tasks import split_spec
 
 
@@ -63,15 +63,8 @@ class BCConfig:
     # The demonstrator (beyond the paper: "planner" is jaxcover.planner, minimum-Phi targets
     # with assignment and tracking, configured in the top-level planner section).
     expert: Literal["controller", "planner"] = "controller"
-    # Beyond the paper: the expert's actions (its demonstrations and its DAgger labels) pass
-    # through jaxcover.safety's separation layer defending this distance (m); 0 = off.
-    expert_avoid: float = 0.0
 
     def __post_init__(self):
-        if not (0 <= self.expert_avoid < float("inf")):
-            raise ConfigError(
-                f"bc.expert_avoid must be a finite distance >= 0 (m), got {self.expert_avoid}"
-            )
         if self.trajectories <= 0 or self.steps < 0 or self.batch_size <= 0:
             raise ConfigError("bc.trajectories and bc.batch_size must be positive, bc.steps >= 0")
         if self.dagger_rounds < 0 or self.dagger_trajectories <= 0 or self.dagger_steps < 0:
@@ -143,8 +136,6 @@ class PPOConfig:
     eval_every: int = 1
     eval_seed: int = 12345
     reward_scale: float = 0.01  # rewards are multiplied by this before returns are formed
-    # > 0: returns use -log(1 + |R^i| / reward_log_scale) (losses.shape_reward; beyond the paper)
-    reward_log_scale: float = 0.0
     # "potential": the env's R^i (eqn:reward-i). "time" (beyond the paper): -1 per step with
     # Phi >= 0.15, shared by the agents (losses.time_reward), i.e. the convergence time itself.
     objective: Literal["potential", "time"] = "potential"
@@ -164,8 +155,6 @@ class PPOConfig:
             raise ConfigError(f"ppo.subsample must be in (0, 1], got {self.subsample}")
         if not 0 < self.gamma <= 1:
             raise ConfigError(f"ppo.gamma must be in (0, 1], got {self.gamma}")
-        if self.reward_log_scale < 0:
-            raise ConfigError(f"ppo.reward_log_scale must be >= 0, got {self.reward_log_scale}")
         if self.objective not in ("potential", "time"):
             raise ConfigError(
                 f"ppo.objective must be 'potential' or 'time', got {self.objective!r}"
@@ -209,11 +198,85 @@ class EvalConfig:
 
 
 @dataclass(frozen=True)
+class PlannerConfig:
+    """The planner expert (:mod:`jaxcover.planner`, ``bc.expert: planner``)."""
+
+    gain: float = 4.0  # k: velocity-tracking gain (1/s)
+    alpha: float = 0.5  # braking margin: plan with alpha * a_max
+    blend: float = 0.5  # metres from the target where the controller takes over
+    sweeps: int = 3  # pairwise-swap passes per agent
+    seed: int = 0  # of the multi-start minimum-Phi descent that gives the targets
+
+    def __post_init__(self):
+        if self.gain <= 0 or not 0 < self.alpha <= 1 or self.blend <= 0 or self.sweeps < 0:
+            raise ValueError(
+                "planner needs gain > 0, 0 < alpha <= 1, blend > 0 and sweeps >= 0, got "
+                f"gain={self.gain}, alpha={self.alpha}, blend={self.blend}, sweeps={self.sweeps}"
+            )
+
+
+@dataclass(frozen=True)
+class LayoutConfig:
+    """The per-episode layout (:mod:`jaxcover.layout`): its planning and its tracking law."""
+
+    # Defaults chosen on seed 1's start lines (Table 1's are seed 0): a 64-point lattice, 60
+    # Lloyd iterations and 2000 descent steps with 1 restart planned 64% of the n = 7 episodes
+    # usable in 16 s; these with 12 restarts 97.6% in 26 s (select "lowest") or 6.2 s
+    # ("first"), and with up to 48 ("first") 100.0% in 7.3 s, 2.5 restarts drawn per episode.
+    grid: int = 32  # lattice points per side for the Voronoi cells
+    jitter: float = 0.05  # fixed offsets (x l_d) that break a collinear start's symmetry
+    restarts: int = 48  # at most this many fixed offset draws (see select)
+    lloyd_iters: int = 30
+    descent_steps: int = 250
+    lr: float = 0.05  # Adam's initial step (m), cosine-decayed to 1e-3 of it
+    select: str = "first"  # "first" usable restart in draw order, or the "lowest" Phi of all
+    # A layout is usable below Phi = 0.15 - margin. 0: the settle profile below ends the
+    # tracking chatter that would fail near-threshold plans; 0.01 makes train_random107/5 (min
+    # Phi 0.1447) unusable: 50% at n = 5 on seed 1.
+    margin: float = 0.0
+    sweeps: int = 10  # assignment swap passes per agent (enough to converge from a start line)
+    gain: float = 8.0  # tracking law: k (1/s)
+    alpha: float = 0.4  # tracking law: braking margin
+    # tracking law: v_ref <= settle |e| near the target (1/s; 0: the sqrt profile alone, which
+    # chatters by ~4 mm at dt = 0.1 s and fails near-threshold layouts)
+    settle: float = 6.0
+
+    def __post_init__(self):
+        numbers = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        bad = [k for k, v in numbers.items() if isinstance(v, float) and not math.isfinite(v)]
+        if bad:  # NaN passes every "< 0" below: a NaN margin or lr left no plan usable
+            raise ValueError(f"layout settings {bad} must be finite numbers, got {self}")
+        if (
+            min(self.grid, self.lloyd_iters, self.restarts) < 1
+            or min(self.descent_steps, self.sweeps, self.jitter, self.margin, self.settle) < 0
+        ):
+            raise ValueError(
+                "layout needs grid, lloyd_iters, restarts >= 1 and descent_steps, sweeps, jitter, "
+                "margin, settle >= 0, "
+                f"got {self}"
+            )
+        if self.lr <= 0 or self.gain <= 0 or not 0 < self.alpha <= 1:
+            raise ValueError(f"layout needs lr > 0, gain > 0 and 0 < alpha <= 1, got {self}")
+        if self.select not in SELECT_MODES:
+            raise ValueError(f"layout select must be one of {SELECT_MODES}, got {self.select!r}")
+
+    @property
+    def usable_below(self) -> float:
+        """A layout with Phi below this is usable (the success threshold less the margin)."""
+        return PHI_THRESHOLD - self.margin
+
+
+SELECT_MODES = ("first", "lowest")
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     seed: int = 0
     env: EnvConfig = field(default_factory=EnvConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)  # for bc.expert = planner
+    # the per-episode layout of network.obs_plan actors (and of eval.py --layout switch)
+    layout: LayoutConfig = field(default_factory=LayoutConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)
     bc: BCConfig = field(default_factory=BCConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
@@ -318,13 +381,45 @@ def _coerce(tp, value, path: str):
     return value
 
 
+# Options that no longer exist, with the value that meant "off". Saved configs (policy files,
+# a run's config.yaml) still hold them: at that value the key is dropped on reading, at any
+# other the config is refused (what it describes cannot be built any more).
+REMOVED_OPTIONS: dict[str, Any] = {
+    "network.actor_encoder": "lstm",
+    "network.lstm_nearest": 0,
+    "network.ld_units": False,
+    "network.residual_gate_phi": 0.0,
+    "network.residual_settle": 1.0,
+    "network.residual_settle_ratio": 4.0,
+    "bc.expert_avoid": 0.0,
+    "ppo.reward_log_scale": 0.0,
+}
+
+
+def _is_removed_default(key: str, value) -> bool:
+    """Whether ``value`` of the removed option ``key`` is its old default (bools and numbers
+    are not mixed up: 0 is not false)."""
+    old = REMOVED_OPTIONS[key]
+    return isinstance(value, bool) == isinstance(old, bool) and value == old
+
+
 def from_dict(cls, data: dict[str, Any], path: str = ""):
-    """Build dataclass ``cls`` from a nested dict; unknown keys are errors."""
+    """Build dataclass ``cls`` from a nested dict; unknown keys are errors, except a
+    :data:`REMOVED_OPTIONS` key at its old default, which is dropped."""
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
-    for k in data:
+    data = dict(data)
+    for k in list(data):
         if k not in names:
             full = f"{path}.{k}" if path else k
+            if full in REMOVED_OPTIONS:
+                if not _is_removed_default(full, data[k]):
+                    raise ConfigError(
+                        f"config key {full!r} sets a removed option to {data[k]!r}: only its "
+                        f"default {REMOVED_OPTIONS[full]!r} can still be read"
+                    )
+                del data[k]
+                continue
             raise ConfigError(f"unknown config key {full!r} (known: {', '.join(sorted(names))})")
     kwargs = {k: _coerce(hints[k], v, f"{path}.{k}" if path else k) for k, v in data.items()}
     try:
@@ -424,9 +519,8 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
 
 def parse_settings(spec: str, kinds: dict[str, type], what: str) -> dict[str, Any]:
     """``"a=1, b=2"`` -> ``{"a": kinds["a"]("1"), "b": ...}``: the ``NAME=VALUE,...`` lists of
-    the command line (``eval.py --layout-config``, ``--noise``, ``--controller``). An unknown
-    name, a missing value, a name given twice and an unreadable value raise ValueError naming
-    ``what`` and the item."""
+    the command line (``eval.py --noise``, ``--controller``). An unknown name, a missing value,
+    a name given twice and an unreadable value raise ValueError naming ``what`` and the item."""
     out: dict[str, Any] = {}
     for item in filter(None, (s.strip() for s in spec.split(","))):
         name, eq, value = (s.strip() for s in item.partition("="))

@@ -21,19 +21,13 @@ import numpy as np
 from jaxcover import checkpoint as ckpt
 from jaxcover import domains as D
 from jaxcover import evaluation as EV
-from jaxcover import parallel
+from jaxcover import parallel, planner, subcover
 from jaxcover import robustness as R
 from jaxcover import safety as S
-from jaxcover.config import parse_settings
+from jaxcover.config import LayoutConfig, PlannerConfig, parse_settings
 from jaxcover.controller import ControllerConfig, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig, own_width
-from jaxcover.layout import (
-    HYBRID_MODES,
-    LayoutConfig,
-    PlannedPolicy,
-    actor_policy,
-    parse_layout_config,
-)
+from jaxcover.layout import PlannedPolicy, actor_policy
 
 _POLICIES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "policies")
 # python eval.py's default: the actor that reads its layout target (configs/plan_obs.yaml)
@@ -58,8 +52,6 @@ def feasibility_table(domain_list, agent_counts):
     """{"domain:n": {"min_phi": x, "feasible": bool}}: the shipped table of the built-in
     domains, the user cache, and a fresh estimate (:mod:`jaxcover.subcover`) for the rest.
     It depends on the polygons and counts only (Phi has no environment settings)."""
-    from jaxcover import subcover
-
     table = subcover.load_or_compute_table(
         domain_list,
         agent_counts,
@@ -120,48 +112,12 @@ def parse_controller(spec: str) -> ControllerConfig:
     return ControllerConfig(**kw)
 
 
-def parse_settle(spec: str) -> tuple[float, float | None]:
-    """``"R"`` or ``"R:K"`` -> (residual_settle, residual_settle_ratio or None)."""
-    try:
-        parts = [float(x) for x in spec.split(":")]
-    except ValueError:
-        parts = []
-    if len(parts) not in (1, 2):
-        raise ValueError(f"settle must read R or R:K (numbers), got {spec!r}")
-    return parts[0], (parts[1] if len(parts) == 2 else None)
-
-
-def with_settle(net, settle: tuple[float, float | None]):
-    """``net`` (a NetworkConfig) on the settling base (r, k or None: the trained ratio)."""
-    r, k = settle
-    net = dataclasses.replace(net, residual_settle=r)  # validated by NetworkConfig
-    return net if k is None else dataclasses.replace(net, residual_settle_ratio=k)
-
-
-def load_policy_for_eval(
-    path: str, gate: float | None = None, settle: tuple[float, float | None] | None = None
-):
-    """(policy fn, TrainConfig) for a policy file or run directory.
-
-    ``gate``: run a residual actor with its correction's gate g set to this value instead of
-    the trained one (``network.residual_gate``; the gate has no parameters, so no retraining;
-    0 removes it). ``settle`` = (r, k or None): run it with the settling base
-    (``network.residual_settle``, ``residual_settle_ratio``; no parameters either; r = 1
-    removes it). The returned config carries the settings used.
-    """
+def load_policy_for_eval(path: str):
+    """(policy fn, TrainConfig) for a policy file or run directory; an ``obs_plan`` actor plans
+    its layouts with the file's ``layout`` section."""
     params, cfg, _ = ckpt.load_policy(path)
-    net = cfg.network
-    if (gate is not None or settle is not None) and not net.residual:
-        what = "gate" if gate is not None else "settle"
-        raise ValueError(f"{what}: {path!r} is not a residual actor (no controller base)")
-    if gate is not None:
-        if gate < 0:
-            raise ValueError(f"gate must be >= 0 (m/s), got {gate}")
-        net = dataclasses.replace(net, residual_gate=gate)
-    if settle is not None:
-        net = with_settle(net, settle)
-    cfg = dataclasses.replace(cfg, network=net)
-    return actor_policy(cfg.network, params, ctrl_cfg=cfg.controller), cfg
+    policy = actor_policy(cfg.network, params, ctrl_cfg=cfg.controller, layout_cfg=cfg.layout)
+    return policy, cfg
 
 
 def narrowed(policy, width: int):
@@ -201,17 +157,14 @@ def load_columns(columns):
     return pols, wide.env, wide.controller
 
 
-def with_layout(pols: dict, mode: str, cfg: LayoutConfig) -> dict:
+def with_layout(pols: dict, cfg: LayoutConfig) -> dict:
     """``pols`` with every method but the controller run on a per-episode Lloyd layout
-    (:class:`jaxcover.layout.PlannedPolicy`, mode ``switch`` or ``base``). When the controller
-    is the only method (``--policy controller``, switch only), a "policy" row is added: the
-    controller on the layout. ``main`` checks the combinations before anything is loaded."""
+    (:class:`jaxcover.layout.PlannedPolicy`, mode ``switch``, settings ``cfg``). When the
+    controller is the only method (``--policy controller``), a "policy" row is added: the
+    controller on the layout."""
     if set(pols) == {"controller"}:
         return {"policy": PlannedPolicy("switch", cfg, policy=pols["controller"]), **pols}
-    if mode == "switch":
-        wrap = lambda pol: PlannedPolicy("switch", cfg, policy=pol)
-    else:
-        wrap = lambda pol: PlannedPolicy("base", cfg, actor=pol)
+    wrap = lambda pol: PlannedPolicy("switch", cfg, policy=pol)
     return {m: pol if m == "controller" else wrap(pol) for m, pol in pols.items()}
 
 
@@ -425,11 +378,9 @@ def planner_pairs(env_cfg, domains, agents, figures=False):
 
 def _planner_policy(env_cfg, ctrl_cfg, domains, agents, figures=False):
     """The planner expert with targets for :func:`planner_pairs`."""
-    from jaxcover import planner
-
     pairs = planner_pairs(env_cfg, domains, agents, figures)
     print(f"planner: minimum-Phi targets for {len(pairs)} (domain, agents) pairs ...", flush=True)
-    cfg = planner.PlannerConfig()
+    cfg = PlannerConfig()
     table = planner.make_target_table(pairs, env_cfg.max_agents, cfg.seed)
     return planner.make_planner_policy(table, cfg, ctrl_cfg)
 
@@ -488,45 +439,13 @@ def main(argv=None):
         "and the controller). A residual actor keeps the base it was trained with",
     )
     ap.add_argument(
-        "--gate",
-        type=float,
-        default=None,
-        metavar="G",
-        help="run residual actors with the correction's gate set to G m/s instead of the "
-        "trained network.residual_gate (no retraining; 0 removes the gate)",
-    )
-    ap.add_argument(
-        "--settle",
-        default=None,
-        metavar="R[:K]",
-        help="run residual actors with the settling base: the controller's potential force f "
-        "scaled by clip(K c |v| / |f|, R, 1) (network.residual_settle, residual_settle_ratio; "
-        "no retraining; R = 1 removes it)",
-    )
-    ap.add_argument(
         "--layout",
-        choices=HYBRID_MODES,
+        choices=("switch",),
         default=None,
         help="plan each episode's Lloyd layout from its start line (jaxcover.layout; no "
-        "per-pair search, any n) and, where it is below Phi = 0.15, track it: 'switch' instead "
-        "of the policy's action (also for --policy controller), 'base' as a residual actor's "
-        "base under its learned correction",
-    )
-    ap.add_argument(
-        "--layout-restarts",
-        type=int,
-        default=None,
-        metavar="K",
-        help="--layout: plan up to K layouts from the start line (fixed offsets; the first "
-        "usable one is kept, or with select=lowest the lowest Phi of all K; default "
-        f"{LayoutConfig.restarts}; overrides --layout-config's restarts)",
-    )
-    ap.add_argument(
-        "--layout-config",
-        default="",
-        metavar="NAME=VALUE,...",
-        help="--layout: planner settings (jaxcover.layout.LayoutConfig fields, e.g. "
-        "'restarts=12,select=lowest,settle=0')",
+        "per-pair search, any n) and, where it is below Phi = 0.15, track it instead of the "
+        "policy's action (also for --policy controller); the planner settings are the policy "
+        "file's layout section (the defaults for --policy controller)",
     )
     ap.add_argument(
         "--noise",
@@ -591,29 +510,12 @@ def main(argv=None):
             policy_path = SHIPPED_POLICY if os.path.exists(SHIPPED_POLICY) else "controller"
         else:
             policy_path = ",".join(p for _, p in columns)
-            if a.gate is not None or a.settle is not None or a.layout is not None:
-                sys.exit(
-                    "error: --gate, --settle and --layout apply to one policy: name it with --policy"
-                )
+            if a.layout is not None:
+                sys.exit("error: --layout applies to one policy: name it with --policy")
     labels, paths, fig_pols = [], [], None
-    if a.gate is not None and a.gate < 0:
-        sys.exit(f"error: --gate must be >= 0 (m/s), got {a.gate}")
-    if a.gate is not None and policy_path in ("controller", "planner"):
-        sys.exit(f"error: --gate applies to a residual actor, not to --policy {policy_path}")
     if a.layout is not None and policy_path == "planner":
         sys.exit("error: --layout applies to a trained policy or the controller, not the planner")
-    if a.layout == "base" and policy_path == "controller":
-        sys.exit("error: --layout base needs a residual actor, not --policy controller")
-    lcfg = None
-    if a.layout is not None:
-        try:
-            lcfg = parse_layout_config(a.layout_config)
-            if a.layout_restarts is not None:
-                lcfg = dataclasses.replace(lcfg, restarts=a.layout_restarts)
-        except ValueError as e:
-            sys.exit(f"error: {e}")
-    elif a.layout_config or a.layout_restarts is not None:
-        sys.exit("error: --layout-config and --layout-restarts need --layout switch|base")
+    lcfg = LayoutConfig()  # --layout's settings: the policy file's layout section, if any
     try:
         noise = R.parse_noise(a.noise)
     except ValueError as e:
@@ -626,14 +528,6 @@ def main(argv=None):
         baseline = None if a.controller is None else parse_controller(a.controller)
     except ValueError as e:
         sys.exit(f"error: --controller: {e}")
-    settle = None
-    if a.settle is not None:
-        if policy_path in ("controller", "planner"):
-            sys.exit(f"error: --settle applies to a residual actor, not to --policy {policy_path}")
-        try:
-            settle = parse_settle(a.settle)
-        except ValueError as e:
-            sys.exit(f"error: --{e}")
     try:
         if columns is not None:
             pols, env_cfg, ctrl_cfg = load_columns(columns)
@@ -653,10 +547,8 @@ def main(argv=None):
             }
         else:
             paths = expand_policy_paths(policy_path)
-            loaded = [load_policy_for_eval(p, a.gate, settle) for p in paths]
+            loaded = [load_policy_for_eval(p) for p in paths]
             for p, (_, c) in zip(paths, loaded, strict=True):
-                if a.layout == "base" and not c.network.residual:
-                    raise ValueError(f"--layout base: {p!r} is not a residual actor (no base)")
                 if a.layout is not None and c.network.obs_plan:
                     raise ValueError(
                         f"--layout: {p!r} plans its own layout (network.obs_plan); evaluate it "
@@ -669,7 +561,12 @@ def main(argv=None):
                         f"{p!r} was trained with other env/controller settings than "
                         f"{paths[0]!r}; evaluate them separately"
                     )
-            env_cfg, ctrl_cfg = cfg.env, cfg.controller
+                if a.layout is not None and c.layout != cfg.layout:
+                    raise ValueError(
+                        f"--layout: {p!r} has other layout settings than {paths[0]!r}; "
+                        "evaluate them separately"
+                    )
+            env_cfg, ctrl_cfg, lcfg = cfg.env, cfg.controller, cfg.layout
             controller = make_controller_policy(ctrl_cfg)
             if len(paths) == 1:
                 pols = {"policy": loaded[0][0], "controller": controller}
@@ -684,8 +581,8 @@ def main(argv=None):
             if fig_pols is not None:
                 fig_pols["controller"] = pols["controller"]
         if a.layout is not None:
-            pols = with_layout(pols, a.layout, lcfg)
-            fig_pols = None if fig_pols is None else with_layout(fig_pols, a.layout, lcfg)
+            pols = with_layout(pols, lcfg)
+            fig_pols = None if fig_pols is None else with_layout(fig_pols, lcfg)
         if avoid:
             safe = lambda d: S.avoiding_policies(d, avoid, env_cfg.dt)
             pols, fig_pols = safe(pols), (None if fig_pols is None else safe(fig_pols))
@@ -730,13 +627,8 @@ def main(argv=None):
         "controller": {k: getattr(ctrl_cfg, k) for k in _CONTROLLER_KEYS},
         "eval_seconds": wall,
     }
-    if a.gate is not None:
-        extra["gate"] = a.gate
-    if settle is not None:
-        extra["settle"] = list(settle)
     if a.layout is not None:
         extra["layout"] = a.layout
-        extra["layout_restarts"] = lcfg.restarts
         extra["layout_config"] = dataclasses.asdict(lcfg)
     if noise:
         extra["noise"] = dataclasses.asdict(noise)

@@ -23,19 +23,18 @@ from the agents' start positions,
 The result is a :class:`Plan`: the targets, and whether the layout is an l_d-subcover candidate
 (Phi below the success threshold less ``margin``). It is a function of the start configuration
 and the polygon only, so every agent can compute the same plan from its first observation.
-:class:`PlannedPolicy` turns it into a policy: where the plan is usable, the residual actor's
-base (or the whole action) becomes the tracking law toward the agent's target
-(:func:`jaxcover.planner.tracking_action`, with a linear ``settle`` profile at the end so that
-the sampled loop comes to rest on the target); elsewhere the wrapped policy acts unchanged.
+:class:`PlannedPolicy` turns it into a policy: where the plan is usable, the action becomes the
+tracking law toward the agent's target (:func:`jaxcover.planner.tracking_action`, with a linear
+``settle`` profile at the end so that the sampled loop comes to rest on the target); elsewhere
+the wrapped policy acts unchanged. An actor trained with ``network.obs_plan`` reads its offset
+to its target instead. The settings are the ``layout`` section of the config
+(:class:`jaxcover.config.TrainConfig`), recorded in every policy file.
 :func:`plan_batch` plans a batch of episodes host-side, drawing restarts only where needed.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import functools
-import math
-from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
@@ -43,73 +42,11 @@ import numpy as np
 from flax import struct
 
 from jaxcover import geometry, parallel
-from jaxcover.config import parse_settings
+from jaxcover.config import LayoutConfig
 from jaxcover.env import EnvParams
-from jaxcover.metrics import PHI_THRESHOLD
 from jaxcover.networks import make_actor_policy
 from jaxcover.planner import assignment, tracking_action
 from jaxcover.subcover import descend
-
-
-@dataclass(frozen=True)
-class LayoutConfig:
-    # Defaults chosen on seed 1's start lines (Table 1's are seed 0): a 64-point lattice, 60
-    # Lloyd iterations and 2000 descent steps with 1 restart planned 64% of the n = 7 episodes
-    # usable in 16 s; these with 12 restarts 97.6% in 26 s (select "lowest") or 6.2 s
-    # ("first"), and with up to 48 ("first") 100.0% in 7.3 s, 2.5 restarts drawn per episode.
-    grid: int = 32  # lattice points per side for the Voronoi cells
-    jitter: float = 0.05  # fixed offsets (x l_d) that break a collinear start's symmetry
-    restarts: int = 48  # at most this many fixed offset draws (see select)
-    lloyd_iters: int = 30
-    descent_steps: int = 250
-    lr: float = 0.05  # Adam's initial step (m), cosine-decayed to 1e-3 of it
-    select: str = "first"  # "first" usable restart in draw order, or the "lowest" Phi of all
-    # A layout is usable below Phi = 0.15 - margin. 0: the settle profile below ends the
-    # tracking chatter that would fail near-threshold plans; 0.01 makes train_random107/5 (min
-    # Phi 0.1447) unusable: 50% at n = 5 on seed 1.
-    margin: float = 0.0
-    sweeps: int = 10  # assignment swap passes per agent (enough to converge from a start line)
-    gain: float = 8.0  # tracking law: k (1/s)
-    alpha: float = 0.4  # tracking law: braking margin
-    # tracking law: v_ref <= settle |e| near the target (1/s; 0: the sqrt profile alone, which
-    # chatters by ~4 mm at dt = 0.1 s and fails near-threshold layouts)
-    settle: float = 6.0
-
-    def __post_init__(self):
-        numbers = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        bad = [k for k, v in numbers.items() if isinstance(v, float) and not math.isfinite(v)]
-        if bad:  # NaN passes every "< 0" below: a NaN margin or lr left no plan usable
-            raise ValueError(f"layout settings {bad} must be finite numbers, got {self}")
-        if (
-            min(self.grid, self.lloyd_iters, self.restarts) < 1
-            or min(self.descent_steps, self.sweeps, self.jitter, self.margin, self.settle) < 0
-        ):
-            raise ValueError(
-                "layout needs grid, lloyd_iters, restarts >= 1 and descent_steps, sweeps, jitter, "
-                "margin, settle >= 0, "
-                f"got {self}"
-            )
-        if self.lr <= 0 or self.gain <= 0 or not 0 < self.alpha <= 1:
-            raise ValueError(f"layout needs lr > 0, gain > 0 and 0 < alpha <= 1, got {self}")
-        if self.select not in SELECT_MODES:
-            raise ValueError(f"layout select must be one of {SELECT_MODES}, got {self.select!r}")
-
-    @property
-    def usable_below(self) -> float:
-        """A layout with Phi below this is usable (the success threshold less the margin)."""
-        return PHI_THRESHOLD - self.margin
-
-
-SELECT_MODES = ("first", "lowest")
-
-
-def parse_layout_config(spec: str, base: LayoutConfig | None = None) -> LayoutConfig:
-    """``"grid=64,restarts=1"`` -> :class:`LayoutConfig` (fields not named: ``base``'s, or the
-    defaults). Unknown fields and unreadable values raise ValueError naming them."""
-    cfg = base or LayoutConfig()
-    kinds = {f.name: type(getattr(cfg, f.name)) for f in dataclasses.fields(LayoutConfig)}
-    kw = parse_settings(spec, kinds, "layout")
-    return dataclasses.replace(cfg, **kw)
 
 
 @struct.dataclass
@@ -302,8 +239,7 @@ def restarts_drawn(plans: Plan, cfg: LayoutConfig) -> np.ndarray:
     return np.where(usable, kept + 1, cfg.restarts)
 
 
-PLAN_MODES = ("switch", "base", "observe")
-HYBRID_MODES = ("switch", "base")  # eval.py --layout: a classical layout around any policy
+PLAN_MODES = ("switch", "observe")
 
 
 def plan_features(obs, plan: Plan):
@@ -312,17 +248,26 @@ def plan_features(obs, plan: Plan):
     return jnp.where(obs.agent_mask[:, None], plan.targets - obs.own[:, 0:2], 0.0)
 
 
-def plan_observing(actor, cfg: LayoutConfig | None = None) -> PlannedPolicy:
+def plan_observing(actor, cfg: LayoutConfig) -> PlannedPolicy:
     """An ``obs_plan`` actor (:func:`jaxcover.networks.make_actor_policy`) as a planned policy:
-    each episode planned from its start line, the actor reading its offset to its target."""
-    return PlannedPolicy("observe", cfg or LayoutConfig(), actor=actor)
+    each episode planned from its start line with ``cfg`` (the config's ``layout`` section),
+    the actor reading its offset to its target."""
+    return PlannedPolicy("observe", cfg, actor=actor)
 
 
-def actor_policy(net, actor_params, ctrl_cfg=None, deterministic: bool = True):
+def actor_policy(net, actor_params, ctrl_cfg=None, deterministic: bool = True, layout_cfg=None):
     """A trained actor as a policy (:func:`jaxcover.networks.make_actor_policy`), planned
-    (:func:`plan_observing`) when it reads its layout target (``net.obs_plan``)."""
+    (:func:`plan_observing`) with ``layout_cfg`` (:class:`LayoutConfig`, the config's
+    ``layout`` section) when it reads its layout target (``net.obs_plan``)."""
     policy = make_actor_policy(net, actor_params, deterministic, ctrl_cfg)
-    return plan_observing(policy) if net.obs_plan else policy
+    if not net.obs_plan:
+        return policy
+    if layout_cfg is None:
+        raise ValueError(
+            "network.obs_plan: the actor reads its layout target; pass layout_cfg, the "
+            "config's layout section it was trained with"
+        )
+    return plan_observing(policy, layout_cfg)
 
 
 class PlannedPolicy:
@@ -333,9 +278,6 @@ class PlannedPolicy:
 
     * ``"switch"``: where the plan is usable, the tracking law toward the agent's target; else
       the wrapped policy's action.
-    * ``"base"``: a residual actor whose base is that tracking law where the plan is usable (its
-      own base elsewhere); its learned correction is added as trained, gated by speed, so at rest
-      the agent holds its target.
     * ``"observe"``: an actor trained with ``network.obs_plan``, which reads its offset to its
       target (:func:`plan_features`) and acts on every episode, usable plan or not
       (:func:`plan_observing`).
@@ -345,9 +287,7 @@ class PlannedPolicy:
         if mode not in PLAN_MODES:
             raise ValueError(f"unknown plan mode {mode!r}: expected one of {PLAN_MODES}")
         if (mode == "switch") == (policy is None) or (mode != "switch") == (actor is None):
-            raise ValueError(
-                "plan mode 'switch' wraps a policy, 'base' a residual actor, 'observe' an actor"
-            )
+            raise ValueError("plan mode 'switch' wraps a policy, 'observe' an actor")
         self.mode, self.cfg, self.policy, self.actor = mode, cfg, policy, actor
 
     def init_plan(self, state, params: EnvParams) -> Plan:
@@ -374,10 +314,7 @@ class PlannedPolicy:
         if self.mode == "observe":
             return self.actor(key, obs, params, own_extra=plan_features(obs, plan))
         track = self.tracking(obs, params, plan)
-        if self.mode == "switch":
-            a = jnp.where(plan.usable, track, self.policy(key, obs, params))
-        else:
-            a = self.actor(key, obs, params, base_fn=lambda b: jnp.where(plan.usable, track, b))
+        a = jnp.where(plan.usable, track, self.policy(key, obs, params))
         return jnp.where(obs.agent_mask[:, None], a, 0.0)
 
 

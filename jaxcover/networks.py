@@ -2,9 +2,7 @@
 
 Actor (shared by all agents, parameter sharing): an LSTM reads the other agents' relative
 positions o~^i, sorted by descending norm (nearest last); padded entries leave the carry
-untouched (beyond the paper, ``actor_encoder: set`` or ``attention`` replaces it with a
-permutation-invariant encoder, ``lstm+set`` / ``lstm+attention`` uses both, and ``lstm_nearest``
-limits the LSTM to the nearest others). Its final hidden state h^i is embedded, concatenated
+untouched. Its final hidden state h^i is embedded, concatenated
 with the internal state s^i and passed through an MLP to the mean of a Gaussian policy; the
 log-std is a learned vector.
 
@@ -27,10 +25,10 @@ import jax.numpy as jnp
 import numpy as np
 from flax import linen as nn
 
+from jaxcover.controller import ControllerConfig, controller_action
 from jaxcover.env import OWN_FEATURES
 from jaxcover.geometry import safe_norm
 
-ENCODERS = ("lstm", "set", "attention", "lstm+set", "lstm+attention")
 PLAN_FEATURES = 2  # network.obs_plan: the offset to the agent's layout target
 
 
@@ -49,22 +47,6 @@ class NetworkConfig:
     max_log_std: float = -0.69  # std <= 0.5 (released clamp)
     a_max: float = 2.0  # action mean = a_max * tanh(.) per axis
     use_ld: bool = False  # also feed l_d (an option beyond the paper)
-    # How the actor reads the other agents. "lstm" (the paper): an LSTM over o~^i sorted by
-    # descending norm. "set" (beyond the paper): a permutation-invariant encoder (DeepSets): a
-    # shared two-layer MLP of width lstm_hidden on each relative position and its norm, then the
-    # masked mean and the masked max over the others. Neither pool depends on how many others
-    # there are, only on where they are, which is what should carry to an unseen agent count.
-    # "attention": the same per-entry MLP, pooled by multi-head attention with a query from the
-    # agent's own state s^i (4 heads), plus the masked max: it can single out a few neighbours.
-    # "lstm+set" / "lstm+attention": both, their outputs concatenated.
-    actor_encoder: str = "lstm"
-    # Beyond the paper: with k > 0 the LSTM reads only the k nearest others (the last k of the
-    # sorted sequence), so from n = k + 1 agents up its input has the same length at every n.
-    lstm_nearest: int = 0
-    # Beyond the paper: the other agents' relative positions, the boundary distance |d| and the
-    # range readings enter the actor in units of l_d instead of input_scale metres, so that the
-    # subcover's length scale (spacing l_d, l_d / 2 from the boundary) reads the same at every n.
-    ld_units: bool = False
     # Beyond the paper: the mean is the classical controller's action plus a learned correction
     # residual_scale * tanh(.), so the initial policy is the controller itself.
     residual: bool = False
@@ -77,31 +59,15 @@ class NetworkConfig:
     # tanh((|a_ctrl| + |v|) / g), so it vanishes where the controller is at rest and the
     # controller's equilibria (the subcovers it reaches) are kept; only transients are learned.
     residual_gate: float = 0.0
-    # Beyond the paper: with k > 0 the gate also opens where the agent's own potential Phi^i
-    # (computable from its observation) is high, tanh((|a_ctrl| + |v| + k Phi^i) / g): at a
-    # local minimum of Phi the controller rests with Phi^i > 0, and the correction may push on.
-    residual_gate_phi: float = 0.0
-    # Beyond the paper: with false, only the agent's own speed opens the gate, tanh(|v| / g)
-    # (plus k Phi^i when residual_gate_phi > 0): at every rest point of the closed loop the
-    # correction is zero, so the policy can only settle where the controller does (a critical
-    # point of Phi), never in a configuration that a learned correction holds against the
-    # controller's force (session 8: the zero-shot n = 7 failures of the planner-cloned actor).
+    # Beyond the paper: with false, only the agent's own speed opens the gate, tanh(|v| / g):
+    # at every rest point of the closed loop the correction is zero, so the policy can only
+    # settle where the controller does (a critical point of Phi), never in a configuration that
+    # a learned correction holds against the controller's force.
     residual_gate_on_action: bool = True
-    # Beyond the paper: a settling base. With r < 1 the potential force f of the residual's base
-    # controller (eqn:fi without damping) is scaled by s = clip(k c |v| / |f|, r, 1): it may
-    # exceed the damping force c |v| at most k-fold (k = residual_settle_ratio), never dropping
-    # below r times itself. Where the controller descends or creeps, f and c v are comparable and
-    # s = 1; where an agent nearly at rest meets a strong force (a start from rest, or a minimum
-    # on a kink of U_h, the domain's medial axis where the nearest edge switches) the force is cut.
-    # At such a minimum the discrete-time controller with the calibrated gains chatters across
-    # the kink and Phi rises above the minimum; the cut force holds it (bench/hold_minimum.py,
-    # train_random107/5). A positive factor on -grad Phi keeps the controller's rest points.
-    residual_settle: float = 1.0
-    residual_settle_ratio: float = 4.0
     # Beyond the paper: the actor also reads its offset to its own target in a per-episode Lloyd
     # layout (jaxcover.layout.plan_features: PLAN_FEATURES more columns at the end of s^i, in
-    # input_scale metres, or l_d with ld_units), planned once from the start line with the
-    # default jaxcover.layout.LayoutConfig. The layout exists at every n and on every polygon,
+    # input_scale metres), planned once from the start line with the config's layout section
+    # (jaxcover.layout.LayoutConfig). The layout exists at every n and on every polygon,
     # so the input carries to an unseen agent count; the critic does not read it.
     obs_plan: bool = False
     # With obs_plan and a non-residual actor: the MLP's output at the same observation with the
@@ -111,30 +77,12 @@ class NetworkConfig:
     plan_anchor: bool = False
 
     def __post_init__(self):
-        if self.actor_encoder not in ENCODERS:
-            raise ValueError(f"actor_encoder must be one of {ENCODERS}, got {self.actor_encoder!r}")
-        if self.lstm_nearest < 0:
-            raise ValueError(f"lstm_nearest must be >= 0 (0: all others), got {self.lstm_nearest}")
-        if self.lstm_nearest and "lstm" not in self.actor_encoder.split("+"):
-            raise ValueError(
-                f"lstm_nearest limits the LSTM, but actor_encoder {self.actor_encoder!r} has none"
-            )
         if self.plan_anchor and (not self.obs_plan or self.residual):
             raise ValueError(
                 "plan_anchor needs obs_plan and a non-residual actor (residual: false)"
             )
         if self.residual_gate < 0:
             raise ValueError(f"residual_gate must be >= 0, got {self.residual_gate}")
-        if self.residual_gate_phi < 0:
-            raise ValueError(f"residual_gate_phi must be >= 0, got {self.residual_gate_phi}")
-        if not 0 < self.residual_settle <= 1:
-            raise ValueError(
-                f"residual_settle must be in (0, 1] (1: off), got {self.residual_settle}"
-            )
-        if self.residual_settle_ratio <= 0:
-            raise ValueError(
-                f"residual_settle_ratio must be positive, got {self.residual_settle_ratio}"
-            )
         for name in (
             "lstm_hidden",
             "lstm_embed",
@@ -187,49 +135,6 @@ class MaskedLSTM(nn.Module):
         return h
 
 
-class SetEncoder(nn.Module):
-    """Permutation-invariant encoder of (..., L, D) with a (..., L) mask (DeepSets): a shared MLP
-    on each entry, then the masked max over the entries concatenated with either their masked
-    mean or, given a ``query`` (..., Q), a multi-head attention pool whose query is a linear map
-    of it. With no valid entry every pool is zero."""
-
-    hidden: int
-    heads: int = 4
-
-    @nn.compact
-    def __call__(self, xs, mask, query=None):
-        from jaxcover.losses import masked_mean  # losses imports this module
-
-        x = jnp.concatenate([xs, safe_norm(xs)[..., None]], axis=-1)
-        e = nn.relu(nn.Dense(self.hidden)(x))
-        e = nn.relu(nn.Dense(self.hidden)(e))
-        m = mask[..., None]
-        mx = jnp.max(jnp.where(m, e, 0.0), axis=-2)  # e >= 0 (relu), so 0 is a neutral floor
-        if query is None:
-            return jnp.concatenate([masked_mean(e, m, axis=-2), mx], -1)
-        h, dh = self.heads, max(self.hidden // self.heads, 1)
-        q = nn.Dense(h * dh)(query).reshape(query.shape[:-1] + (h, dh))
-        k = nn.Dense(h * dh)(e).reshape(e.shape[:-1] + (h, dh))
-        v = nn.Dense(h * dh)(e).reshape(e.shape[:-1] + (h, dh))
-        logits = jnp.einsum("...hd,...lhd->...lh", q, k) / np.sqrt(dh)
-        logits = jnp.where(m, logits, -1e9)
-        w = jnp.where(m, jax.nn.softmax(logits, axis=-2), 0.0)  # (..., L, H)
-        att = jnp.einsum("...lh,...lhd->...hd", w, v).reshape(query.shape[:-1] + (h * dh,))
-        return jnp.concatenate([att, mx], -1)
-
-
-def own_potential(own, others, others_mask, l_d):
-    """Phi^i (eqn:energy-i) from agent i's observation alone: its signed boundary distance and
-    the relative positions of the others. Shapes (..., 8), (..., L, 2), (..., L) -> (...)."""
-    from jaxcover.env import u_h, u_i
-
-    l_d = jnp.broadcast_to(jnp.asarray(l_d), own.shape[:-1])
-    signed = own[..., 7] * own[..., 6]
-    r = safe_norm(others)
-    pair = jnp.where(others_mask, u_i(r, l_d[..., None]), 0.0)
-    return 2.0 * u_h(signed, l_d) + jnp.sum(pair, axis=-1)
-
-
 class Actor(nn.Module):
     cfg: NetworkConfig
 
@@ -241,26 +146,9 @@ class Actor(nn.Module):
         """
         c = self.cfg
         s = c.input_scale
-        if c.ld_units:  # lengths in units of l_d; p, v, the unit vector and the indicator as before
-            if l_d is None:
-                raise ValueError("network.ld_units needs l_d: pass the task's l_d to the actor")
-            # own layout (jaxcover.env.own_features): p 0:2, v 2:4, unit d 4:6, |d| 6, I 7, rays 8:
-            ld = jnp.broadcast_to(jnp.asarray(l_d), own.shape[:-1])[..., None]
-            others_in = others / ld[..., None]
-            own_in = jnp.concatenate(
-                [own[..., :6] * s, own[..., 6:7] / ld, own[..., 7:8] * s, own[..., 8:] / ld], -1
-            )
-        else:
-            others_in, own_in = others * s, own * s
-        parts, hs = c.actor_encoder.split("+"), []
-        if "lstm" in parts:
-            k = c.lstm_nearest or others.shape[-2]  # padding first, nearest last: keep the tail
-            hs.append(MaskedLSTM(c.lstm_hidden)(others_in[..., -k:, :], others_mask[..., -k:]))
-        if "set" in parts:
-            hs.append(SetEncoder(c.lstm_hidden)(others_in, others_mask))
-        if "attention" in parts:
-            hs.append(SetEncoder(c.lstm_hidden)(others_in, others_mask, query=own_in))
-        z = nn.Dense(c.lstm_embed)(jnp.concatenate(hs, -1))
+        own_in = own * s
+        h = MaskedLSTM(c.lstm_hidden)(others * s, others_mask)
+        z = nn.Dense(c.lstm_embed)(h)
         feats = [z, own_in]
         if c.use_ld:
             feats.append(jnp.broadcast_to(l_d * s, own.shape[:-1])[..., None])
@@ -286,10 +174,6 @@ class Actor(nn.Module):
                 speed = safe_norm(own[..., 2:4])
                 if c.residual_gate_on_action:
                     speed = speed + safe_norm(base)
-                if c.residual_gate_phi > 0:
-                    speed = speed + c.residual_gate_phi * own_potential(
-                        own, others, others_mask, l_d
-                    )
                 corr = corr * jnp.tanh(speed / c.residual_gate)[..., None]
             mean = base + corr
         else:
@@ -370,66 +254,29 @@ def init_networks(cfg: NetworkConfig, key, max_agents: int, own_features: int = 
     return pa, pc
 
 
-def settle_scale(cfg: NetworkConfig, ctrl_cfg, obs, params, force=None):
-    """The settling base's factor s = clip(k c |v| / |f|, r, 1) on the controller's potential
-    force f (``force``, computed when not given), per agent (A,); None when
-    ``residual_settle`` is 1 (off)."""
-    if cfg.residual_settle >= 1.0:
-        return None
-    from jaxcover.controller import potential_force
-
-    if force is None:
-        force = potential_force(obs, params.l_d, ctrl_cfg.a_h, ctrl_cfg.a_i, ctrl_cfg.obs_direction)
-    damp = cfg.residual_settle_ratio * ctrl_cfg.c * safe_norm(obs.own[:, 2:4])
-    return jnp.clip(damp / jnp.maximum(safe_norm(force), 1e-9), cfg.residual_settle, 1.0)
-
-
 def base_action(cfg: NetworkConfig, ctrl_cfg, obs, params):
-    """The residual actor's base: the controller's action, its potential force scaled by
-    :func:`settle_scale` when ``cfg.residual_settle`` < 1 (None for non-residual actors)."""
+    """The residual actor's base: the controller's action (None for non-residual actors)."""
     if not cfg.residual:
         return None
-    from jaxcover.controller import ControllerConfig, controller_action, potential_force
-
-    ctrl = ctrl_cfg or ControllerConfig()
-    if cfg.residual_settle >= 1.0:  # off: the controller itself
-        return controller_action(obs, params, ctrl)
-    f = potential_force(obs, params.l_d, ctrl.a_h, ctrl.a_i, ctrl.obs_direction)  # once
-    s = settle_scale(cfg, ctrl, obs, params, force=f)
-    return controller_action(obs, params, ctrl, force=s[:, None] * f)
-
-
-def make_base_policy(cfg: NetworkConfig, ctrl_cfg):
-    """A residual actor's base alone (no learned correction) as ``policy(key, obs, params)``:
-    the controller, on the settling base when ``cfg.residual_settle`` < 1."""
-
-    def policy(key, obs, params):
-        return jnp.where(obs.agent_mask[:, None], base_action(cfg, ctrl_cfg, obs, params), 0.0)
-
-    return policy
+    return controller_action(obs, params, ctrl_cfg or ControllerConfig())
 
 
 def make_actor_policy(cfg: NetworkConfig, actor_params, deterministic: bool = True, ctrl_cfg=None):
     """A trained actor as ``policy(key, obs, env_params) -> action`` (eval/rollouts).
 
-    ``base_fn(base) -> base`` (optional) replaces a residual actor's base action, e.g. by a
-    planner's (:class:`jaxcover.layout.PlannedPolicy`). ``own_extra`` (A, k) is appended to the
-    actor's s^i (``obs_plan``: :func:`jaxcover.layout.plan_features`; the base and the
-    controller read the observation as it is). An ``obs_plan`` actor needs it: run it as
-    :func:`jaxcover.layout.plan_observing`, which plans each episode."""
+    ``own_extra`` (A, k) is appended to the actor's s^i (``obs_plan``:
+    :func:`jaxcover.layout.plan_features`; the base and the controller read the observation as
+    it is). An ``obs_plan`` actor needs it: run it as :func:`jaxcover.layout.plan_observing`,
+    which plans each episode."""
     actor = Actor(cfg)
 
-    def policy(key, obs, params, base_fn=None, own_extra=None):
+    def policy(key, obs, params, own_extra=None):
         if cfg.obs_plan and own_extra is None:
             raise ValueError(
                 "network.obs_plan: the actor reads its layout target; run it as "
                 "jaxcover.layout.plan_observing(policy), which plans each episode"
             )
         base = base_action(cfg, ctrl_cfg, obs, params)
-        if base_fn is not None:
-            if base is None:
-                raise ValueError("base_fn needs a residual actor (network.residual)")
-            base = base_fn(base)
         own = obs.own if own_extra is None else jnp.concatenate([obs.own, own_extra], -1)
         mean, log_std = actor.apply(
             actor_params, own, obs.others, obs.others_mask, params.l_d, base

@@ -24,33 +24,17 @@ count without targets) gets the classical controller's action.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxcover import subcover
+from jaxcover.config import PlannerConfig
 from jaxcover.controller import ControllerConfig, controller_action
+from jaxcover.domains import unique_domains
 from jaxcover.env import Observation, clip_norm
 from jaxcover.geometry import Polygon
-
-
-@dataclass(frozen=True)
-class PlannerConfig:
-    gain: float = 4.0  # k: velocity-tracking gain (1/s)
-    alpha: float = 0.5  # braking margin: plan with alpha * a_max
-    blend: float = 0.5  # metres from the target where the controller takes over
-    sweeps: int = 3  # pairwise-swap passes per agent
-    seed: int = 0  # of the multi-start minimum-Phi descent that gives the targets
-
-    def __post_init__(self):
-        if self.gain <= 0 or not 0 < self.alpha <= 1 or self.blend <= 0 or self.sweeps < 0:
-            raise ValueError(
-                "planner needs gain > 0, 0 < alpha <= 1, blend > 0 and sweeps >= 0, got "
-                f"gain={self.gain}, alpha={self.alpha}, blend={self.blend}, sweeps={self.sweeps}"
-            )
-
 
 SIGNATURE_TOL = 1e-3  # L1 distance below which two signatures name the same domain
 
@@ -74,9 +58,6 @@ def polygon_signature(polygon: Polygon) -> jax.Array:
 
 def make_target_table(pairs, max_agents: int, seed: int = 0) -> TargetTable:
     """Targets for (Domain, n) pairs: each pair's minimum-Phi configuration (host-side)."""
-    from jaxcover import subcover
-    from jaxcover.domains import unique_domains
-
     # e.g. two user files' 'user0', or a user polygon named 'square', are refused
     by_name = {d.name: d for d in unique_domains([d for d, _ in pairs], "planner targets")}
     names = list(by_name)
@@ -155,12 +136,8 @@ def planner_action(
     table: TargetTable,
     cfg: PlannerConfig,
     ctrl: ControllerConfig,
-    handover=None,
 ):
-    """The expert's (A, 2) accelerations for one environment (module docstring).
-
-    ``handover(obs, params) -> (A, 2)`` is the law it blends into near the targets; None is the
-    classical controller (a residual actor's settling base, for an actor on one)."""
+    """The expert's (A, 2) accelerations for one environment (module docstring)."""
     p, v, mask = obs.own[:, 0:2], obs.own[:, 2:4], obs.agent_mask
     diff = jnp.sum(jnp.abs(table.signatures - polygon_signature(params.polygon)), axis=-1)
     d_idx = jnp.argmin(diff)
@@ -174,16 +151,13 @@ def planner_action(
     e = t[assignment(p, t, mask, cfg.sweeps)] - p
     a_plan, dist = tracking_action(e, v, params.v_max, params.a_max, cfg.gain, cfg.alpha)
     w = jnp.where(known, jnp.clip(dist / cfg.blend, 0.0, 1.0), 0.0)
-    near = controller_action(obs, params, ctrl) if handover is None else handover(obs, params)
-    a = w * a_plan + (1.0 - w) * near
+    a = w * a_plan + (1.0 - w) * controller_action(obs, params, ctrl)
     return jnp.where(mask[:, None], clip_norm(a, params.a_max), 0.0)
 
 
-def make_planner_expert(
-    table: TargetTable, cfg: PlannerConfig, ctrl: ControllerConfig, handover=None
-):
+def make_planner_expert(table: TargetTable, cfg: PlannerConfig, ctrl: ControllerConfig):
     """``expert(obs, params) -> action``, the form :func:`jaxcover.bc.pretrain` takes."""
-    return lambda obs, params: planner_action(obs, params, table, cfg, ctrl, handover)
+    return lambda obs, params: planner_action(obs, params, table, cfg, ctrl)
 
 
 def make_planner_policy(table: TargetTable, cfg: PlannerConfig, ctrl: ControllerConfig):

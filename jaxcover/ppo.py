@@ -27,9 +27,9 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from jaxcover import bc, losses, metrics, parallel, tasks
+from jaxcover import bc, losses, metrics, parallel, planner, tasks
+from jaxcover import checkpoint as ckpt
 from jaxcover.config import TrainConfig
-from jaxcover.controller import controller_action
 from jaxcover.env import CoverageEnv, EnvParams, Observation, own_width
 from jaxcover.networks import (
     Actor,
@@ -151,26 +151,11 @@ def make_bc_expert(config: TrainConfig, bc_pairs):
     """The demonstrator of ``bc.expert`` as ``expert(obs, params) -> action``, or None for the
     plain classical controller (:func:`jaxcover.bc.pretrain`'s default). ``bc_pairs``: the
     (domain, n) pairs that get trajectories (the planner's targets are computed for them, on
-    the host). With ``bc.expert_avoid`` > 0 its actions pass through the separation layer."""
-    cfg_bc, cfg_net = config.bc, config.network
-    expert = None
-    if cfg_bc.expert == "planner":
-        from jaxcover import planner
-
-        table = planner.make_target_table(bc_pairs, config.env.max_agents, config.planner.seed)
-        # near its targets the expert hands over to the settling actor's own base controller
-        settles = cfg_net.residual and cfg_net.residual_settle < 1.0
-        handover = functools.partial(base_action, cfg_net, config.controller) if settles else None
-        expert = planner.make_planner_expert(table, config.planner, config.controller, handover)
-    if cfg_bc.expert_avoid > 0:
-        from jaxcover import safety
-
-        inner = expert or (lambda obs, params: controller_action(obs, params, config.controller))
-        layered = safety.with_avoidance(
-            lambda key, obs, params: inner(obs, params), cfg_bc.expert_avoid, config.env.dt
-        )
-        expert = lambda obs, params: layered(None, obs, params)  # noqa: E731
-    return expert
+    the host)."""
+    if config.bc.expert != "planner":
+        return None
+    table = planner.make_target_table(bc_pairs, config.env.max_agents, config.planner.seed)
+    return planner.make_planner_expert(table, config.planner, config.controller)
 
 
 def make_train(
@@ -262,11 +247,11 @@ def make_train(
             state.critic_params,
             cfg_ppo.gamma,
             cfg_ppo.reward_scale,
-            cfg_ppo.reward_log_scale,
             cfg_ppo.objective,
             bc_expert(),
             bc_log_fn,
             state.tag,
+            layout_cfg=config.layout,
         )
         state = state.replace(
             actor_params=pa,
@@ -282,8 +267,6 @@ def make_train(
 
     def warm_params():
         if "params" not in warm:
-            from jaxcover import checkpoint as ckpt
-
             one = jax.tree.map(  # the state's shapes with a leading seed axis of 1
                 lambda x: jax.ShapeDtypeStruct((1, *x.shape), x.dtype),
                 jax.eval_shape(init_bc_free, jax.random.PRNGKey(0)),
@@ -377,7 +360,7 @@ def make_train(
         tfrac = jnp.broadcast_to((jnp.arange(T, dtype=jnp.float32) / T)[:, None], reward.shape[:2])
         if cfg_ppo.objective == "time":  # the logged episode_return is then this objective's
             reward = losses.time_reward(phi, agent_mask)
-        scaled = losses.shape_reward(reward, cfg_ppo.reward_scale, cfg_ppo.reward_log_scale)
+        scaled = losses.shape_reward(reward, cfg_ppo.reward_scale)
         values = critic.apply(rs.critic_params, own, agent_mask, l_d, tfrac)  # (T, B, A)
         if cfg_ppo.advantage == "mc":
             target = bc.discounted_returns(scaled, cfg_ppo.gamma)

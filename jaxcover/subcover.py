@@ -40,6 +40,7 @@ import numpy as np
 import optax
 
 from jaxcover import geometry
+from jaxcover.checkpoint import atomic_write
 from jaxcover.env import EnvConfig, EnvParams, make_params, total_potential
 from jaxcover.geometry import Polygon
 from jaxcover.metrics import PHI_THRESHOLD
@@ -262,8 +263,6 @@ def _write_cache(path: str, fresh: dict) -> None:
     """Add ``fresh`` entries to the user cache: merged with the file as it is now (another run
     may have added entries since this one read it), written atomically. A cache that cannot
     be written is a warning, as an unreadable one is: the estimates are in the results."""
-    from jaxcover.checkpoint import atomic_write
-
     try:
         merged = {**_read_cache(path), **fresh}
         atomic_write(path, json.dumps(merged, indent=1, sort_keys=True).encode())

@@ -300,6 +300,63 @@ def test_broken_policy_files_are_named(tmp_path):
         main(["--policy", str(other), "--no-figures"])
 
 
+def test_old_policy_files_load_and_removed_options_are_refused(tmp_path):
+    """Every shipped policy file loads. A saved config that holds a removed option at its old
+    default loads as if it did not (the same actor); at another value it is refused in one line
+    naming the option. A config without a layout section gets the default layout."""
+    import glob
+
+    import jax
+    from flax import serialization
+
+    from jaxcover import checkpoint as ckpt
+    from jaxcover.config import REMOVED_OPTIONS, LayoutConfig, load_config, to_dict
+
+    files = sorted(glob.glob(os.path.join(ROOT, "policies", "*.msgpack")))
+    assert len(files) >= 3
+    for path in files:
+        params, cfg, _ = ckpt.load_policy(path)
+        assert cfg.layout == LayoutConfig()  # saved without a layout section
+    path = os.path.join(ROOT, "policies", "residual.msgpack")
+    raw = serialization.msgpack_restore(open(path, "rb").read())
+    saved = json.loads(raw["config"])
+    assert "layout" not in saved
+    params, cfg, _ = ckpt.load_policy(path)
+
+    def write(config, name):
+        f = tmp_path / name
+        f.write_bytes(serialization.msgpack_serialize({**raw, "config": json.dumps(config)}))
+        return str(f)
+
+    old = json.loads(raw["config"])
+    for key, value in REMOVED_OPTIONS.items():
+        section, name = key.split(".")
+        old[section][name] = value
+    params2, cfg2, _ = ckpt.load_policy(write(old, "old.msgpack"))
+    assert cfg2 == cfg
+    for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(params2), strict=True):
+        np.testing.assert_array_equal(a, b)
+    for key, value in (("network.residual_settle", 0.5), ("network.ld_units", 1)):
+        section, name = key.split(".")
+        bad = json.loads(raw["config"])
+        bad[section][name] = value
+        with pytest.raises(ValueError, match=re.escape(f"'{key}' sets a removed option")) as e:
+            ckpt.load_policy(write(bad, "bad.msgpack"))
+        assert "\n" not in str(e.value)
+    # a run's config.yaml likewise; the layout section is saved with the rest
+    cfg_yaml = tmp_path / "config.yaml"
+    cfg_yaml.write_text("network:\n  actor_encoder: lstm\nlayout:\n  restarts: 4\n")
+    got = load_config(str(cfg_yaml))
+    assert got.layout.restarts == 4 and to_dict(got)["layout"]["restarts"] == 4
+    cfg_yaml.write_text("network:\n  actor_encoder: set\n")
+    with pytest.raises(ValueError, match="'network.actor_encoder' sets a removed option"):
+        load_config(str(cfg_yaml))
+    with pytest.raises(ValueError, match="layout select must be one of"):
+        load_config(None, ["layout.select=best"])
+    with pytest.raises(ValueError, match="unknown config key 'layout.grids'"):
+        load_config(None, ["layout.grids=4"])
+
+
 def test_lower_bound_below_achieved_times():
     """Every successful episode's convergence time is at least its physical lower bound."""
     import jax
@@ -467,77 +524,6 @@ def test_eval_cli_planner_expert(tmp_path):
     got = {(d.name, n) for d, n in planner_pairs(EnvConfig(), "square", (8,), figures=True)}
     assert got == {("square", 8)} | {(d.name, n) for d, n in figure_cases(EnvConfig()).values()}
     assert [(d.name, n) for d, n in planner_pairs(EnvConfig(), "square", (8,))] == [("square", 8)]
-
-
-def test_eval_gate_override():
-    """--gate re-runs a residual actor with another speed gate: same action at rest, not moving."""
-    import os
-
-    import jax
-
-    from jaxcover.controller import make_controller_policy
-    from jaxcover.env import CoverageEnv
-    from jaxcover.evalcli import RESIDUAL_POLICY, load_policy_for_eval
-
-    if not os.path.exists(RESIDUAL_POLICY):
-        pytest.skip("no shipped policy")
-    trained, cfg = load_policy_for_eval(RESIDUAL_POLICY)
-    regated, cfg2 = load_policy_for_eval(RESIDUAL_POLICY, gate=2.5)
-    ungated, _ = load_policy_for_eval(RESIDUAL_POLICY, gate=0.0)
-    assert cfg.network.residual_gate not in (0.0, 2.5) and not cfg.network.residual_gate_on_action
-    assert cfg2.network.residual_gate == 2.5 and cfg2.env == cfg.env
-    env = CoverageEnv(cfg.env)
-    p = jax.tree.map(lambda x: x[0], tasks.params_from_specs(cfg.env, ["square:9"]))
-    key = jax.random.PRNGKey(0)
-    state, obs = env.reset(key, p)  # at rest: the speed gate is closed for every g > 0
-    act = lambda pol, o: np.asarray(pol(key, o, p))
-    np.testing.assert_allclose(act(trained, obs), act(regated, obs), atol=1e-6)
-    assert np.abs(act(trained, obs) - act(ungated, obs)).max() > 1e-3
-    ctrl = make_controller_policy(cfg.controller)
-    for _ in range(20):  # the controller sets the agents moving
-        state, obs, *_ = env.step(state, ctrl(key, obs, p), p)
-    assert np.abs(act(trained, obs) - act(regated, obs)).max() > 1e-3
-    with pytest.raises(SystemExit, match="--gate"):
-        main(["--policy", "controller", "--gate", "1", "--no-figures"])
-    with pytest.raises(SystemExit, match=r"--gate must be >= 0 \(m/s\), got -1"):
-        main(["--gate", "-1", "--no-figures"])
-    with pytest.raises(ValueError, match=r"gate must be >= 0 \(m/s\), got -1"):
-        load_policy_for_eval(RESIDUAL_POLICY, gate=-1.0)
-
-
-def test_eval_settle_override():
-    """--settle re-runs a residual actor with the settling base: the trained actor with r = 1,
-    another action at rest with r < 1; bad specs and non-residual policies are refused."""
-    import os
-
-    import jax
-
-    from jaxcover.env import CoverageEnv
-    from jaxcover.evalcli import RESIDUAL_POLICY, load_policy_for_eval, parse_settle
-
-    if not os.path.exists(RESIDUAL_POLICY):
-        pytest.skip("no shipped policy")
-    trained, cfg = load_policy_for_eval(RESIDUAL_POLICY)
-    same, _ = load_policy_for_eval(RESIDUAL_POLICY, settle=(1.0, None))
-    settled, cfg2 = load_policy_for_eval(RESIDUAL_POLICY, settle=parse_settle("0.25:0.5"))
-    assert cfg.network.residual_settle == 1.0  # the shipped actor was trained without it
-    assert (cfg2.network.residual_settle, cfg2.network.residual_settle_ratio) == (0.25, 0.5)
-    env = CoverageEnv(cfg.env)
-    p = jax.tree.map(lambda x: x[0], tasks.params_from_specs(cfg.env, ["square:9"]))
-    key = jax.random.PRNGKey(0)
-    g = np.array([-10.0, 0.0, 10.0]) / 3.0  # near the 3x3 grid, at rest: small, unclipped forces
-    grid = np.stack(np.meshgrid(g, g), -1).reshape(9, 2)
-    _, obs = env.reset_to(grid + 0.1 * np.random.default_rng(0).standard_normal((9, 2)), p)
-    act = lambda pol: np.asarray(pol(key, obs, p))
-    np.testing.assert_array_equal(act(trained), act(same))
-    assert np.abs(act(trained) - act(settled)).max() > 1e-3
-    assert parse_settle("0.5") == (0.5, None)
-    with pytest.raises(ValueError, match="settle must read R or R:K"):
-        parse_settle("0.5:fast")
-    with pytest.raises(SystemExit, match="--settle applies to a residual actor"):
-        main(["--policy", "controller", "--settle", "0.5", "--no-figures"])
-    with pytest.raises(SystemExit, match=r"residual_settle must be in \(0, 1\]"):
-        main(["--policy", RESIDUAL_POLICY, "--settle", "0", "--no-figures"])
 
 
 def test_paired_times_on_hand_made_episodes():

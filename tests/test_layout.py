@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 
 import chex
 import jax
@@ -218,11 +219,10 @@ def test_a_margin_makes_usability_stricter():
         layout.LayoutConfig(margin=-0.01)
 
 
-@pytest.mark.parametrize("mode", ["switch", "base"])
-def test_planned_episode_fn_equals_the_vmapped_rollout(mode):
-    """evaluation's host-side path for a planned policy (plans first; in 'switch' the tracking
-    law alone where the plan is usable and the wrapped policy elsewhere) gives the Phi curves
-    of rollout() vmapped over the same keys, where every episode plans and runs both."""
+def test_planned_episode_fn_equals_the_vmapped_rollout():
+    """evaluation's host-side path for a planned policy (plans first; then the tracking law
+    alone where the plan is usable and the wrapped policy elsewhere) gives the Phi curves of
+    rollout() vmapped over the same keys, where every episode plans and runs both."""
     from jaxcover import evaluation as EV
     from jaxcover.networks import NetworkConfig, init_networks, make_actor_policy
 
@@ -230,10 +230,7 @@ def test_planned_episode_fn_equals_the_vmapped_rollout(mode):
     net = NetworkConfig(lstm_hidden=8, lstm_embed=8, actor_hidden=(8,), residual=True)
     pa, _ = init_networks(net, jax.random.PRNGKey(0), 7)
     actor = make_actor_policy(net, pa, True, ControllerConfig())
-    if mode == "switch":
-        pol = layout.PlannedPolicy("switch", SMALL, policy=actor)
-    else:
-        pol = layout.PlannedPolicy("base", SMALL, actor=actor)
+    pol = layout.PlannedPolicy("switch", SMALL, policy=actor)
     key = jax.random.PRNGKey(5)  # _starts' keys are split(key)
     phi, lb, stats = EV.make_episode_fn(env, pol)(key, params)
     want = jax.jit(jax.vmap(lambda k, p: rollout(env, pol, k, p).phi))(keys, params)
@@ -300,36 +297,37 @@ def test_planned_policy_checks_its_arguments():
     ctrl = make_controller_policy(ControllerConfig())
     with pytest.raises(ValueError, match="unknown plan mode"):
         layout.PlannedPolicy("track", CFG, policy=ctrl)
-    with pytest.raises(ValueError, match="'base' a residual actor"):
-        layout.PlannedPolicy("base", CFG, policy=ctrl)
+    with pytest.raises(ValueError, match="'observe' an actor"):
+        layout.PlannedPolicy("observe", CFG, policy=ctrl)
     with pytest.raises(ValueError, match="lloyd_iters"):
         layout.LayoutConfig(lloyd_iters=0)
     with pytest.raises(ValueError, match="restarts"):
         layout.LayoutConfig(restarts=0)
 
 
-def test_parse_layout_config_reads_fields_and_names_bad_ones():
-    cfg = layout.parse_layout_config(" grid=64, lloyd_iters=60,jitter=0.1 ")
-    assert (cfg.grid, cfg.lloyd_iters, cfg.jitter) == (64, 60, 0.1)
-    assert cfg.restarts == layout.LayoutConfig().restarts  # not named: the default
-    assert layout.parse_layout_config("", cfg) == cfg
-    with pytest.raises(ValueError, match="unknown layout setting 'grids'"):
-        layout.parse_layout_config("grids=64")
-    with pytest.raises(ValueError, match="grid needs an int value"):
-        layout.parse_layout_config("grid=6.5")
-    with pytest.raises(ValueError, match="restarts needs an int value"):
-        layout.parse_layout_config("restarts")
-    with pytest.raises(ValueError, match="restarts >= 1"):
-        layout.parse_layout_config("restarts=0")
-    assert layout.parse_layout_config("select=lowest").select == "lowest"
-    with pytest.raises(ValueError, match="select must be one of"):
-        layout.parse_layout_config("select=best")
+def test_layout_section_of_the_config_reads_fields_and_names_bad_ones():
+    """The config's layout section (TrainConfig.layout, layout.LayoutConfig): defaults, set
+    fields, and bad values named."""
+    from jaxcover.config import ConfigError, TrainConfig, load_config
+
+    assert TrainConfig().layout == layout.LayoutConfig()
+    cfg = load_config(None, ["layout.grid=64", "layout.lloyd_iters=60", "layout.jitter=0.1"])
+    assert (cfg.layout.grid, cfg.layout.lloyd_iters, cfg.layout.jitter) == (64, 60, 0.1)
+    assert cfg.layout.restarts == layout.LayoutConfig().restarts  # not named: the default
+    for override, match in (
+        ("layout.grids=64", "unknown config key 'layout.grids'"),
+        ("layout.grid=6.5", "'layout.grid' must be an integer"),
+        ("layout.restarts=0", "restarts >= 1"),
+        ("layout.select=best", "select must be one of"),
+        ("layout.margin=.nan", "'layout.margin' must be a finite number"),
+    ):
+        with pytest.raises(ConfigError, match=re.escape(match)):
+            load_config(None, [override])
+    assert load_config(None, ["layout.select=lowest"]).layout.select == "lowest"
     # a NaN margin or lr made every plan unusable and the hybrid its fallback, silently
-    for spec in ("margin=nan", "lr=nan", "jitter=inf", "gain=inf"):
-        with pytest.raises(ValueError, match=f"\\['{spec.split('=')[0]}'\\] must be finite"):
-            layout.parse_layout_config(spec)
-    with pytest.raises(ValueError, match="grid given twice"):
-        layout.parse_layout_config("grid=16,grid=64")
+    for name in ("margin", "lr", "jitter", "gain"):
+        with pytest.raises(ValueError, match=f"\\['{name}'\\] must be finite"):
+            layout.LayoutConfig(**{name: float("nan")})
 
 
 def test_eval_cli_layout_switch_on_the_controller(tmp_path, capsys):
@@ -356,13 +354,7 @@ def test_eval_cli_layout_switch_on_the_controller(tmp_path, capsys):
     header, *lines = (tmp_path / "o" / "results.csv").read_text().splitlines()
     col = header.split(",").index("plan_usable_rate")
     assert [ln.split(",")[col] for ln in lines] == ["1.0", "nan"]
-    with pytest.raises(SystemExit, match="--layout base needs a residual actor"):
+    with pytest.raises(SystemExit):  # argparse: invalid choice
         main(["--policy", "controller", "--layout", "base", "--no-figures"])
-    with pytest.raises(SystemExit, match="restarts >= 1"):
-        main([*argv, "--layout-restarts", "0"])
-    with pytest.raises(SystemExit, match="unknown layout setting 'grids'"):
-        main([*argv, "--layout-config", "grids=8"])
-    with pytest.raises(SystemExit, match="need --layout"):
-        main(["--layout-restarts", "2", "--no-figures"])
     with pytest.raises(SystemExit, match="not the planner"):
         main(["--policy", "planner", "--layout", "switch", "--no-figures"])

@@ -40,6 +40,7 @@ TINY = [
     "bc.dagger_steps=20",
     "ppo.iterations=0",
     "ppo.envs=[square:4]",
+    "layout.restarts=4",  # the layout section: the expert's, the learner's and eval's plans
 ]
 
 
@@ -149,6 +150,17 @@ def test_generate_data_keeps_each_trajectorys_plan_and_sample_batch_reads_it():
     np.testing.assert_allclose(np.asarray(label), np.asarray(want_label), atol=1e-5)
 
 
+def test_obs_plan_pretraining_needs_the_layout_section():
+    """bc.pretrain plans with the layout section it is given, never a default of its own."""
+    env, params, _, _ = _obs()
+    task = jax.tree.map(lambda x: x[None], params)
+    pa, pc = init_networks(NET, jax.random.PRNGKey(0), 6)
+    bc_cfg = load_config(None, TINY).bc
+    with pytest.raises(ValueError, match="layout_cfg"):
+        bc.pretrain(env, ControllerConfig(), NET, bc_cfg, task, jax.random.PRNGKey(1), pa, pc,
+                    0.99, 0.01)  # fmt: skip
+
+
 def test_obs_plan_refuses_ppo_iterations():
     with pytest.raises(ConfigError, match="obs_plan is trained by BC/DAgger only"):
         load_config(None, ["network.obs_plan=true", "ppo.iterations=2"])
@@ -164,8 +176,9 @@ def tiny_run():
 
 
 def test_tiny_obs_plan_run_learns_saves_loads_and_evaluates(tiny_run, tmp_path, capsys):
-    """BC on the planned expert lowers the loss; the policy file rebuilds an obs_plan actor
-    that eval loads as a planned policy ('observe') and evaluates; --layout is refused."""
+    """BC on the planned expert lowers the loss; the policy file records the layout section and
+    rebuilds an obs_plan actor that eval loads as a policy planned with it ('observe') and
+    evaluates; --layout is refused."""
     from jaxcover import evalcli
 
     cfg, rs, m = tiny_run
@@ -177,6 +190,9 @@ def test_tiny_obs_plan_run_learns_saves_loads_and_evaluates(tiny_run, tmp_path, 
     pol, got = evalcli.load_policy_for_eval(path)
     assert isinstance(pol, layout.PlannedPolicy) and pol.mode == "observe"
     assert got.network.obs_plan
+    assert got.layout == cfg.layout == pol.cfg and pol.cfg.restarts == 4
+    with pytest.raises(ValueError, match="layout_cfg"):
+        layout.actor_policy(got.network, rs.actor_params)
     env = CoverageEnv(dataclasses.replace(cfg.env, max_steps=40))
     params = make_params(env.config, domains.square().polygon(), 4)
     from jaxcover.rollout import rollout

@@ -74,20 +74,17 @@ def test_planner_action_tracks_then_hands_over_to_the_controller():
     a = np.asarray(planner.planner_action(obs, params, table, cfg, ctrl))
     np.testing.assert_allclose(np.linalg.norm(a, axis=-1), float(params.a_max), rtol=1e-4)
     assert np.all(a[:, 1] > 0.9 * np.linalg.norm(a, axis=-1))  # upwards, to targets above
-    # a handover law replaces the controller near the targets, and only there
-    near = t + 0.05  # within planner.blend of every target: mostly the handover law
+    # within planner.blend of the targets: the tracking law blended into the controller
+    near = t + 0.05
     obs = env._observe(near, jnp.zeros_like(t), mask, params)[0]
-    const = lambda o, p: jnp.full((9, 2), 0.3)  # noqa: E731
-    plain = np.asarray(planner.planner_action(obs, params, table, cfg, ctrl))
-    handed = np.asarray(planner.planner_action(obs, params, table, cfg, ctrl, const))
-    w = np.clip(0.05 * np.sqrt(2.0) / cfg.blend, 0.0, 1.0)
-    ctrl_a = np.asarray(controller_action(obs, params, ctrl))
-    np.testing.assert_allclose(handed - plain, (1 - w) * (0.3 - ctrl_a), atol=1e-5)
-    far = env._observe(start, jnp.zeros_like(t), mask, params)[0]
-    np.testing.assert_array_equal(
-        planner.planner_action(far, params, table, cfg, ctrl, const),
-        planner.planner_action(far, params, table, cfg, ctrl),
+    a = np.asarray(planner.planner_action(obs, params, table, cfg, ctrl))
+    track, dist = planner.tracking_action(
+        t - near, jnp.zeros_like(t), params.v_max, params.a_max, cfg.gain, cfg.alpha
     )
+    w = np.clip(np.asarray(dist) / cfg.blend, 0.0, 1.0)
+    want = w * np.asarray(track) + (1 - w) * np.asarray(controller_action(obs, params, ctrl))
+    assert 0 < w.min() and w.max() < 1
+    np.testing.assert_allclose(a, want, atol=1e-5)
 
 
 def test_table_tells_domains_apart_and_falls_back_to_the_controller():

@@ -105,30 +105,6 @@ def test_parse_and_cli(tmp_path, capsys):
     assert data["rows"][0]["min_separation_min"] > 0.4
 
 
-def test_bc_expert_with_the_layer():
-    """``bc.expert_avoid``: the demonstrator's actions pass through the layer (the controller
-    here): the same action far apart, the layered one where two agents are close; a negative
-    distance is a config error that names the key."""
-    from jaxcover.config import ConfigError, load_config
-    from jaxcover.ppo import make_bc_expert
-
-    assert make_bc_expert(load_config("configs/smoke.yaml"), []) is None  # the plain controller
-    cfg = load_config("configs/smoke.yaml", ["bc.expert_avoid=0.5"])
-    expert = make_bc_expert(cfg, [])
-    ctrl = make_controller_policy(cfg.controller)
-    key = jax.random.PRNGKey(0)
-    for pos, close in (
-        ([[-3.0, 0.0], [3.0, 0.0], [0.0, 4.0]], False),
-        ([[0, 0], [0.3, 0], [0, 4]], True),
-    ):
-        _, obs = ENV.reset_to(jnp.asarray(np.pad(np.asarray(pos, float), ((0, 1), (0, 0)))), PARAMS)
-        want = S.with_avoidance(ctrl, 0.5, DT)(key, obs, PARAMS)
-        np.testing.assert_allclose(expert(obs, PARAMS), want, atol=1e-6)
-        assert np.allclose(want, ctrl(key, obs, PARAMS)) != close
-    with pytest.raises(ConfigError, match="bc.expert_avoid"):
-        load_config("configs/smoke.yaml", ["bc.expert_avoid=-1"])
-
-
 def test_override_weight_includes_the_stopping_gap():
     """Two agents closing at w = 2 m/s (a_max 2, dt 0.1): gap w^2/(4 a_max) + w dt = 0.7 m, so
     with D = 0.5 the weight is clip((1.5 D + 0.7 - r) / (0.5 D), 0, 1); a third agent far away

@@ -6,7 +6,6 @@ import os
 import re
 import subprocess
 import sys
-from types import SimpleNamespace
 
 import chex
 import jax
@@ -19,7 +18,6 @@ from jaxcover import checkpoint as ckpt
 from jaxcover import ppo, tasks
 from jaxcover.config import ConfigError, load_config
 from jaxcover.env import EnvConfig
-from jaxcover.networks import settle_scale
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -153,20 +151,15 @@ def test_dagger_rounds_aggregate_and_fit(trainer, tmp_path):
     a = bc.generate_expert_data(env, cfg.controller, key, sub, 0.99, 0.01)
     b = bc.generate_data(env, make_controller_policy(cfg.controller), key, sub, 0.99, 0.01)
     np.testing.assert_array_equal(np.asarray(a.pos), np.asarray(b.pos))
-    # BC fits a settling residual actor on its own base; the label stays the expert's action
+    # BC fits a residual actor on its own base, the controller; the label is the expert's action
     low = dataclasses.replace(cfg.controller, a_h=0.2, a_i=0.2)  # no action clipped to a_max
-    obs, label, base, _, l_d, _ = bc.sample_batch(env, low, a, key, 64)
+    obs, label, base, *_ = bc.sample_batch(env, low, a, key, 64)
     np.testing.assert_array_equal(base, label)  # the controller is the expert and the base
-    net = dataclasses.replace(cfg.network, residual=True, residual_settle=0.25)
+    net = dataclasses.replace(cfg.network, residual=True)
     obs2, label2, base2, *_ = bc.sample_batch(env, low, a, key, 64, None, net)
     np.testing.assert_array_equal(obs2.own, obs.own)
     np.testing.assert_array_equal(label2, label)
-    scale = jax.vmap(lambda o, ld: settle_scale(net, low, o, SimpleNamespace(l_d=ld)))(obs, l_d)
-    scale, real = np.asarray(scale), np.asarray(obs.agent_mask)
-    fast, slow = real & (scale > 1 - 1e-6), real & (scale < 0.9)
-    assert fast.any() and slow.any()
-    np.testing.assert_allclose(np.asarray(base2)[fast], np.asarray(label)[fast], atol=1e-5)
-    assert np.abs(np.asarray(base2) - np.asarray(label))[slow].max() > 1e-3
+    np.testing.assert_allclose(np.asarray(base2), np.asarray(label), atol=1e-6)
 
 
 def test_library_init_from_checkpoint(tmp_path, jitted):
@@ -566,7 +559,11 @@ def test_train_cli_end_to_end(tmp_path, capsys):
     assert r.returncode == 0, r.stderr[-3000:]
     assert (out / "policy.msgpack").exists() and (out / "config.yaml").exists()
     lines = (out / "metrics.jsonl").read_text().strip().splitlines()
-    assert len(lines) == 2
+    rows = [json.loads(x) for x in lines]  # iteration 0: the BC start's mean-action evaluation
+    assert [r["iteration"] for r in rows] == [0, 1, 2]
+    assert 0.0 <= rows[0]["eval_success_rate"] <= 1.0 and "episode_return" not in rows[0]
+    for key in ("explained_variance", "explained_variance_inside", "approx_kl", "clip_frac"):
+        assert key in rows[1] and key in rows[2]
     main = _train_main()
 
     def fails(args, match):
@@ -589,7 +586,7 @@ def test_train_cli_end_to_end(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "ppo.iterations 2 -> 4" in printed and "resumed from iteration 2" in printed
     its = [json.loads(x)["iteration"] for x in (out / "metrics.jsonl").read_text().splitlines()]
-    assert its == [1, 2, 3, 4]
+    assert its == [0, 1, 2, 3, 4]
     # shortening past the newest checkpoint is refused, and nothing is written
     fails([*argv, "--resume", "--set", "ppo.iterations=3"], "at iteration 4, past ppo.iterations=3")
     assert saved_iterations(out) == 4
@@ -651,7 +648,7 @@ def test_train_cli_resume_never_starts_over(tmp_path, capsys, trainer):
     main = _train_main()
     main([*argv, "--set", "ppo.iterations=3", "--set", "log_every=2"])
     its = [json.loads(x)["iteration"] for x in (out / "metrics.jsonl").read_text().splitlines()]
-    assert its == [2, 3]  # every second iteration, and the last
+    assert its == [0, 2, 3]  # the BC start, every second iteration, and the last
     # train.py's iteration-0 state (after BC) is trainer.init(PRNGKey(seed)): same keys
     cli0 = ckpt.load_checkpoint_raw(str(out / "checkpoints" / "ckpt_000000.msgpack"))
     lib0 = jax.jit(trainer.init)(jax.random.PRNGKey(0))
@@ -716,8 +713,6 @@ def test_shape_reward_log_keeps_order_and_compresses():
     np.testing.assert_allclose(s, -np.log1p(-np.asarray(r) / 0.02), rtol=1e-6)
     # five decades of |r| map to about one decade of |s|
     assert abs(s[0]) / abs(s[3]) < 25 and abs(r[0]) / abs(r[3]) > 4e4
-    with pytest.raises(ConfigError, match="reward_log_scale"):
-        load_config(None, ["ppo.reward_log_scale=-1"])
 
 
 def test_latest_checkpoint_is_the_newest_and_seeds_load_one_to_one(jitted, tmp_path):
