@@ -27,10 +27,18 @@ import matplotlib
 
 matplotlib.use("Agg")
 
+import jax  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
+
+from jaxcover import domains as D  # noqa: E402
+from jaxcover import tasks  # noqa: E402
+from jaxcover.controller import make_controller_policy  # noqa: E402
+from jaxcover.env import CoverageEnv  # noqa: E402
+from jaxcover.metrics import CLOSE_APPROACH, min_separation  # noqa: E402
+from jaxcover.rollout import rollout  # noqa: E402
 
 PHI_THRESHOLD = 0.15
 DEFAULT_DT = 0.1
@@ -331,10 +339,6 @@ def fig_phi(
 def closest_approach(pos, agent_mask) -> np.ndarray:
     """(T+1,) the smallest distance between two real agents at each sample of ``pos``
     (T+1, A, 2) (inf with fewer than two): :func:`jaxcover.metrics.min_separation` per sample."""
-    import jax
-
-    from jaxcover.metrics import min_separation
-
     per_sample = jax.vmap(min_separation, in_axes=(0, None))
     return np.asarray(per_sample(np.asarray(pos, np.float32), np.asarray(agent_mask, bool)))
 
@@ -604,8 +608,6 @@ def fig_dagger_progress(path, bc_metrics):
 
 
 def _nonconvex_candidates(domain_spec):
-    from jaxcover import domains as D
-
     found = []
     if domain_spec:
         try:
@@ -625,8 +627,6 @@ def _pick_random(cands, n, k):
 
 def figure_cases(env_cfg, domain_spec: str = "train") -> dict:
     """The episodes the figures show: tag -> (domain, n), those with n <= max_agents."""
-    from jaxcover import domains as D
-
     cands = _nonconvex_candidates(domain_spec)
     sq = D.square()
     cases = {
@@ -666,15 +666,6 @@ def make_all_figures(
     (agent counts and domains are traced parameters), so compilation happens once per method.
     Cases with more agents than ``env_cfg.max_agents`` are skipped. Returns {figure: path}.
     """
-    import jax
-
-    from jaxcover import domains as D
-    from jaxcover import tasks
-    from jaxcover.controller import make_controller_policy
-    from jaxcover.env import CoverageEnv
-    from jaxcover.metrics import CLOSE_APPROACH
-    from jaxcover.rollout import rollout
-
     t_start = time.perf_counter()
     if not pols:
         pols = {"controller": make_controller_policy(ctrl_cfg)}
