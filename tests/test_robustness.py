@@ -32,8 +32,21 @@ def test_zero_noise_is_the_unwrapped_policy_and_noise_changes_the_closed_loop():
     ctrl = make_controller_policy()
     params = _task()
     exact = _phi(ctrl, params)
-    # the observation is recomputed in another compiled expression: equal to float32 rounding
-    np.testing.assert_allclose(_phi(R.with_noise(ENV, ctrl), params), exact, rtol=1e-5, atol=1e-5)
+    # with zero noise the wrapper acts as the policy does, on every state of the exact episode
+    # (the observation is recomputed in another compiled expression: equal to float32 rounding;
+    # a closed loop of 60 steps would amplify that rounding, so the actions are compared)
+    keys = jax.random.split(jax.random.PRNGKey(0), jax.tree.leaves(params)[0].shape[0])
+    states = jax.jit(
+        jax.vmap(lambda k, p: rollout(ENV, ctrl, k, p, record_positions=True).pos)
+    )(keys, params)  # (B, T + 1, A, 2), at rest at t = 0
+    wrapped = R.with_noise(ENV, ctrl)
+    for b in range(states.shape[0]):
+        par = jax.tree.map(lambda x, b=b: x[b], params)
+        for t in (0, 10, 30, 60):
+            st = ENV.reset(jax.random.PRNGKey(t), par)[0].replace(pos=states[b, t])
+            obs = ENV.observe(st, par)
+            k = jax.random.PRNGKey(t)
+            chex.assert_trees_all_close(wrapped(k, obs, par), ctrl(k, obs, par), atol=1e-5)
     for noise in (dict(pos=0.1), dict(vel=0.1), dict(act=0.5)):
         got = _phi(R.with_noise(ENV, ctrl, **noise), params)
         assert np.all(np.isfinite(got)) and not np.allclose(got, exact), noise

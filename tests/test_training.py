@@ -281,7 +281,7 @@ def test_ppo_iteration_finite_and_changes_params(jitted):
     rs = jitted["init"](jax.random.PRNGKey(0))
     rs2, m = jitted["update"](rs)
     for k, v in m.items():
-        if k != "convergence_time":  # NaN when no episode succeeds
+        if k not in ("convergence_time", "eval_convergence_time"):  # NaN with no success
             assert np.all(np.isfinite(np.asarray(v))), k
     chex.assert_trees_all_equal_shapes(rs.actor_params, rs2.actor_params)
     diff = jax.tree.map(
