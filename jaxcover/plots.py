@@ -30,6 +30,7 @@ matplotlib.use("Agg")
 import jax  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+import yaml  # noqa: E402
 from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
@@ -529,6 +530,15 @@ def fig_training_curves(path, run_dir, keys=None):
         raise ValueError(f"no metrics rows in {src}")
     labels = dict(CURVES)
     keys = list(keys or [k for k, _ in CURVES if any(k in r for r in rows)])
+    cfg_path = os.path.join(os.path.dirname(src), "config.yaml")
+    if any("env_steps" not in r for r in rows) and os.path.exists(cfg_path):
+        with open(cfg_path) as f:  # rows without env_steps: the iteration times the batch
+            saved = yaml.safe_load(f) or {}
+        ppo, env = saved.get("ppo", {}), saved.get("env", {})
+        per_iter = tasks.count_envs(ppo.get("envs", []), ppo.get("episodes_per_env", 1)) * int(
+            env.get("max_steps", 300)
+        )
+        rows = [{"env_steps": r.get("iteration", 0) * per_iter, **r} for r in rows]
     seeds = sorted({int(r.get("seed", 0)) for r in rows})
     t0 = min(float(r.get("time", 0.0)) for r in rows)
     cols = 4
