@@ -154,6 +154,7 @@ def part_seeds(out):
         ]
         with open(os.path.join(run, "metrics.jsonl")) as f:
             rows = [json.loads(x) for x in f]
+        rows = [r for r in rows if r["iteration"] > 0]  # iteration 0: the start's evaluation
         res[f"warmup_loss_nan_{d}"] = [bool(np.isnan(r["actor_loss"])) for r in rows]
     res["seed_actor_diff_2"] = max(
         max_diff(a, b) for a, b in zip(actors[1], actors[2], strict=True)

@@ -7,6 +7,7 @@ at t = 0) catches only through the README snippet's test."""
 import jax
 import numpy as np
 import optax
+import pytest
 from test_networks import CFG, _perturb
 
 from jaxcover import bc, domains, losses, rollout, tasks
@@ -23,6 +24,7 @@ def _bc_setup():
     return env, ctrl, data
 
 
+@pytest.mark.slow
 def test_bc_actor_loss_is_the_mean_over_real_agents():
     """With learning rate 0 the first BC loss is bc_loss on the first minibatch over real agents."""
     env, ctrl, data = _bc_setup()

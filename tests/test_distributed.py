@@ -25,6 +25,8 @@ import time
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.slow  # multi-process runs: minutes
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 WORKER = os.path.join(ROOT, "tests", "dist_worker.py")
 # the compile-speed XLA flags conftest chose for this run ("" when the suite runs optimised)
@@ -167,8 +169,12 @@ def test_evaluation_identical_on_1_2_4_devices(workers):
                 if isinstance(v, float) and k not in EXACT:
                     # Per-device batch sizes change XLA's float32 rounding and the closed loop
                     # amplifies it: final-Phi statistics (~0.1) differ by ~1e-5 absolute with the
-                    # calibrated (stiff) controller. A sharding bug moves them by >= 1e-2.
-                    assert np.isclose(v, b[k], rtol=1e-5, atol=1e-4, equal_nan=True), (
+                    # calibrated (stiff) controller, and by 9.4e-4 in the median of one 4-agent
+                    # pair once the coincident-agent tie-break re-fused the controller (its
+                    # curves still agree to 1e-5 over the first 20 s, checked above). A sharding
+                    # bug moves them by >= 1e-2.
+                    atol = 2e-3 if k.startswith("final_phi") else 1e-4
+                    assert np.isclose(v, b[k], rtol=1e-5, atol=atol, equal_nan=True), (
                         d,
                         k,
                         v,

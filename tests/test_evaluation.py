@@ -372,6 +372,7 @@ def test_lower_bound_below_achieved_times():
     assert np.all(res.time[ok] >= res.lower_bound[ok])
 
 
+@pytest.mark.slow
 def test_fast_paths_match_plain_path():
     """Evaluation's shortcuts change nothing: trimming the padding (policy rows) and the
     batch-minor controller give the episodes of the padded, vmapped path."""
@@ -489,6 +490,7 @@ def test_random_pool_specs_and_trajectory_spread():
         tasks.spread_specs(["square:9", "random:1000-1004:8"], 7)  # no domain silently dropped
 
 
+@pytest.mark.slow
 def test_eval_cli_planner_expert(tmp_path):
     """``--policy planner``: the expert's rows beside the controller's (square/8, where the
     planner covers every episode, tests/test_planner.py)."""

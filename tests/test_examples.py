@@ -19,6 +19,7 @@ def _load_sweep():
     return mod
 
 
+@pytest.mark.slow
 def test_sweep_example_vmaps_seeds_and_learning_rates(tmp_path):
     sweep = _load_sweep()
     out = tmp_path / "sw"
@@ -78,6 +79,7 @@ def test_readme_library_example_runs():
     assert float(np.max(np.asarray(ns["again"].phi))) < 0.15
 
 
+@pytest.mark.slow
 def test_readme_training_example_runs(monkeypatch):
     """The README's "Several devices" snippet runs as printed (from the repository root, as
     its config path assumes): BC pre-training and 10 PPO iterations of configs/smoke.yaml."""

@@ -150,6 +150,7 @@ def _run_batch(polys_np, seed):
 # ------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_random_domains_vs_shapely():
     """1024 seeded random polygons (10..48 vertices), both orientations."""
     polys = []

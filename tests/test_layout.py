@@ -93,6 +93,7 @@ def test_plan_is_unusable_where_no_subcover_exists():
     assert not bool(plan.usable) and float(plan.phi) > 0.4
 
 
+@pytest.mark.slow
 def test_restarts_keep_the_lowest_layout():
     """select="lowest", restarts = 4 plans from four offset draws (the first is restarts = 1's) and keeps the lowest
     Phi: never above the single plan, and lower on some heptagon/7 start lines (where a single
@@ -168,6 +169,7 @@ def test_plan_batch_equals_make_plan_per_episode(select):
         layout.plan_batch(st.pos, st.agent_mask, params, cfg, chunk=0)
 
 
+@pytest.mark.slow
 def test_first_usable_restart_is_kept_and_usability_does_not_depend_on_select():
     """select="first" keeps the first restart in draw order whose Phi is below 0.15 less the
     margin (each draw recomputed alone by plan_restart), or the lowest Phi if none is; "lowest"
@@ -330,6 +332,7 @@ def test_layout_section_of_the_config_reads_fields_and_names_bad_ones():
             layout.LayoutConfig(**{name: float("nan")})
 
 
+@pytest.mark.slow
 def test_eval_cli_layout_switch_on_the_controller(tmp_path, capsys):
     """eval.py --policy controller --layout switch: a "policy" row (the controller on its Lloyd
     layouts) beside the plain controller; 9 agents in the square are all covered."""

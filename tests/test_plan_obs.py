@@ -100,6 +100,7 @@ def test_switch_demonstrator_tracks_a_usable_plan_and_defers_elsewhere():
     )
 
 
+@pytest.mark.slow
 def test_generate_data_keeps_each_trajectorys_plan_and_sample_batch_reads_it():
     """With a planned demonstrator every trajectory carries the plan of its own start state
     (chunked planning = per-episode make_plan); sample_batch then labels with the planned

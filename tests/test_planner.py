@@ -116,6 +116,7 @@ def test_table_tells_domains_apart_and_falls_back_to_the_controller():
         )
 
 
+@pytest.mark.slow
 def test_planner_covers_the_square_where_the_controller_stalls():
     """square/8: the controller reaches a subcover in about a quarter of the episodes
     (docs/results.md); the planner in every one of these (and heptagon/8's), and faster. Its fast
@@ -133,6 +134,7 @@ def test_planner_covers_the_square_where_the_controller_stalls():
     assert np.any(res.time < res.lower_bound), res.time / res.lower_bound
 
 
+@pytest.mark.slow
 def test_bc_from_the_planner():
     from test_training import TINY
 

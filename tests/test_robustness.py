@@ -36,17 +36,17 @@ def test_zero_noise_is_the_unwrapped_policy_and_noise_changes_the_closed_loop():
     # (the observation is recomputed in another compiled expression: equal to float32 rounding;
     # a closed loop of 60 steps would amplify that rounding, so the actions are compared)
     keys = jax.random.split(jax.random.PRNGKey(0), jax.tree.leaves(params)[0].shape[0])
-    states = jax.jit(
-        jax.vmap(lambda k, p: rollout(ENV, ctrl, k, p, record_positions=True).pos)
-    )(keys, params)  # (B, T + 1, A, 2), at rest at t = 0
-    wrapped = R.with_noise(ENV, ctrl)
+    states = jax.jit(jax.vmap(lambda k, p: rollout(ENV, ctrl, k, p, record_positions=True).pos))(
+        keys, params
+    )  # (B, T + 1, A, 2), at rest at t = 0
+    wrapped, plain = jax.jit(R.with_noise(ENV, ctrl)), jax.jit(ctrl)
     for b in range(states.shape[0]):
         par = jax.tree.map(lambda x, b=b: x[b], params)
         for t in (0, 10, 30, 60):
             st = ENV.reset(jax.random.PRNGKey(t), par)[0].replace(pos=states[b, t])
             obs = ENV.observe(st, par)
             k = jax.random.PRNGKey(t)
-            chex.assert_trees_all_close(wrapped(k, obs, par), ctrl(k, obs, par), atol=1e-5)
+            chex.assert_trees_all_close(wrapped(k, obs, par), plain(k, obs, par), atol=1e-5)
     for noise in (dict(pos=0.1), dict(vel=0.1), dict(act=0.5)):
         got = _phi(R.with_noise(ENV, ctrl, **noise), params)
         assert np.all(np.isfinite(got)) and not np.allclose(got, exact), noise
@@ -137,6 +137,7 @@ def test_eval_cli_noise(tmp_path, capsys):
     assert not (tmp_path / "bad").exists()
 
 
+@pytest.mark.slow
 def test_a_planned_policy_under_noise_plans_exactly_and_acts_on_measured_states():
     """--layout --noise: the evaluation's split path (plans first, then the tracking law and
     the fallback run separately) gives the episodes of the whole noisy policy rolled out in

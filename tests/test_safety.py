@@ -34,6 +34,7 @@ def _run(policy, pos):
     return traj.motion
 
 
+@pytest.mark.slow
 def test_head_on_agents_are_kept_apart():
     """Two agents charging at each other from 8 m pass through one another unprotected; under
     the layer the closest approach stays near D, the bystander far away is untouched."""

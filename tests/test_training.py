@@ -71,6 +71,7 @@ def test_bc_loss_falls(jitted):
     assert lc[-10:].mean() < lc[:10].mean()
 
 
+@pytest.mark.slow
 def test_dagger_rounds_aggregate_and_fit(trainer, tmp_path):
     from jaxcover import bc
     from jaxcover.controller import make_controller_policy
@@ -232,6 +233,7 @@ def test_init_from_refuses_settings_that_change_what_the_weights_compute(tmp_pat
         )
 
 
+@pytest.mark.slow
 def test_init_from_policy_file_with_actor_warmup(tmp_path, jitted, trainer):
     """A policy file warm-starts the actor (fresh critic); ppo.actor_warmup freezes the actor."""
     from jaxcover.config import to_dict
@@ -281,7 +283,8 @@ def test_ppo_iteration_finite_and_changes_params(jitted):
     rs = jitted["init"](jax.random.PRNGKey(0))
     rs2, m = jitted["update"](rs)
     for k, v in m.items():
-        if k not in ("convergence_time", "eval_convergence_time"):  # NaN with no success
+        # NaN with no success, and with no agent inside the domain (no inside samples)
+        if k not in ("convergence_time", "eval_convergence_time", "explained_variance_inside"):
             assert np.all(np.isfinite(np.asarray(v))), k
     chex.assert_trees_all_equal_shapes(rs.actor_params, rs2.actor_params)
     diff = jax.tree.map(
@@ -316,6 +319,7 @@ PPO_TINY_TASK = [
 ]
 
 
+@pytest.mark.slow
 def test_ppo_learns_a_tiny_task():
     """The whole loop (rollout, advantages, clipped update) improves the return it optimises.
 
@@ -338,6 +342,7 @@ def test_ppo_learns_a_tiny_task():
     assert last > control + 0.25 * abs(control), returns  # measured control: -6372
 
 
+@pytest.mark.slow
 def test_vmap_over_two_seeds(trainer):
     keys = jax.random.split(jax.random.PRNGKey(3), 2)
     cfg = load_config(None, TINY + ["bc.steps=5", "ppo.iterations=1"])
@@ -544,6 +549,7 @@ def saved_iterations(run_dir) -> int:
     return yaml.safe_load((run_dir / "config.yaml").read_text())["ppo"]["iterations"]
 
 
+@pytest.mark.slow
 def test_train_cli_end_to_end(tmp_path, capsys):
     """train.py on the tiny setting: run dir, metrics, policy; resume, extend, warm start, errors.
 
@@ -637,6 +643,7 @@ def test_train_cli_end_to_end(tmp_path, capsys):
     assert a_file.read_text() == "keep"
 
 
+@pytest.mark.slow
 def test_train_cli_resume_never_starts_over(tmp_path, capsys, trainer):
     """--resume with checkpoints that do not fit this run (another --seeds count, or broken
     files) is an error that changes nothing; the CLI's starting state is the library's
