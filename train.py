@@ -129,17 +129,7 @@ def check_out_dir(out: str) -> None:
     before anything is built, so that an unwritable --out is a one-line error."""
     from jaxcover import checkpoint as ckpt
 
-    if os.path.exists(out):
-        if not os.path.isdir(out):
-            raise ValueError(f"--out {out!r} is a file, not a run directory")
-        ckpt.check_can_write("--out", out)
-        return
-    up = os.path.dirname(os.path.abspath(out))
-    while not os.path.exists(up):
-        up = os.path.dirname(up)
-    if not os.path.isdir(up):
-        raise ValueError(f"--out {out!r} cannot be created: {up!r} is a file")
-    ckpt.check_can_write(f"--out {out!r} cannot be created", up)
+    ckpt.check_creatable("--out", out, directory=True, kind="run directory")
 
 
 def parse_args(argv=None):

@@ -371,3 +371,28 @@ def _check_actor_params(path: str, params, cfg) -> None:
             f"broken policy file {path!r}: actor parameter {bad[0]} has shape {bad[1]}, its "
             f"network config builds {bad[2]}"
         )
+
+
+def check_creatable(option: str, path: str, directory: bool, kind: str = "directory") -> None:
+    """``path`` (a directory or a file) can be written: it is of the right kind if it exists,
+    and its nearest existing ancestor is a writable directory (``kind`` names what a directory
+    ``path`` is for, in the message). ValueError otherwise."""
+    if os.path.exists(path):
+        if directory != os.path.isdir(path):
+            what = f"a file, not a {kind}" if directory else "a directory, not a file"
+            raise ValueError(f"{option} {path!r} is {what}")
+        # a file is replaced in place: the file itself must be writable, not only its folder
+        if not os.access(path, os.W_OK) or not (
+            directory or os.access(os.path.dirname(os.path.abspath(path)), os.W_OK)
+        ):
+            raise ValueError(f"{option} {path!r} is not writable")
+        check_can_write(option, path if directory else os.path.dirname(os.path.abspath(path)))
+        return
+    up = os.path.dirname(os.path.abspath(path))
+    while not os.path.exists(up):
+        up = os.path.dirname(up)
+    if not os.path.isdir(up):
+        raise ValueError(f"{option} {path!r} cannot be created: {up!r} is a file")
+    if not os.access(up, os.W_OK):
+        raise ValueError(f"{option} {path!r} cannot be created: {up!r} is not writable")
+    check_can_write(f"{option} {path!r} cannot be created", up)

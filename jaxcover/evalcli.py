@@ -330,35 +330,11 @@ def _seed(text: str) -> int:
     return seed
 
 
-def _check_creatable(option: str, path: str, directory: bool) -> None:
-    """``path`` (a directory or a file) can be written: it is of the right kind if it exists,
-    and its nearest existing ancestor is a writable directory."""
-    if os.path.exists(path):
-        if directory != os.path.isdir(path):
-            kind = "a file, not a directory" if directory else "a directory, not a file"
-            raise ValueError(f"{option} {path!r} is {kind}")
-        # a file is replaced in place: the file itself must be writable, not only its folder
-        if not os.access(path, os.W_OK) or not (
-            directory or os.access(os.path.dirname(os.path.abspath(path)), os.W_OK)
-        ):
-            raise ValueError(f"{option} {path!r} is not writable")
-        ckpt.check_can_write(option, path if directory else os.path.dirname(os.path.abspath(path)))
-        return
-    up = os.path.dirname(os.path.abspath(path))
-    while not os.path.exists(up):
-        up = os.path.dirname(up)
-    if not os.path.isdir(up):
-        raise ValueError(f"{option} {path!r} cannot be created: {up!r} is a file")
-    if not os.access(up, os.W_OK):
-        raise ValueError(f"{option} {path!r} cannot be created: {up!r} is not writable")
-    ckpt.check_can_write(f"{option} {path!r} cannot be created", up)
-
-
 def _check_outputs(out_dir: str, out_json: str | None) -> None:
     """Fail before the evaluation, not after it, if the results cannot be written."""
-    _check_creatable("--out", out_dir, directory=True)
+    ckpt.check_creatable("--out", out_dir, directory=True)
     if out_json is not None:
-        _check_creatable("--json", out_json, directory=False)
+        ckpt.check_creatable("--json", out_json, directory=False)
 
 
 def planner_pairs(env_cfg, domains, agents, figures=False):
