@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from flax import struct
+from test_training import TINY
 
 from jaxcover import batched, domains
 from jaxcover import checkpoint as ckpt
@@ -366,16 +367,8 @@ def test_trim_metrics_keeps_rows_up_to_the_checkpoint(tmp_path):
 # ------------------------------------------------------------------------------------------
 
 ITERATIONS, EVERY = 6, 2
-TINY_RUN = [
-    "env.max_agents=4",
-    "env.max_steps=20",
-    "network.lstm_hidden=8",
-    "network.lstm_embed=8",
-    "network.actor_hidden=[16, 16]",
-    "network.critic_model=8",
-    "network.critic_key=8",
-    "network.critic_ff=16",
-    "network.critic_head=16",
+TINY_RUN = [  # test_training's tiny environment and networks, a shorter BC and PPO
+    *(s for s in TINY if s.startswith(("env.", "network."))),
     "bc.trajectories=8",
     "bc.envs=[square:4]",
     "bc.steps=20",
