@@ -487,6 +487,17 @@ def _yaml_problem(e: yaml.YAMLError) -> str:
     return " ".join(text.split())
 
 
+def _parse_yaml(text: str, what: str, invalid: str, sep: str = ": "):
+    """``text`` as YAML, or a one-line ConfigError naming ``what`` (a duplicated key, or
+    ``what + sep + invalid`` and the parser's problem)."""
+    try:
+        return _yaml_load(text)
+    except _DuplicateKey as e:
+        raise ConfigError(f"{what}: {_yaml_problem(e)}") from None
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{what}{sep}{invalid}: {_yaml_problem(e)}") from None
+
+
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
     """Apply ``a.b=value`` overrides (values parsed as YAML) to a nested dict."""
     data = dict(data)
@@ -494,14 +505,7 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
         if "=" not in item:
             raise ConfigError(f"override {item!r} must look like key=value")
         key, raw = item.split("=", 1)
-        try:
-            value = _yaml_load(raw)
-        except _DuplicateKey as e:
-            raise ConfigError(f"override {item!r}: {_yaml_problem(e)}") from None
-        except yaml.YAMLError as e:
-            raise ConfigError(
-                f"override {item!r}: the value is not valid YAML: {_yaml_problem(e)}"
-            ) from None
+        value = _parse_yaml(raw, f"override {item!r}", "the value is not valid YAML")
         node = data
         parts = key.strip().split(".")
         for i, p in enumerate(parts[:-1]):
@@ -545,15 +549,10 @@ def load_config(path: str | None = None, overrides: list[str] | None = None) -> 
     if path is not None:
         try:
             with open(path) as f:
-                data = _yaml_load(f)
+                text = f.read()
         except OSError as e:
             raise ConfigError(f"cannot read config file {path!r}: {e}") from None
-        except _DuplicateKey as e:
-            raise ConfigError(f"config file {path!r}: {_yaml_problem(e)}") from None
-        except yaml.YAMLError as e:
-            raise ConfigError(
-                f"config file {path!r} is not valid YAML: {_yaml_problem(e)}"
-            ) from None
+        data = _parse_yaml(text, f"config file {path!r}", "is not valid YAML", sep=" ")
         if data is None:  # an empty file (or comments only) would run every default silently
             raise ConfigError(
                 f"config file {path!r} is empty: it sets nothing, and the defaults are a full "
