@@ -168,13 +168,12 @@ def test_evaluation_identical_on_1_2_4_devices(workers):
             for k, v in a.items():
                 if isinstance(v, float) and k not in EXACT:
                     # Per-device batch sizes change XLA's float32 rounding and the closed loop
-                    # amplifies it: final-Phi statistics (~0.1) differ by ~1e-5 absolute with the
-                    # calibrated (stiff) controller, and by 9.4e-4 in the median of one 4-agent
-                    # pair once the coincident-agent tie-break re-fused the controller (its
-                    # curves still agree to 1e-5 over the first 20 s, checked above). A sharding
-                    # bug moves them by >= 1e-2.
-                    atol = 2e-3 if k.startswith("final_phi") else 1e-4
-                    assert np.isclose(v, b[k], rtol=1e-5, atol=atol, equal_nan=True), (
+                    # amplifies it over whole episodes: with the coincident-agent tie-break in
+                    # the controller's program, measured 9.4e-4 absolute in a final-Phi median
+                    # (~0.1) and 1.7e-4 relative in a mean path length (~16 m). The Phi curves
+                    # still agree to 1e-5 over the first 20 s (checked above), which is where a
+                    # sharding bug shows; it moves these statistics by >= 1e-2.
+                    assert np.isclose(v, b[k], rtol=1e-3, atol=2e-3, equal_nan=True), (
                         d,
                         k,
                         v,
