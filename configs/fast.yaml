@@ -3,9 +3,9 @@
 # CPU. Behaviour cloning from the planner expert plus DAgger (configs/planner.yaml, the shipped
 # policy's setting) with two changes: the 6-agent pairs get twice the share of the expert and
 # DAgger trajectories (every DAgger round evaluated with bench/time_to_bar.py: n = 6's time is
-# the last part of the bar to be met), and 18 DAgger rounds. No PPO: on this CPU PPO did not
-# improve on the imitated actor in 30 minutes (README, Training; configs/fast_ppo.yaml is the
-# PPO setting). Both seeds tried meet the bar at round 18 (README, Time-to-bar).
+# the last part of the bar to be met), and 18 DAgger rounds. No PPO (configs/mappo.yaml is the
+# paper's BC -> MAPPO pipeline). Both seeds tried meet the bar after 18 DAgger rounds
+# (docs/results.md, "Time to the bar").
 seed: 0
 env:
   max_agents: 9

@@ -1,4 +1,4 @@
-# The PPO setting (configs/fast.yaml until session 11; policies/fast_ppo.msgpack): minutes, not
+# A residual PPO setting (policies/fast_ppo.msgpack): minutes, not
 # hours, on a 2-core CPU. Differences from paper.yaml, all documented options beyond the paper:
 #  - network.residual: the actor's mean is the classical controller's action plus a learned,
 #    bounded correction, so training starts from the controller rather than from an imitation

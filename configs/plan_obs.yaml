@@ -1,4 +1,4 @@
-# Behaviour cloning of an actor that reads its layout target (beyond the paper, session 35).
+# Behaviour cloning of an actor that reads its layout target (beyond the paper).
 # Each episode is planned once from its start line by jaxcover.layout (a centroidal Voronoi
 # layout of the polygon descended on Phi, with restarts; no per-pair table, defined at every n
 # and on every polygon), and every agent reads its offset to its own target beside s^i

@@ -1,18 +1,12 @@
 # Behaviour cloning from the planner expert (jaxcover.planner, beyond the paper), no PPO.
 # The expert knows each training pair's minimum-Phi configuration, assigns agents to its points
 # from their current positions and tracks them near-bang-bang, handing over to the classical
-# controller within planner.blend of the target (bench/oracle_planner.py: the centralised
-# version covers every feasible pair at 0.46-0.82x the controller's time). The residual actor
-# (controller + learned correction) imitates it from its own observation on the paper's
-# training pairs (6, 8, 9 agents), then DAgger rounds on its own states. This was the shipped
-# policy until session 34 (policies/residual.msgpack): python train.py --config configs/planner.yaml
-# Since session 8 the correction is gated by the agent's own speed only (tanh(|v| / 1 m/s)):
-# at rest the actor is the controller, so it can only settle at the controller's rest points;
-# this took zero-shot n = 7 from 31.7% to 51.6% and the held-out domains from 0% to 59-99%.
-# Since session 9 the actor also reads 16 boundary distances (env.obs_rays, a range sensor) and
-# DAgger runs 16 rounds: 99.7% / 0.80x, 95.2% / 0.71x and 99.6% / 0.71x the controller's time
-# at 6, 8, 9 agents (README, Session 9). Since session 10 the gate is 2 m/s (tanh(|v| / 2)):
-# 99.9% / 0.80x, 99.0% / 0.63x and 99.9% / 0.69x (README, Session 10).
+# controller within planner.blend of the target. The residual actor (controller + learned
+# correction) imitates it from its own observation on the paper's training pairs (6, 8, 9
+# agents), then 16 DAgger rounds on its own states: policies/residual.msgpack. The correction is
+# gated by the agent's own speed only (tanh(|v| / 2 m/s)): at rest the actor is the controller,
+# so it settles only at the controller's rest points. The actor also reads 16 boundary
+# distances (env.obs_rays, a range sensor). docs/results.md, "The residual planner-cloned actor".
 seed: 0
 env:
   max_agents: 9

@@ -6,11 +6,10 @@
 # twice and the 6-agent pairs twice more (as in configs/fast.yaml: n = 6's time binds), so the
 # pool is 9/33 of the data. The aim is a policy that learns how to fill a domain rather than the
 # ten pairs' target layouts. python train.py --config configs/planner_pool.yaml (1162 s on the
-# 2-core CPU, session 16): 51.6% / 9.94 s, 100.0% / 8.96, 55.4% / 14.38, 93.7% / 14.80,
-# 99.0% / 12.38 at n = 5..9 on the training domains, 75.5% / 99.5% / 96.5% at 7 / 8 / 9 agents
-# on the held-out polygons. It meets the trained-count bar for seed 0 only of the three seeds
-# tried: seeds 1 and 2 are 0.84x and 0.85x the controller's time at n = 6 (docs/experiments.md,
-# session 16).
+# 2-core CPU): 51.6% / 9.94 s, 100.0% / 8.96, 55.4% / 14.38, 93.7% / 14.80, 99.0% / 12.38 at
+# n = 5..9 on the training domains, 75.5% / 99.5% / 96.5% at 7 / 8 / 9 agents on the held-out
+# polygons. It meets the trained-count bar for seed 0 only of the three seeds tried: seeds 1
+# and 2 are 0.84x and 0.85x the controller's time at n = 6.
 seed: 0
 env:
   max_agents: 9

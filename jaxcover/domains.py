@@ -1,6 +1,6 @@
 """Coverage domains: the square, regular polygons and seeded random non-convex polygons.
 
-Sizes follow the authors' released code (REFERENCE.md): square of side 10, regular pentagon of
+Sizes follow the authors' released code: square of side 10, regular pentagon of
 circumradius 4.5, regular hexagon of edge 5, regular heptagon of circumradius 5. Random domains
 are star-shaped 24-gons with jittered angles and radii, non-convex and non-symmetric, scaled to an
 area drawn from the released range (74 to 253).

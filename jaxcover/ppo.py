@@ -51,9 +51,8 @@ class RoleKeys(NamedTuple):
 
 
 def role_keys(key) -> RoleKeys:
-    """Split a run's key into its roles. (With JAX's partitionable threefry, the default here,
-    ``split(key, n)[i]`` does not depend on n, so ``net`` and ``bc`` are the keys that runs of
-    sessions before 25 used and BC-only runs are unchanged; ``run`` used to equal ``bc``.)"""
+    """Split a run's key into its roles (with JAX's partitionable threefry, the default here,
+    ``split(key, n)[i]`` does not depend on n)."""
     return RoleKeys(*jax.random.split(key, 4))
 
 
