@@ -372,6 +372,11 @@ def main(argv=None):
                 f"--resume: dropped {dropped} rows of metrics.jsonl logged after the checkpoint "
                 f"at iteration {start} (they are logged again)"
             )
+    elif main_proc and os.path.exists(metrics_path):
+        # a fresh run in a directory without checkpoints: an earlier run's rows are not its own
+        dropped = trim_metrics(metrics_path, -1)
+        if dropped:
+            print(f"dropped {dropped} rows of metrics.jsonl from an earlier run with no checkpoint")
     if main_proc:
         logger = Logger(
             metrics_path,

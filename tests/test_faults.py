@@ -500,3 +500,18 @@ def test_truncated_newest_checkpoint_resumes_from_the_one_before(uninterrupted, 
     assert "warning: skipping unreadable checkpoint" in r.stdout
     assert f"resumed from iteration {ITERATIONS - EVERY}" in r.stdout
     _assert_same_run(out, uninterrupted)
+
+
+@pytest.mark.slow
+def test_fresh_run_replaces_the_rows_of_an_earlier_run_without_checkpoints(tmp_path):
+    """A run directory with a metrics.jsonl but no checkpoint (a run killed before its first
+    one, or a file left by hand) is trained afresh: its rows are the new run's alone."""
+    out = tmp_path / "run"
+    out.mkdir()
+    old = [{"seed": 0, "iteration": i, "episode_return": -1.0} for i in range(1, 4)]
+    (out / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in old))
+    train = _load_script("train.py")
+    train.main(_train_args(out)[:] + ["--set", "ppo.iterations=2", "--set", "checkpoint_every=2"])
+    rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [0, 1, 2]
+    assert all(r.get("episode_return") != -1.0 for r in rows)
