@@ -472,7 +472,9 @@ def make_train(
             "log_std": jnp.mean(pa["params"]["log_std"]),
         }
         if cfg_ppo.eval_every > 0:  # the mean action on fixed start states (readable curves)
-            due = (rs.iteration + 1) % cfg_ppo.eval_every == 0
+            # the unbatched iteration, as for actor_warmup: under a vmap over seeds a batched
+            # predicate turns the cond into a select that evaluates at every iteration
+            due = (it + 1) % cfg_ppo.eval_every == 0
             nan = jnp.full((), jnp.nan)
             e_s, e_t = jax.lax.cond(due, lambda p: evaluate_mean(p), lambda p: (nan, nan), pa)
             m["eval_success_rate"], m["eval_convergence_time"] = e_s, e_t
