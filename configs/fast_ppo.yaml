@@ -41,7 +41,7 @@ ppo:
   ent_coef: 0.0
   advantage: gae
   reward_scale: 0.01
-  per_timestep_advantage: true
+  advantage_norm: timestep
 checkpoint_every: 10
 eval:
   episodes: 200

@@ -124,11 +124,9 @@ class PPOConfig:
     advantage: Literal["mc", "gae"] = "mc"
     gae_lambda: float = 0.95
     normalize_advantage: bool = True
-    # Normalise advantages per time step rather than over the whole batch, so the late,
-    # small-reward phase of an episode is not drowned by the early outside penalties.
-    per_timestep_advantage: bool = False
     # Scope of the advantage standardisation: "batch" (all samples), "env" (per environment,
-    # the released code's choice) or "timestep" (what per_timestep_advantage selects).
+    # the released code's choice) or "timestep" (each time step weighs equally, so the late,
+    # small-reward phase of an episode is not drowned by the early outside penalties).
     advantage_norm: Literal["batch", "env", "timestep"] = "batch"
     # Every eval_every iterations (0: never) the actor's mean action is rolled out on the
     # training environments from fixed start states (seed eval_seed): eval_success_rate and
@@ -394,6 +392,11 @@ REMOVED_OPTIONS: dict[str, Any] = {
     "bc.expert_avoid": 0.0,
     "ppo.reward_log_scale": 0.0,
 }
+# Options folded into another key: old key -> (new key in the same section, {old value: new
+# value}). A saved config with the old key reads as the new one; both at odds is refused.
+RENAMED_OPTIONS: dict[str, tuple[str, dict]] = {
+    "ppo.per_timestep_advantage": ("advantage_norm", {True: "timestep", False: None}),
+}
 
 
 def _is_removed_default(key: str, value) -> bool:
@@ -412,6 +415,20 @@ def from_dict(cls, data: dict[str, Any], path: str = ""):
     for k in list(data):
         if k not in names:
             full = f"{path}.{k}" if path else k
+            if full in RENAMED_OPTIONS:
+                new, values = RENAMED_OPTIONS[full]
+                old = data.pop(k)
+                if not isinstance(old, bool) or old not in values:
+                    raise ConfigError(f"config key {full!r} must be true or false, got {old!r}")
+                value = values[old]
+                if value is not None:
+                    if data.get(new, value) != value:
+                        raise ConfigError(
+                            f"config key {full!r}: {old!r} means {new}: {value!r}, but "
+                            f"{path}.{new} is {data[new]!r}"
+                        )
+                    data[new] = value
+                continue
             if full in REMOVED_OPTIONS:
                 if not _is_removed_default(full, data[k]):
                     raise ConfigError(

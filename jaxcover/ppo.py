@@ -210,7 +210,6 @@ def make_train(
     shard = lambda tree, axis=0: parallel.shard_batch(tree, mesh, axis)  # no-ops without a mesh
     replicated = lambda tree: parallel.replicate_constraint(tree, mesh)
     T = cfg_env.max_steps
-    advantage_norm = "timestep" if cfg_ppo.per_timestep_advantage else cfg_ppo.advantage_norm
     n_states = max(int(n_env * T * cfg_ppo.subsample), 1)  # states used per epoch (update)
     if cfg_ppo.minibatches > n_states:
         raise ValueError(
@@ -368,7 +367,7 @@ def make_train(
             adv, target = losses.gae_advantages(scaled, values, cfg_ppo.gamma, cfg_ppo.gae_lambda)
         if cfg_ppo.normalize_advantage:
             adv = losses.normalize_advantages(
-                adv, agent_mask, advantage_norm, cfg_ppo.episodes_per_env
+                adv, agent_mask, cfg_ppo.advantage_norm, cfg_ppo.episodes_per_env
             )
         ev_all = losses.explained_variance(values, target, agent_mask)
         ev_in = losses.explained_variance(values, target, agent_mask & (own[..., 7] < 0))

@@ -114,7 +114,6 @@ ppo:
   advantage: mc
   gae_lambda: 0.95
   normalize_advantage: true
-  per_timestep_advantage: false
   advantage_norm: env
   eval_every: 5
   eval_seed: 12345

@@ -351,6 +351,13 @@ def test_old_policy_files_load_and_removed_options_are_refused(tmp_path):
     cfg_yaml.write_text("network:\n  actor_encoder: set\n")
     with pytest.raises(ValueError, match="'network.actor_encoder' sets a removed option"):
         load_config(str(cfg_yaml))
+    # a renamed option reads as its new key: fast_ppo.msgpack was saved with
+    # per_timestep_advantage: true, which is advantage_norm: timestep
+    fast = ckpt.load_policy(os.path.join(ROOT, "policies", "fast_ppo.msgpack"))[1]
+    assert fast.ppo.advantage_norm == "timestep"
+    assert load_config(None, ["ppo.per_timestep_advantage=false"]).ppo.advantage_norm == "batch"
+    with pytest.raises(ValueError, match="per_timestep_advantage.*ppo.advantage_norm is 'env'"):
+        load_config(None, ["ppo.per_timestep_advantage=true", "ppo.advantage_norm=env"])
     with pytest.raises(ValueError, match="layout select must be one of"):
         load_config(None, ["layout.select=best"])
     with pytest.raises(ValueError, match="unknown config key 'layout.grids'"):
