@@ -34,9 +34,8 @@ _POLICIES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file_
 SHIPPED_POLICY = os.path.join(_POLICIES, "shipped.msgpack")
 # the residual actor cloned from the planner expert (configs/planner.yaml; no layout input)
 RESIDUAL_POLICY = os.path.join(_POLICIES, "residual.msgpack")
-# the paper's pipeline, BC from the controller then MAPPO (configs/mappo.yaml), and its BC start
+# the paper's pipeline, BC from the controller then MAPPO (configs/mappo.yaml)
 MAPPO_POLICY = os.path.join(_POLICIES, "mappo.msgpack")
-MAPPO_BC_POLICY = os.path.join(_POLICIES, "mappo_bc.msgpack")
 # python eval.py's columns beside the controller: (method name, policy file); the name says
 # how each was trained
 DEFAULT_COLUMNS = (

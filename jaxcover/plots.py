@@ -30,12 +30,12 @@ matplotlib.use("Agg")
 import jax  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-import yaml  # noqa: E402
 from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
 from jaxcover import domains as D  # noqa: E402
 from jaxcover import tasks  # noqa: E402
+from jaxcover.config import load_config  # noqa: E402
 from jaxcover.controller import make_controller_policy  # noqa: E402
 from jaxcover.env import CoverageEnv  # noqa: E402
 from jaxcover.metrics import CLOSE_APPROACH, min_separation  # noqa: E402
@@ -532,12 +532,8 @@ def fig_training_curves(path, run_dir, keys=None):
     keys = list(keys or [k for k, _ in CURVES if any(k in r for r in rows)])
     cfg_path = os.path.join(os.path.dirname(src), "config.yaml")
     if any("env_steps" not in r for r in rows) and os.path.exists(cfg_path):
-        with open(cfg_path) as f:  # rows without env_steps: the iteration times the batch
-            saved = yaml.safe_load(f) or {}
-        ppo, env = saved.get("ppo", {}), saved.get("env", {})
-        per_iter = tasks.count_envs(ppo.get("envs", []), ppo.get("episodes_per_env", 1)) * int(
-            env.get("max_steps", 300)
-        )
+        cfg = load_config(cfg_path)  # rows without env_steps: the iteration times the batch
+        per_iter = tasks.count_envs(cfg.ppo.envs, cfg.ppo.episodes_per_env) * cfg.env.max_steps
         rows = [{"env_steps": r.get("iteration", 0) * per_iter, **r} for r in rows]
     seeds = sorted({int(r.get("seed", 0)) for r in rows})
     t0 = min(float(r.get("time", 0.0)) for r in rows)
