@@ -67,8 +67,8 @@ def _setup_jax():
 
 def _time(fn, *args, min_time=0.5, max_reps=20, cpu=False):
     """Median seconds per call after a warm-up call; with ``cpu``, also the median CPU seconds
-    (:func:`_common.time_call2`; imported here, after this process has set up JAX)."""
-    from _common import time_call2
+    (:func:`env_throughput.time_call2`; imported here, after this process has set up JAX)."""
+    from env_throughput import time_call2
 
     wall, proc = time_call2(fn, *args, min_time=min_time, max_reps=max_reps)
     return (wall, proc) if cpu else wall
