@@ -127,9 +127,8 @@ def narrowed(policy, width: int):
     def run(key, obs, params, *args, **kw):
         return policy(key, obs.replace(own=obs.own[..., :width]), params, *args, **kw)
 
-    for name in ("init_plan", "controller_config"):
-        if hasattr(policy, name):
-            setattr(run, name, getattr(policy, name))
+    if hasattr(policy, "init_plan"):  # a planned actor plans from the state, not from s^i
+        run.init_plan = policy.init_plan
     return run
 
 
