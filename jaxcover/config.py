@@ -137,6 +137,10 @@ class PPOConfig:
     # "potential": the env's R^i (eqn:reward-i). "time" (beyond the paper): -1 per step with
     # Phi >= 0.15, shared by the agents (losses.time_reward), i.e. the convergence time itself.
     objective: Literal["potential", "time"] = "potential"
+    # With objective "time": coefficient of the potential-based shaping
+    # coef * (gamma psi' - psi), psi = -log(max(Phi, 0.15) / 0.15) (losses.log_phi_shaping);
+    # 0 turns it off. About the steps per e-fold of Phi (the controller: ~17).
+    phi_shaping: float = 0.0
     anneal_lr: bool = False
     # Beyond the paper: the first actor_warmup iterations update the critic only (a fresh critic
     # learns the warm-started actor's values before the actor follows its advantages).
@@ -161,6 +165,8 @@ class PPOConfig:
             raise ConfigError(
                 f"ppo.advantage_norm must be 'batch', 'env' or 'timestep', got {self.advantage_norm!r}"
             )
+        if self.phi_shaping < 0:
+            raise ConfigError(f"ppo.phi_shaping must be >= 0, got {self.phi_shaping}")
         if self.eval_every < 0:
             raise ConfigError(f"ppo.eval_every must be >= 0, got {self.eval_every}")
         if self.advantage not in ("mc", "gae"):
@@ -302,11 +308,6 @@ class TrainConfig:
             raise ConfigError("checkpoint_every must be positive")
         if self.log_every <= 0:
             raise ConfigError("log_every must be positive")
-        if self.network.obs_plan and self.ppo.iterations > 0:
-            raise ConfigError(
-                "network.obs_plan is trained by BC/DAgger only: set ppo.iterations to 0 (the PPO "
-                "rollouts do not plan)"
-            )
         checked = [("ppo.envs", self.ppo.envs)]  # the tasks make_train builds
         if self.bc.enabled:
             checked.append(("bc.envs", self.bc.envs))

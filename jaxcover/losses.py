@@ -80,6 +80,24 @@ def time_reward(phi, agent_mask, threshold: float = PHI_THRESHOLD):
     return -above * mask / n
 
 
+def log_phi_shaping(phi_prev, phi, agent_mask, gamma: float, coef: float, threshold=PHI_THRESHOLD):
+    """Potential-based shaping (Ng, Harada and Russell 1999) for ``ppo.objective: time``:
+    coef * (gamma psi(s_{t+1}) - psi(s_t)) with psi = -log(max(Phi, threshold) / threshold),
+    split equally over the real agents. Shaping of this form leaves the optimal policies of the
+    time objective unchanged; with coef ~ the steps per e-fold of Phi, psi is about minus the
+    steps still to go, so a step that lowers Phi faster than expected is credited at once
+    rather than through a 300-step return. ``phi_prev``, ``phi`` (...,) are Phi before and after
+    the step, ``agent_mask`` (..., A) -> (..., A)."""
+    mask = agent_mask.astype(jnp.float32)
+    n = jnp.maximum(jnp.sum(mask, axis=-1, keepdims=True), 1.0)
+
+    def psi(x):
+        return -jnp.log(jnp.maximum(x, threshold) / threshold)
+
+    f = coef * (gamma * psi(phi) - psi(phi_prev))
+    return f[..., None] * mask / n
+
+
 def gae_advantages(rewards, values, gamma: float, lam: float):
     """Generalised advantage estimates along axis 0 (time), with no bootstrap after the last
     step (the 30 s horizon): delta_t = r_t + gamma V_{t+1} - V_t (V_T = 0) and

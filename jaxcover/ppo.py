@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from jaxcover import bc, losses, metrics, parallel, planner, tasks
+from jaxcover import bc, layout, losses, metrics, parallel, planner, tasks
 from jaxcover import checkpoint as ckpt
 from jaxcover.config import TrainConfig
 from jaxcover.env import CoverageEnv, EnvParams, Observation, own_width
@@ -98,6 +98,8 @@ class Trainer(NamedTuple):
     init_bc_free: Callable  # key -> RunnerState without BC
     pretrain: Callable  # (RunnerState, key) -> (RunnerState, bc_metrics)
     collect: Callable  # (actor_params, key) -> (trajectory, phi0): one rollout
+    prepare: Callable  # (critic_params, trajectory, phi0) -> (Batch, statistics)
+    actor_loss: Callable  # (actor_params, Batch) -> (loss, (entropy, kl, clip fraction))
     update: Callable  # (RunnerState[, iteration]) -> (RunnerState, metrics)
     run: Callable  # (RunnerState, n_iterations[, start]) -> (RunnerState, stacked metrics)
     train: Callable  # key -> (RunnerState, metrics)
@@ -106,6 +108,9 @@ class Trainer(NamedTuple):
     # () -> the BC expert (None: the controller), built on the first call (pretrain's trace,
     # or before it, to keep the planner's host-side target search out of BC's timing)
     bc_expert: Callable | None = None
+
+
+PLAN_CHUNK = 16  # environments planned at once under vmap (network.obs_plan)
 
 
 def _optimizer(lr, clip, anneal_steps=None, inject=False):
@@ -291,23 +296,38 @@ def make_train(
             return jnp.zeros(obs.own.shape[:-1] + (2,))
         return jax.vmap(lambda o, p: base_action(cfg_net, ctrl_cfg, o, p))(obs, task)
 
-    def policy_dist(pa, obs: Observation, l_d, base):
-        return actor.apply(pa, obs.own, obs.others, obs.others_mask, l_d, base)
+    width = own_width(cfg_env)  # s^i as the env observes it; the critic reads only these
+
+    def plan_envs(state):
+        """network.obs_plan: each environment's layout plan (config.layout), made on the
+        device from its start state, as eval.py plans every episode; None otherwise."""
+        if not cfg_net.obs_plan:
+            return None
+        one = lambda sp: layout.make_plan(sp[0].pos, sp[0].agent_mask, sp[1], config.layout)
+        return jax.lax.map(one, (state, task), batch_size=PLAN_CHUNK)
+
+    def actor_own(obs: Observation, plans):
+        """The actor's s^i: the observation's, then the offset to the layout target."""
+        if plans is None:
+            return obs.own
+        return jnp.concatenate([obs.own, jax.vmap(layout.plan_features)(obs, plans)], -1)
 
     def collect(pa, key):
         k_reset, k_run = jax.random.split(key)
         state, obs = jax.vmap(env.reset)(shard(jax.random.split(k_reset, n_env)), shard(task))
         phi0 = jax.vmap(env.potential)(state, task)
+        plans = plan_envs(state)
         l_d = task.l_d[:, None]
 
         def body(carry, k):
             state, obs = shard(carry)  # environments split over devices
             base = base_actions(obs)
-            mean, log_std = policy_dist(pa, obs, l_d, base)
+            own = actor_own(obs, plans)
+            mean, log_std = actor.apply(pa, own, obs.others, obs.others_mask, l_d, base)
             action = mean + jnp.exp(log_std) * jax.random.normal(k, mean.shape)
             logp = gaussian_log_prob(mean, log_std, action)
             state2, obs2, reward, _, info = jax.vmap(env.step)(state, action, task)
-            out = (obs.own, obs.others, obs.others_mask, action, base, logp, reward, info["phi"])
+            out = (own, obs.others, obs.others_mask, action, base, logp, reward, info["phi"])
             return (state2, obs2), shard(out)
 
         (_, _), traj = jax.lax.scan(body, (state, obs), jax.random.split(k_run, T))
@@ -320,11 +340,13 @@ def make_train(
         environments from fixed start states: the deterministic policy that eval.py measures."""
         state, obs = jax.vmap(env.reset)(shard(jax.random.split(eval_key, n_env)), shard(task))
         phi0 = jax.vmap(env.potential)(state, task)
+        plans = plan_envs(state)
         l_d = task.l_d[:, None]
 
         def body(carry, _):
             state, obs = shard(carry)
-            mean, _ = policy_dist(pa, obs, l_d, base_actions(obs))
+            own = actor_own(obs, plans)
+            mean, _ = actor.apply(pa, own, obs.others, obs.others_mask, l_d, base_actions(obs))
             mean = jnp.where(obs.agent_mask[..., None], mean, 0.0)
             state2, obs2, _, _, info = jax.vmap(env.step)(state, mean, task)
             return (state2, obs2), info["phi"]
@@ -344,22 +366,23 @@ def make_train(
             "eval_convergence_time": e_t,
         }
 
-    # ---------------------------------------------------------------- update
-    def update(rs: RunnerState, iteration=None):
-        """One PPO iteration. ``iteration``, if given, is ``rs.iteration`` passed unbatched, so
-        that under a vmap over seeds ``ppo.actor_warmup`` stays a real branch (see ``run``)."""
-        it = rs.iteration if iteration is None else iteration
-        key, k_roll, k_perm = jax.random.split(rs.key, 3)
-        (own, others, omask, action, base, logp, reward, phi), phi0 = collect(
-            rs.actor_params, k_roll
-        )
+    def prepare(critic_params, traj, phi0):
+        """A rollout (:func:`collect`) -> the flat :class:`Batch` of the update, with its
+        advantages and value targets, and the statistics logged from it (dict)."""
+        own, others, omask, action, base, logp, reward, phi = traj
         agent_mask = jnp.broadcast_to(jax.vmap(env.agent_mask)(task), reward.shape)  # (T, B, A)
         l_d = jnp.broadcast_to(task.l_d, reward.shape[:2])
         tfrac = jnp.broadcast_to((jnp.arange(T, dtype=jnp.float32) / T)[:, None], reward.shape[:2])
         if cfg_ppo.objective == "time":  # the logged episode_return is then this objective's
             reward = losses.time_reward(phi, agent_mask)
+        logged = reward  # episode_return: the objective's own return, without shaping
+        if cfg_ppo.objective == "time" and cfg_ppo.phi_shaping > 0:
+            phi_prev = jnp.concatenate([phi0[None], phi[:-1]], axis=0)
+            reward = reward + losses.log_phi_shaping(
+                phi_prev, phi, agent_mask, cfg_ppo.gamma, cfg_ppo.phi_shaping
+            )
         scaled = losses.shape_reward(reward, cfg_ppo.reward_scale)
-        values = critic.apply(rs.critic_params, own, agent_mask, l_d, tfrac)  # (T, B, A)
+        values = critic.apply(critic_params, own[..., :width], agent_mask, l_d, tfrac)
         if cfg_ppo.advantage == "mc":
             target = bc.discounted_returns(scaled, cfg_ppo.gamma)
             adv = target - values
@@ -369,9 +392,6 @@ def make_train(
             adv = losses.normalize_advantages(
                 adv, agent_mask, cfg_ppo.advantage_norm, cfg_ppo.episodes_per_env
             )
-        ev_all = losses.explained_variance(values, target, agent_mask)
-        ev_in = losses.explained_variance(values, target, agent_mask & (own[..., 7] < 0))
-
         flat = lambda x: x.reshape((-1,) + x.shape[2:])
         batch = Batch(
             own=flat(own),
@@ -386,6 +406,42 @@ def make_train(
             advantage=flat(adv),
             target=flat(target),
         )
+        phi_curve = jnp.concatenate([phi0[None], phi], axis=0).T  # (B, T+1)
+        succ, ctime = metrics.success_and_time(phi_curve, cfg_env.dt)
+        stats = {
+            "episode_return": jnp.mean(jnp.sum(logged, axis=(0, 2))),
+            "final_phi": jnp.mean(phi[-1]),
+            "success_rate": jnp.mean(succ.astype(jnp.float32)),
+            "convergence_time": jnp.nanmean(ctime),
+            "explained_variance": losses.explained_variance(values, target, agent_mask),
+            "explained_variance_inside": losses.explained_variance(
+                values, target, agent_mask & (own[..., 7] < 0)
+            ),
+        }
+        return batch, stats
+
+    def actor_loss(pa, b: Batch):
+        """The clipped surrogate (eqn:clip) of ``pa`` on batch ``b``: (loss, (entropy, kl,
+        clip fraction))."""
+        mean, log_std = actor.apply(pa, b.own, b.others, b.others_mask, b.l_d[:, None], b.base)
+        return losses.ppo_actor_loss(
+            mean,
+            log_std,
+            b.action,
+            b.logp,
+            b.advantage,
+            b.agent_mask,
+            cfg_ppo.clip_eps,
+            cfg_ppo.ent_coef,
+        )
+
+    # ---------------------------------------------------------------- update
+    def update(rs: RunnerState, iteration=None):
+        """One PPO iteration. ``iteration``, if given, is ``rs.iteration`` passed unbatched, so
+        that under a vmap over seeds ``ppo.actor_warmup`` stays a real branch (see ``run``)."""
+        it = rs.iteration if iteration is None else iteration
+        key, k_roll, k_perm = jax.random.split(rs.key, 3)
+        batch, stats = prepare(rs.critic_params, *collect(rs.actor_params, k_roll))
         n = batch.l_d.shape[0]
         assert n == n_env * T, (n, n_env, T)
         mb = n_states // cfg_ppo.minibatches  # n_states (checked above) are used per epoch
@@ -394,27 +450,11 @@ def make_train(
             pa, pc, oa, oc = carry
 
             def la(p):
-                mean, log_std = actor.apply(
-                    p,
-                    mb_batch.own,
-                    mb_batch.others,
-                    mb_batch.others_mask,
-                    mb_batch.l_d[:, None],
-                    mb_batch.base,
-                )
-                return losses.ppo_actor_loss(
-                    mean,
-                    log_std,
-                    mb_batch.action,
-                    mb_batch.logp,
-                    mb_batch.advantage,
-                    mb_batch.agent_mask,
-                    cfg_ppo.clip_eps,
-                    cfg_ppo.ent_coef,
-                )
+                return actor_loss(p, mb_batch)
 
             def lc(p):
-                v = critic.apply(p, mb_batch.own, mb_batch.agent_mask, mb_batch.l_d, mb_batch.tfrac)
+                b = mb_batch
+                v = critic.apply(p, b.own[..., :width], b.agent_mask, b.l_d, b.tfrac)
                 return losses.value_loss(v, mb_batch.target, mb_batch.agent_mask)
 
             def actor_step(pa, oa):
@@ -451,23 +491,16 @@ def make_train(
             epoch, carry, jax.random.split(k_perm, cfg_ppo.epochs)
         )
         pa, pc, oa, oc = carry
-        phi_curve = jnp.concatenate([phi0[None], phi], axis=0).T  # (B, T+1)
-        succ, ctime = metrics.success_and_time(phi_curve, cfg_env.dt)
         m = {
             "seed": rs.tag,
             "iteration": rs.iteration + 1,
             "env_steps": (rs.iteration + 1) * (n_env * T),
-            "episode_return": jnp.mean(jnp.sum(reward, axis=(0, 2))),
-            "final_phi": jnp.mean(phi[-1]),
-            "success_rate": jnp.mean(succ.astype(jnp.float32)),
-            "convergence_time": jnp.nanmean(ctime),
+            **stats,
             "actor_loss": l_a.mean(),
             "critic_loss": l_c.mean(),
             "entropy": ent.mean(),
             "approx_kl": kl.mean(),
             "clip_frac": cf.mean(),
-            "explained_variance": ev_all,
-            "explained_variance_inside": ev_in,
             "log_std": jnp.mean(pa["params"]["log_std"]),
         }
         if cfg_ppo.eval_every > 0:  # the mean action on fixed start states (readable curves)
@@ -508,6 +541,8 @@ def make_train(
         init_bc_free=init_bc_free,
         pretrain=pretrain,
         collect=collect,
+        prepare=prepare,
+        actor_loss=actor_loss,
         update=update,
         run=run,
         train=train,

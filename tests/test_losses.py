@@ -152,3 +152,22 @@ def test_explained_variance():
     )
     assert float(losses.explained_variance(-y, y, mask)) == pytest.approx(-3.0, rel=1e-4)
     assert np.isnan(float(losses.explained_variance(y, jnp.ones_like(y), mask)))
+
+
+def test_log_phi_shaping_telescopes_and_splits_over_real_agents():
+    """Potential-based: the discounted sum over an episode is gamma^T psi(Phi_T) - psi(Phi_0)
+    (so no policy gains from it but through the final Phi), split equally over the real agents;
+    Phi at or below the threshold counts as the threshold."""
+    gamma, coef, th = 0.99, 17.0, 0.15
+    phi = jnp.asarray([40.0, 9.0, 3.0, 0.5, 0.1, 0.2, 0.12])  # Phi_0 .. Phi_T
+    mask = jnp.broadcast_to(jnp.asarray([True, True, True, False]), (6, 4))
+    f = losses.log_phi_shaping(phi[:-1], phi[1:], mask, gamma, coef, th)
+    chex.assert_shape(f, (6, 4))
+    np.testing.assert_array_equal(np.asarray(f[:, 3]), 0.0)
+    np.testing.assert_allclose(np.asarray(f[:, 0]), np.asarray(f[:, 2]))
+    team = np.asarray(f.sum(axis=1))
+    disc = np.sum(team * gamma ** np.arange(6))
+    psi = lambda x: -np.log(max(x, th) / th)  # noqa: E731
+    np.testing.assert_allclose(disc, coef * (gamma**6 * psi(0.12) - psi(40.0)), rtol=1e-5)
+    # below the threshold, steps there are shaped by the discount alone: psi = 0
+    np.testing.assert_allclose(team[4], coef * (gamma * psi(0.2) - psi(0.1)), rtol=1e-6)

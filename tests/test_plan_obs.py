@@ -13,7 +13,7 @@ import pytest
 
 from jaxcover import bc, domains, layout, ppo
 from jaxcover import checkpoint as ckpt
-from jaxcover.config import ConfigError, load_config, to_dict
+from jaxcover.config import load_config, to_dict
 from jaxcover.controller import ControllerConfig, controller_action
 from jaxcover.env import CoverageEnv, EnvConfig, make_params
 from jaxcover.networks import Actor, NetworkConfig, init_networks, make_actor_policy
@@ -162,9 +162,32 @@ def test_obs_plan_pretraining_needs_the_layout_section():
                     0.99, 0.01)  # fmt: skip
 
 
-def test_obs_plan_refuses_ppo_iterations():
-    with pytest.raises(ConfigError, match="obs_plan is trained by BC/DAgger only"):
-        load_config(None, ["network.obs_plan=true", "ppo.iterations=2"])
+@pytest.mark.slow  # ~70 s: compiles the layout planner inside PPO's rollout and update
+def test_ppo_rollouts_plan_each_environment_and_update_an_obs_plan_actor():
+    """PPO's rollouts give an obs_plan actor its offset to its target in the layout planned
+    from the environment's start state, as eval.py does; the critic reads s^i without it, and
+    an update changes the actor."""
+    cfg = load_config(None, TINY + ["ppo.envs=[square:4]", "ppo.episodes_per_env=2"])
+    trainer = ppo.make_train(cfg)
+    rs = jax.jit(trainer.init_bc_free)(jax.random.PRNGKey(0))
+    key = jax.random.PRNGKey(3)
+    (own, *_), _ = jax.jit(trainer.collect)(rs.actor_params, key)
+    starts = jax.vmap(trainer.env.reset)(
+        jax.random.split(jax.random.split(key)[0], 2), trainer.task
+    )[0]
+    for e in range(2):
+        p = jax.tree.map(lambda x, e=e: x[e], trainer.task)
+        plan = layout.make_plan(starts.pos[e], starts.agent_mask[e], p, cfg.layout)
+        m = np.asarray(starts.agent_mask[e])
+        want = np.asarray(plan.targets - starts.pos[e])[m]
+        np.testing.assert_allclose(np.asarray(own[0, e, :, -2:])[m], want, atol=1e-5)
+        assert np.all(np.asarray(own[0, e, :, -2:])[~m] == 0)
+    rs2, metrics = jax.jit(trainer.update)(rs)
+    assert np.isfinite(float(metrics["explained_variance"]))
+    moved = jax.tree.map(
+        lambda a, b: float(jnp.max(jnp.abs(a - b))), rs.actor_params, rs2.actor_params
+    )
+    assert max(jax.tree.leaves(moved)) > 0
 
 
 @pytest.fixture(scope="module")
