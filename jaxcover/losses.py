@@ -138,3 +138,14 @@ def ppo_actor_loss(mean, log_std, action, old_logp, advantage, mask, clip_eps, e
     approx_kl = masked_mean((ratio - 1) - log_ratio, mask)
     clip_frac = masked_mean((jnp.abs(ratio - 1) > clip_eps).astype(jnp.float32), mask)
     return loss, (entropy, approx_kl, clip_frac)
+
+
+def successive_cosine(g):
+    """Mean cosine between successive rows of ``g`` (K, P): the actor's minibatch gradients of
+    one update, in order. Near 1, the minibatches agree on the direction; near 0, each step is
+    mostly sampling noise and the updates add up to a random walk (a larger batch per step, or
+    a lower-variance advantage, is then what helps). NaN with fewer than two rows."""
+    a, b = g[:-1], g[1:]
+    dot = jnp.sum(a * b, axis=-1)
+    norm = jnp.linalg.norm(a, axis=-1) * jnp.linalg.norm(b, axis=-1)
+    return jnp.mean(dot / jnp.maximum(norm, 1e-30))

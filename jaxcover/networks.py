@@ -64,6 +64,14 @@ class NetworkConfig:
     # settle where the controller does (a critical point of Phi), never in a configuration that
     # a learned correction holds against the controller's force.
     residual_gate_on_action: bool = True
+    # Beyond the paper, with residual: the frame the correction is learned in. "world": the
+    # MLP reads and writes world axes. "controller": every vector it reads (position, velocity,
+    # the boundary direction, the others' offsets) is rotated into the frame of the controller's
+    # action (e1 = a_ctrl / |a_ctrl|, e2 = e1 rotated by 90 degrees; the boundary direction where
+    # a_ctrl = 0), and its output (c1, c2) is the correction c1 e1 + c2 e2. A constant output is
+    # then a gain on the controller's force, not a drift of the whole team in one world direction,
+    # which is what a noisy gradient's largest component (the output bias) otherwise moves.
+    residual_frame: str = "world"
     # Beyond the paper: the actor also reads its offset to its own target in a per-episode Lloyd
     # layout (jaxcover.layout.plan_features: PLAN_FEATURES more columns at the end of s^i, in
     # input_scale metres), planned once from the start line with the config's layout section
@@ -80,6 +88,10 @@ class NetworkConfig:
         if self.plan_anchor and (not self.obs_plan or self.residual):
             raise ValueError(
                 "plan_anchor needs obs_plan and a non-residual actor (residual: false)"
+            )
+        if self.residual_frame not in ("world", "controller"):
+            raise ValueError(
+                f"residual_frame must be 'world' or 'controller', got {self.residual_frame!r}"
             )
         if self.residual_gate < 0:
             raise ValueError(f"residual_gate must be >= 0, got {self.residual_gate}")
@@ -103,6 +115,33 @@ class NetworkConfig:
             )
         if self.a_max <= 0 or self.input_scale <= 0:
             raise ValueError("a_max and input_scale must be positive")
+
+
+def controller_frame(base, fallback):
+    """(e1, e2): e1 = base / |base| (the controller's action; ``fallback``'s direction where
+    base is 0), e2 = e1 rotated by +90 degrees. (..., 2) each."""
+    nb, nf = safe_norm(base), safe_norm(fallback)
+    e1 = jnp.where(
+        (nb > 1e-6)[..., None],
+        base / jnp.maximum(nb, 1e-6)[..., None],
+        jnp.where(
+            (nf > 1e-6)[..., None],
+            fallback / jnp.maximum(nf, 1e-6)[..., None],
+            jnp.asarray([1.0, 0.0]),
+        ),
+    )
+    return e1, jnp.stack([-e1[..., 1], e1[..., 0]], axis=-1)
+
+
+def _rotate(v, e1, e2):
+    """World vectors (..., 2) -> their (e1, e2) components."""
+    return jnp.stack([jnp.sum(v * e1, -1), jnp.sum(v * e2, -1)], axis=-1)
+
+
+def _to_frame(own, e1, e2):
+    """s^i with its position, velocity and boundary direction in the (e1, e2) frame."""
+    parts = [_rotate(own[..., k : k + 2], e1, e2) for k in (0, 2, 4)]
+    return jnp.concatenate([*parts, own[..., 6:]], axis=-1)
 
 
 class MaskedLSTM(nn.Module):
@@ -146,6 +185,13 @@ class Actor(nn.Module):
         """
         c = self.cfg
         s = c.input_scale
+        framed = c.residual and c.residual_frame == "controller"
+        if framed:
+            e1, e2 = controller_frame(base, own[..., 4:6])
+            own, others = (
+                _to_frame(own, e1, e2),
+                _rotate(others, e1[..., None, :], e2[..., None, :]),
+            )
         own_in = own * s
         h = MaskedLSTM(c.lstm_hidden)(others * s, others_mask)
         z = nn.Dense(c.lstm_embed)(h)
@@ -169,6 +215,8 @@ class Actor(nn.Module):
         head = jnp.tanh(u)
         if c.residual:
             corr = c.residual_scale * head
+            if framed:
+                corr = corr[..., 0:1] * e1 + corr[..., 1:2] * e2
             if c.residual_gate > 0:
                 # safe_norm: finite gradients w.r.t. the inputs at rest (differentiable rollouts)
                 speed = safe_norm(own[..., 2:4])

@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
+from jax.flatten_util import ravel_pytree
 
 from jaxcover import bc, layout, losses, metrics, parallel, planner, tasks
 from jaxcover import checkpoint as ckpt
@@ -297,6 +298,8 @@ def make_train(
         return jax.vmap(lambda o, p: base_action(cfg_net, ctrl_cfg, o, p))(obs, task)
 
     width = own_width(cfg_env)  # s^i as the env observes it; the critic reads only these
+    shapes = jax.eval_shape(init_bc_free, jax.random.PRNGKey(0)).actor_params
+    n_actor_params = sum(x.size for x in jax.tree.leaves(shapes))
 
     def plan_envs(state):
         """network.obs_plan: each environment's layout plan (config.layout), made on the
@@ -461,11 +464,12 @@ def make_train(
                 (loss_a, aux), ga = jax.value_and_grad(la, has_aux=True)(pa)
                 ua, oa = actor_tx.update(ga, oa, pa)
                 pa = project_log_std(optax.apply_updates(pa, ua), cfg_net)
-                return pa, oa, (loss_a,) + aux
+                return pa, oa, (loss_a,) + aux + (ravel_pytree(ga)[0],)
 
             def actor_frozen(pa, oa):
                 # neither forward nor backward pass; its diagnostics are not computed (NaN)
-                return pa, oa, (jnp.full((), jnp.nan),) * 4
+                nan = jnp.full((), jnp.nan)
+                return pa, oa, (nan,) * 4 + (jnp.full((n_actor_params,), jnp.nan),)
 
             # ppo.actor_warmup: the first iterations fit the critic alone (actor and its
             # optimiser state untouched), e.g. after a warm start from a policy file. A traced
@@ -487,7 +491,7 @@ def make_train(
             return jax.lax.scan(minibatch_step, carry, shard(shuffled, 1))
 
         carry = (rs.actor_params, rs.critic_params, rs.actor_opt, rs.critic_opt)
-        carry, (l_a, l_c, ent, kl, cf) = jax.lax.scan(
+        carry, (l_a, l_c, ent, kl, cf, grads) = jax.lax.scan(
             epoch, carry, jax.random.split(k_perm, cfg_ppo.epochs)
         )
         pa, pc, oa, oc = carry
@@ -501,6 +505,7 @@ def make_train(
             "entropy": ent.mean(),
             "approx_kl": kl.mean(),
             "clip_frac": cf.mean(),
+            "grad_cosine": losses.successive_cosine(grads.reshape(-1, grads.shape[-1])),
             "log_std": jnp.mean(pa["params"]["log_std"]),
         }
         if cfg_ppo.eval_every > 0:  # the mean action on fixed start states (readable curves)

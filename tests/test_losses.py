@@ -171,3 +171,11 @@ def test_log_phi_shaping_telescopes_and_splits_over_real_agents():
     np.testing.assert_allclose(disc, coef * (gamma**6 * psi(0.12) - psi(40.0)), rtol=1e-5)
     # below the threshold, steps there are shaped by the discount alone: psi = 0
     np.testing.assert_allclose(team[4], coef * (gamma * psi(0.2) - psi(0.1)), rtol=1e-6)
+
+
+def test_successive_cosine():
+    g = jnp.asarray([[1.0, 0.0], [2.0, 0.0], [0.0, 3.0], [0.0, -1.0]])
+    # pairs: (same direction 1), (orthogonal 0), (opposite -1)
+    np.testing.assert_allclose(float(losses.successive_cosine(g)), 0.0, atol=1e-7)
+    np.testing.assert_allclose(float(losses.successive_cosine(g[:2])), 1.0, rtol=1e-6)
+    np.testing.assert_allclose(float(losses.successive_cosine(g[2:])), -1.0, rtol=1e-6)

@@ -227,3 +227,36 @@ def test_critic_input_scale_is_a_rescaling_of_the_input(nets):
         v_s, crit(1.0, 0.2 * obs.own, 0.2 * params.l_d), rtol=1e-5, atol=1e-6
     )
     assert not np.allclose(v_s, crit(1.0, obs.own, params.l_d))
+
+
+@pytest.mark.parametrize("angle", [0.7, 2.5])
+def test_controller_frame_residual_is_rotation_equivariant(angle):
+    """residual_frame: controller. Rotating every world vector the actor reads (position,
+    velocity, boundary direction, the others' offsets and the controller's action) by R rotates
+    its correction by R; in world axes it does not (the test can fail)."""
+    obs, params = _obs(9)
+    c, s = np.cos(angle), np.sin(angle)
+    rot = jnp.asarray([[c, -s], [s, c]], jnp.float32)
+    base = jax.random.normal(jax.random.PRNGKey(5), (9, 2)).at[3].set(0.0)  # one at rest
+    own_r = obs.own
+    for k in (0, 2, 4):
+        own_r = own_r.at[:, k : k + 2].set(obs.own[:, k : k + 2] @ rot.T)
+    others_r = obs.others @ rot.T
+
+    def corr(frame, own, others, b):
+        cfg = dataclasses.replace(CFG, residual=True, residual_scale=2.0, residual_frame=frame)
+        pa = _perturb(init_networks(cfg, jax.random.PRNGKey(0), 9)[0], 1)
+        m = Actor(cfg).apply(pa, own, others, obs.others_mask, params.l_d, b)[0]
+        return np.asarray(m - b)[:N]
+
+    want = corr("controller", obs.own, obs.others, base) @ np.asarray(rot).T
+    got = corr("controller", own_r, others_r, base @ rot.T)
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+    assert np.abs(want).max() > 1e-2  # a correction to compare
+    world = corr("world", obs.own, obs.others, base) @ np.asarray(rot).T
+    assert not np.allclose(corr("world", own_r, others_r, base @ rot.T), world, atol=1e-3)
+
+
+def test_residual_frame_is_checked():
+    with pytest.raises(ValueError, match="residual_frame"):
+        NetworkConfig(residual=True, residual_frame="body")
