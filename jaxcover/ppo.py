@@ -25,7 +25,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import optax
-from flax import struct
 from jax.flatten_util import ravel_pytree
 
 from jaxcover import bc, layout, losses, metrics, parallel, planner, tasks
@@ -40,55 +39,16 @@ from jaxcover.networks import (
     init_networks,
     project_log_std,
 )
-
-
-class RoleKeys(NamedTuple):
-    """The keys one run derives from its seed key, one per use (never one key for two)."""
-
-    net: jax.Array  # network initialisation
-    bc: jax.Array  # BC / DAgger pre-training
-    run: jax.Array  # the PPO runner's key chain
-    seeds: jax.Array  # the roots of further seeds (:func:`seed_keys`)
-
-
-def role_keys(key) -> RoleKeys:
-    """Split a run's key into its roles (with JAX's partitionable threefry, the default here,
-    ``split(key, n)[i]`` does not depend on n)."""
-    return RoleKeys(*jax.random.split(key, 4))
-
-
-def seed_keys(seed: int, k: int) -> jax.Array:
-    """(k,) root keys of ``k`` seeds of one config: index 0 is ``PRNGKey(seed)`` (the
-    single-seed run), the others are split from its ``seeds`` role, so that no seed's root is
-    a key another seed uses."""
-    root = jax.random.PRNGKey(seed)
-    return jax.random.split(role_keys(root).seeds, k).at[0].set(root)
-
-
-@struct.dataclass
-class RunnerState:
-    actor_params: dict
-    critic_params: dict
-    actor_opt: optax.OptState
-    critic_opt: optax.OptState
-    key: jax.Array
-    iteration: jax.Array
-    tag: jax.Array  # seed index (for logs of vmapped runs)
-
-
-@struct.dataclass
-class Batch:
-    own: jax.Array  # (N, A, 8 + obs_rays)
-    others: jax.Array  # (N, A, A-1, 2)
-    others_mask: jax.Array  # (N, A, A-1)
-    agent_mask: jax.Array  # (N, A)
-    l_d: jax.Array  # (N,)
-    tfrac: jax.Array  # (N,) t / T
-    action: jax.Array  # (N, A, 2)
-    base: jax.Array  # (N, A, 2) controller action (residual actors), zeros otherwise
-    logp: jax.Array  # (N, A)
-    advantage: jax.Array  # (N, A)
-    target: jax.Array  # (N, A)
+from jaxcover.runner import (  # noqa: F401  (re-exported: ppo.RunnerState, ppo.seed_keys, ...)
+    Batch,
+    RoleKeys,
+    RunnerState,
+    optimizer,
+    role_keys,
+    seed_keys,
+    set_learning_rates,
+    warm_start,
+)
 
 
 class Trainer(NamedTuple):
@@ -112,44 +72,6 @@ class Trainer(NamedTuple):
 
 
 PLAN_CHUNK = 16  # environments planned at once under vmap (network.obs_plan)
-
-
-def _optimizer(lr, clip, anneal_steps=None, inject=False):
-    if inject:  # learning rate kept in the optimiser state (a traced, vmappable value)
-        return optax.inject_hyperparams(
-            lambda learning_rate: _optimizer(learning_rate, clip, anneal_steps)
-        )(learning_rate=lr)
-    sched = optax.linear_schedule(lr, 0.0, anneal_steps) if anneal_steps else lr
-    return optax.chain(optax.clip_by_global_norm(clip), optax.adam(sched, eps=1e-5))
-
-
-def set_learning_rates(rs: RunnerState, actor_lr=None, critic_lr=None) -> RunnerState:
-    """Replace the (base) learning rates held in the optimiser states; traceable and vmappable.
-
-    Needs a trainer built with ``make_train(..., inject_lr=True)``. With ``ppo.anneal_lr`` the
-    linear decay to zero starts from the new value.
-    """
-
-    def put(opt, lr):
-        if lr is None:
-            return opt
-        if not hasattr(opt, "hyperparams"):
-            raise ValueError("set_learning_rates needs make_train(config, inject_lr=True)")
-        old = opt.hyperparams["learning_rate"]
-        hp = {**opt.hyperparams, "learning_rate": jnp.asarray(lr, old.dtype)}
-        return opt._replace(hyperparams=hp)
-
-    return rs.replace(
-        actor_opt=put(rs.actor_opt, actor_lr), critic_opt=put(rs.critic_opt, critic_lr)
-    )
-
-
-def warm_start(rs: RunnerState, actor_params, critic_params) -> RunnerState:
-    """``rs`` with the ``init_from`` parameters (:func:`jaxcover.checkpoint.load_init_params`);
-    ``critic_params`` None (a policy file) keeps ``rs``'s freshly initialised critic."""
-    if critic_params is None:
-        critic_params = rs.critic_params
-    return rs.replace(actor_params=actor_params, critic_params=critic_params)
 
 
 def make_bc_expert(config: TrainConfig, bc_pairs):
@@ -209,8 +131,8 @@ def make_train(
     # the actor's optimiser steps only after ppo.actor_warmup: its schedule ends with the run too
     actor_iters = max(cfg_ppo.iterations - cfg_ppo.actor_warmup, 1)
     anneal_actor = actor_iters * steps_per_iter if cfg_ppo.anneal_lr else None
-    actor_tx = _optimizer(cfg_ppo.actor_lr, cfg_ppo.actor_grad_clip, anneal_actor, inject_lr)
-    critic_tx = _optimizer(cfg_ppo.critic_lr, cfg_ppo.critic_grad_clip, anneal, inject_lr)
+    actor_tx = optimizer(cfg_ppo.actor_lr, cfg_ppo.actor_grad_clip, anneal_actor, inject_lr)
+    critic_tx = optimizer(cfg_ppo.critic_lr, cfg_ppo.critic_grad_clip, anneal, inject_lr)
     n_env = jax.tree.leaves(task)[0].shape[0]
     parallel.check_divisible(n_env, mesh, "ppo: len(envs) * episodes_per_env")
     shard = lambda tree, axis=0: parallel.shard_batch(tree, mesh, axis)  # no-ops without a mesh

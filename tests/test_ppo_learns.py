@@ -39,7 +39,7 @@ def _train(key, iterations=60, mutate=None):
     pi = TinyPolicy()
     k_init, key = jax.random.split(key)
     params = pi.init(k_init, jnp.zeros((1, 2)))
-    tx = ppo._optimizer(3e-3, 10.0)
+    tx = ppo.optimizer(3e-3, 10.0)
     opt = tx.init(params)
     n, epochs, mbs = 256, 4, 4
 
