@@ -203,7 +203,9 @@ def test_unwritable_outputs(tmp_path, monkeypatch, capsys):
         assert "--seed: must be" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_eval_is_deterministic(tmp_path):
+    """Two runs, the same rows (in the default run: test_eval_default_columns' two runs)."""
     args = [
         "--policy",
         "controller",
@@ -732,12 +734,9 @@ def test_motion_statistics_match_numpy_on_recorded_positions():
 
 
 def test_controller_gains_option(tmp_path, capsys):
-    """--controller sets the baseline column's gains (eqn:fi) and records them; a residual
-    actor keeps the base it was trained with, so its rows do not change."""
-    import os
-
+    """--controller sets the baseline column's gains (eqn:fi) and records them."""
     from jaxcover.controller import ControllerConfig
-    from jaxcover.evalcli import RESIDUAL_POLICY, parse_controller
+    from jaxcover.evalcli import parse_controller
 
     assert parse_controller("paper") == ControllerConfig(c=0.5, a_h=1.0, a_i=1.0)
     assert parse_controller("calibrated") == ControllerConfig()
@@ -757,28 +756,28 @@ def test_controller_gains_option(tmp_path, capsys):
         SystemExit, match="--controller: unknown controller setting 'obs_direction'"
     ):
         main(["--controller", "obs_direction=inward", "--no-figures"])
+    data, _ = _run_controller_gains(tmp_path, "controller", "--controller", "paper")
+    assert data["controller"] == {"c": 0.5, "a_h": 1.0, "a_i": 1.0, "noise": 0.0}
+    assert "controller column runs eqn:fi with c=0.5, a_h=1, a_i=1" in capsys.readouterr().out
+
+
+def _run_controller_gains(tmp_path, policy, *extra):
+    out = tmp_path / f"r{len(extra)}.json"
+    args = ["--policy", policy, "--episodes", "3", "--agents", "9", "--domains", "square"]
+    main([*args, "--no-figures", "--out", str(tmp_path / "o"), "--json", str(out), *extra])
+    data = json.loads(out.read_text())
+    return data, {r["method"]: r for r in data["rows"]}
+
+
+@pytest.mark.slow
+def test_controller_gains_leave_a_residual_actor_unchanged(tmp_path):
+    """A residual actor keeps the base it was trained with, so its rows do not change."""
+    from jaxcover.evalcli import RESIDUAL_POLICY
+
     if not os.path.exists(RESIDUAL_POLICY):
         pytest.skip("no shipped policy")
-
-    def run(*extra):
-        out = tmp_path / f"r{len(extra)}.json"
-        args = [
-            "--policy",
-            RESIDUAL_POLICY,
-            "--episodes",
-            "3",
-            "--agents",
-            "9",
-            "--domains",
-            "square",
-            "--no-figures",
-        ]
-        main([*args, "--out", str(tmp_path / "o"), "--json", str(out), *extra])
-        data = json.loads(out.read_text())
-        return data, {r["method"]: r for r in data["rows"]}
-
-    base, rows = run()
-    paper, rows_p = run("--controller", "paper")
+    base, rows = _run_controller_gains(tmp_path, RESIDUAL_POLICY)
+    paper, rows_p = _run_controller_gains(tmp_path, RESIDUAL_POLICY, "--controller", "paper")
     assert base["controller"] == {"c": 2.0, "a_h": 8.0, "a_i": 8.0, "noise": 0.0}
     assert paper["controller"] == {"c": 0.5, "a_h": 1.0, "a_i": 1.0, "noise": 0.0}
     # the residual actor runs on its own base: only its comparisons with the column change
@@ -789,7 +788,6 @@ def test_controller_gains_option(tmp_path, capsys):
     assert (
         rows_p["controller"]["convergence_time_mean"] != rows["controller"]["convergence_time_mean"]
     )
-    assert "controller column runs eqn:fi with c=0.5, a_h=1, a_i=1" in capsys.readouterr().out
 
 
 def test_eval_default_columns(tmp_path, monkeypatch):
@@ -810,6 +808,7 @@ def test_eval_default_columns(tmp_path, monkeypatch):
     single = {r["method"]: r for r in json.loads(alone.read_text())["rows"]}
     for k in ("success_rate", "convergence_time_mean"):
         assert rows["A (BC + PPO)"][k] == single["policy"][k]
-        assert rows["controller"][k] == single["controller"][k]
+    # every number of the controller's: two runs of main give the same row (deterministic)
+    assert rows["controller"] == single["controller"]
     with pytest.raises(SystemExit, match="one policy"):
         main(args + ["--layout", "switch"])

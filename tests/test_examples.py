@@ -41,14 +41,18 @@ def test_sweep_example_vmaps_seeds_and_learning_rates(tmp_path):
     np.testing.assert_array_equal(phi[:, 1], phi[:, 2])
     # After one update the learning rate has changed the actor, so the second rollout differs.
     assert np.all(phi[:, 0, 1] != phi[:, 1, 1])
+    # an unknown --metric is refused before anything is trained (it traces the whole sweep)
+    bad = tmp_path / "bad"
+    with pytest.raises(SystemExit, match="unknown --metric 'finl_phi'; one of .*final_phi"):
+        sweep.main(["--seeds", "1", "--iterations", "1", "--out", str(bad), "--metric", "finl_phi"])
+    assert not bad.exists()
 
 
 def test_sweep_example_refuses_bad_arguments_before_training(tmp_path, capsys):
     sweep = _load_sweep()
     out = tmp_path / "sw"
     small = ["--seeds", "1", "--iterations", "1", "--out", str(out), "--set", "env.max_steps=20"]
-    for args, match in (
-        (["--metric", "finl_phi"], "unknown --metric 'finl_phi'; one of .*final_phi"),
+    for args, match in (  # an unknown --metric: test_sweep_example_vmaps_seeds_and_learning_rates
         (["--lrs", "nan,1e-3"], "finite learning rates >= 0"),
         (["--lrs=-1e-3"], "finite learning rates >= 0"),
     ):

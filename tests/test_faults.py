@@ -1,7 +1,8 @@
 """Faults and bad inputs: kill -9 and --resume, broken checkpoints, and the inputs that must be
 one-line errors (exit status 1, no traceback) before anything is trained or compiled.
 
-The kill -9 tests are marked slow (each runs a few tiny trainings): ``pytest -m slow``.
+The kill -9 tests (each runs a few tiny trainings) and the bad inputs given to real processes
+(the default run calls the scripts' main in this process) are marked slow: ``pytest -m slow``.
 """
 
 from __future__ import annotations
@@ -59,6 +60,36 @@ def _run(script, args, env=ENV, timeout=120):
     return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env, timeout=timeout)
 
 
+def _call(script, args, capfd):
+    """``script``'s main(args) in this process, as ``_run`` reports it: a string SystemExit is
+    what the interpreter prints on stderr with exit status 1; any other exception a traceback."""
+    main = _load_script(script).main
+    capfd.readouterr()
+    code = 0
+    try:
+        main(args)
+    except SystemExit as e:
+        code = e.code
+    except Exception as e:  # reported as the interpreter would
+        code = f"Traceback (most recent call last):\n{type(e).__name__}: {e}"
+    err = capfd.readouterr().err
+    if isinstance(code, str):
+        err, code = err + code + "\n", 1
+    return subprocess.CompletedProcess([script, *args], code or 0, "", err)
+
+
+# The bad-input cases run in this process; as real processes (exit status and stderr of the
+# interpreter itself) with -m slow.
+HOW = [
+    pytest.param("call", id="call"),
+    pytest.param("process", id="process", marks=pytest.mark.slow),
+]
+
+
+def _run_as(how, script, args, capfd):
+    return _run(script, args) if how == "process" else _call(script, args, capfd)
+
+
 def _assert_one_line_error(r, match):
     lines = [x for x in r.stderr.splitlines() if x.strip()]
     assert r.returncode == 1, (r.returncode, r.stderr[-2000:])
@@ -87,8 +118,9 @@ BAD_TRAIN = {
 }
 
 
+@pytest.mark.parametrize("how", HOW)
 @pytest.mark.parametrize("case", sorted(BAD_TRAIN))
-def test_train_bad_input_is_a_one_line_error(case, tmp_path):
+def test_train_bad_input_is_a_one_line_error(case, how, tmp_path, capfd):
     args, match = BAD_TRAIN[case]
     config, out = SMOKE, tmp_path / "run"
     if case == "empty_config":
@@ -104,7 +136,7 @@ def test_train_bad_input_is_a_one_line_error(case, tmp_path):
     elif case == "out_under_a_file":
         (tmp_path / "a_file").write_text("keep")
         out = tmp_path / "a_file" / "run"
-    r = _run("train.py", ["--config", str(config), "--out", str(out), *args])
+    r = _run_as(how, "train.py", ["--config", str(config), "--out", str(out), *args], capfd)
     _assert_one_line_error(r, match)
     assert not (tmp_path / "run").exists()  # refused before anything was written
 
@@ -126,17 +158,16 @@ def _unwritable_dir(tmp_path):
     return None
 
 
-def test_unwritable_out_is_a_one_line_error(tmp_path):
+@pytest.mark.parametrize("how", HOW)
+def test_unwritable_out_is_a_one_line_error(how, tmp_path, capfd):
     d = _unwritable_dir(tmp_path)
     if d is None:
         pytest.skip("no unwritable directory on this machine")
     out = os.path.join(str(d), "jaxcover_run")
-    r = _run("train.py", ["--config", SMOKE, "--out", out])
+    r = _run_as(how, "train.py", ["--config", SMOKE, "--out", out], capfd)
     _assert_one_line_error(r, f"error: --out {out!r} cannot be created: cannot write into")
-    r = _run(
-        "eval.py",
-        ["--policy", "controller", "--domains", "square", "--agents", "9", "--out", out],
-    )
+    args = ["--policy", "controller", "--domains", "square", "--agents", "9", "--out", out]
+    r = _run_as(how, "eval.py", args, capfd)
     _assert_one_line_error(r, f"error: --out {out!r} cannot be created: cannot write into")
 
 
@@ -160,13 +191,15 @@ BAD_EVAL = {
 }
 
 
+@pytest.mark.parametrize("how", HOW)
 @pytest.mark.parametrize("case", sorted(BAD_EVAL))
-def test_eval_bad_domains_file_is_a_one_line_error(case, tmp_path):
+def test_eval_bad_domains_file_is_a_one_line_error(case, how, tmp_path, capfd):
     polys, match = BAD_EVAL[case]
     f = tmp_path / "F.json"
     f.write_text(json.dumps(polys))
     out = tmp_path / "eval"
-    r = _run("eval.py", ["--policy", "controller", "--domains", str(f), "--out", str(out)])
+    args = ["--policy", "controller", "--domains", str(f), "--out", str(out)]
+    r = _run_as(how, "eval.py", args, capfd)
     line = _assert_one_line_error(r, match)
     assert line.startswith(f"error: domains file {str(f)!r}, polygon 0: bad polygon")
     assert not out.exists()

@@ -176,10 +176,12 @@ def tiny_run():
     return cfg, rs, metrics
 
 
+@pytest.mark.slow
 def test_tiny_obs_plan_run_learns_saves_loads_and_evaluates(tiny_run, tmp_path, capsys):
     """BC on the planned expert lowers the loss; the policy file records the layout section and
     rebuilds an obs_plan actor that eval loads as a policy planned with it ('observe') and
-    evaluates; --layout is refused."""
+    evaluates; --layout is refused. (A whole run, marked slow; the default run's end-to-end
+    test is test_training.py's test_train_then_evaluate_end_to_end.)"""
     from jaxcover import evalcli
 
     cfg, rs, m = tiny_run

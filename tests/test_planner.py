@@ -1,6 +1,8 @@
 """The planner expert: assignment, tracking law, end-to-end coverage, BC from it."""
 
+import functools
 import itertools
+from unittest import mock
 
 import jax
 import jax.numpy as jnp
@@ -8,7 +10,7 @@ import numpy as np
 import pytest
 
 from jaxcover import domains as D
-from jaxcover import planner, tasks
+from jaxcover import planner, subcover, tasks
 from jaxcover.config import ConfigError, load_config
 from jaxcover.controller import ControllerConfig, controller_action
 from jaxcover.env import CoverageEnv, EnvConfig
@@ -51,9 +53,14 @@ def test_assignment_is_a_local_optimum_near_the_best(seed):
     assert c <= 1.5 * best
 
 
+@functools.cache
 def _square_setup(n):
+    """The planner's table for the square, once for the module, from a smaller minimum-Phi
+    search than the default (16 starts of 400 steps reach the 3x3 grid: test_subcover)."""
     env = CoverageEnv(EnvConfig(max_agents=9))
-    table = planner.make_target_table([(D.square(), n)], 9)
+    search = functools.partial(subcover.min_potential, starts=16, steps=400)
+    with mock.patch.object(subcover, "min_potential", search):
+        table = planner.make_target_table([(D.square(), n)], 9)
     return env, table
 
 

@@ -31,21 +31,23 @@ def _phi(policy, params, seed=0):
 def test_zero_noise_is_the_unwrapped_policy_and_noise_changes_the_closed_loop():
     ctrl = make_controller_policy()
     params = _task()
-    exact = _phi(ctrl, params)
     # with zero noise the wrapper acts as the policy does, on every state of the exact episode
     # (the observation is recomputed in another compiled expression: equal to float32 rounding;
     # a closed loop of 60 steps would amplify that rounding, so the actions are compared)
     keys = jax.random.split(jax.random.PRNGKey(0), jax.tree.leaves(params)[0].shape[0])
-    states = jax.jit(jax.vmap(lambda k, p: rollout(ENV, ctrl, k, p, record_positions=True).pos))(
+    tr = jax.jit(jax.vmap(lambda k, p: rollout(ENV, ctrl, k, p, record_positions=True)))(
         keys, params
-    )  # (B, T + 1, A, 2), at rest at t = 0
+    )
+    exact, states = tr.phi, tr.pos  # states: (B, T + 1, A, 2), at rest at t = 0
     wrapped, plain = jax.jit(R.with_noise(ENV, ctrl)), jax.jit(ctrl)
+    observe_at = jax.jit(
+        lambda k, par, pos: ENV.observe(ENV.reset(k, par)[0].replace(pos=pos), par)
+    )
     for b in range(states.shape[0]):
         par = jax.tree.map(lambda x, b=b: x[b], params)
         for t in (0, 10, 30, 60):
-            st = ENV.reset(jax.random.PRNGKey(t), par)[0].replace(pos=states[b, t])
-            obs = ENV.observe(st, par)
             k = jax.random.PRNGKey(t)
+            obs = observe_at(k, par, states[b, t])
             chex.assert_trees_all_close(wrapped(k, obs, par), plain(k, obs, par), atol=1e-5)
     for noise in (dict(pos=0.1), dict(vel=0.1), dict(act=0.5)):
         got = _phi(R.with_noise(ENV, ctrl, **noise), params)
@@ -78,9 +80,8 @@ def test_actuation_noise_has_its_std_and_skips_padded_agents():
     _, obs = ENV.reset(jax.random.PRNGKey(0), params)
     still = lambda key, obs, params: jnp.zeros_like(obs.own[:, 0:2])
     pol = R.with_noise(ENV, still, act=0.7)
-    a = np.stack(
-        [np.asarray(pol(k, obs, params)) for k in jax.random.split(jax.random.PRNGKey(1), 400)]
-    )
+    keys = jax.random.split(jax.random.PRNGKey(1), 400)
+    a = np.asarray(jax.jit(jax.vmap(lambda k: pol(k, obs, params)))(keys))
     mask = np.asarray(obs.agent_mask)
     assert np.all(a[:, ~mask] == 0.0)
     assert np.std(a[:, mask]) == pytest.approx(0.7, rel=0.05)

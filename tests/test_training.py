@@ -56,8 +56,7 @@ def jitted(trainer):
     return {
         "init": jax.jit(trainer.init_bc_free),
         "pretrain": jax.jit(trainer.pretrain),
-        "update": jax.jit(trainer.update),
-        "run": jax.jit(trainer.run, static_argnums=1),
+        "run": jax.jit(trainer.run, static_argnums=1),  # run(rs, 1): one PPO iteration
     }
 
 
@@ -69,6 +68,33 @@ def test_bc_loss_falls(jitted):
     assert np.all(np.isfinite(la)) and np.all(np.isfinite(lc))
     assert la[-10:].mean() < 0.7 * la[:10].mean()
     assert lc[-10:].mean() < lc[:10].mean()
+
+
+def test_train_then_evaluate_end_to_end(jitted, trainer, tmp_path):
+    """The library's whole path, as train.py runs it: BC, a PPO iteration, the policy file, and
+    its evaluation beside the controller on the same episodes (train.py's last step)."""
+    from jaxcover import evaluate_policy_file
+    from jaxcover.config import to_dict
+
+    rs = jitted["init"](jax.random.PRNGKey(0))
+    rs, _ = jitted["pretrain"](rs, jax.random.PRNGKey(1))
+    rs, m = jitted["run"](rs, 1)
+    assert int(rs.iteration) == 1 and np.all(np.isfinite(np.asarray(m["episode_return"])))
+    path = tmp_path / "policy.msgpack"
+    ckpt.save_policy(str(path), rs.actor_params, to_dict(trainer.config), {"iterations": 1})
+    out = tmp_path / "eval"
+    rows, excluded = evaluate_policy_file(
+        str(path), episodes=3, agents=(4,), domains="square", out_dir=str(out)
+    )
+    assert excluded == [] and [(r["method"], r["agents"]) for r in rows] == [
+        ("policy", 4),
+        ("controller", 4),
+    ]
+    for r in rows:
+        assert r["episodes"] == 3 and 0.0 <= r["success_rate"] <= 1.0
+    saved = json.loads((out / "results.json").read_text())["rows"]
+    assert [r["method"] for r in saved] == ["policy", "controller"]
+    assert (out / "table.md").exists() and (out / "results.csv").exists()
 
 
 @pytest.mark.slow
@@ -165,7 +191,7 @@ def test_dagger_rounds_aggregate_and_fit(trainer, tmp_path):
 
 def test_library_init_from_checkpoint(tmp_path, jitted):
     """make_train(config with init_from).init(key) starts from the checkpoint's parameters."""
-    rs = jax.vmap(jitted["init"])(jax.random.split(jax.random.PRNGKey(4), 1))
+    rs = jax.tree.map(lambda x: x[None], jitted["init"](jax.random.PRNGKey(4)))  # one seed
     ckpt.save_checkpoint(str(tmp_path), rs, 0)
     cfg = load_config(None, TINY + [f"init_from={tmp_path}"])
     st = jax.jit(ppo.make_train(cfg).init)(jax.random.PRNGKey(9))
@@ -281,7 +307,7 @@ def test_init_from_policy_file_with_actor_warmup(tmp_path, jitted, trainer):
 
 def test_ppo_iteration_finite_and_changes_params(jitted):
     rs = jitted["init"](jax.random.PRNGKey(0))
-    rs2, m = jitted["update"](rs)
+    rs2, m = jitted["run"](rs, 1)
     for k, v in m.items():
         # NaN with no success, and with no agent inside the domain (no inside samples)
         if k not in ("convergence_time", "eval_convergence_time", "explained_variance_inside"):
@@ -356,8 +382,8 @@ def test_vmap_over_two_seeds(trainer):
 
 def test_determinism_same_seed(jitted):
     rs = jitted["init"](jax.random.PRNGKey(5))
-    a, _ = jitted["update"](rs)
-    b, _ = jitted["update"](rs)
+    a, _ = jitted["run"](rs, 1)
+    b, _ = jitted["run"](rs, 1)
     chex.assert_trees_all_equal(a.actor_params, b.actor_params)
 
 
@@ -369,7 +395,7 @@ def test_log_std_past_its_bound_comes_back(jitted, trainer):
     p = rs.actor_params["params"]
     out = jnp.array([net.max_log_std + 1.0, net.min_log_std - 1.0])
     rs = rs.replace(actor_params={**rs.actor_params, "params": {**p, "log_std": out}})
-    new, _ = jitted["update"](rs)
+    new, _ = jitted["run"](rs, 1)
     got = np.asarray(new.actor_params["params"]["log_std"])  # (unprojected: unchanged)
     assert np.all(got >= net.min_log_std - 1e-6) and np.all(got <= net.max_log_std + 1e-6), got
 
@@ -731,7 +757,8 @@ def test_latest_checkpoint_is_the_newest_and_seeds_load_one_to_one(jitted, tmp_p
     ckpt.save_checkpoint(str(tmp_path), later, 3)
     it, _ = ckpt.latest_checkpoint(str(tmp_path), rs0)
     assert it == 3
-    two = jax.vmap(jitted["init"])(jax.random.split(jax.random.PRNGKey(4), 2))
+    seeds = [jitted["init"](k) for k in jax.random.split(jax.random.PRNGKey(4), 2)]
+    two = jax.tree.map(lambda *x: jnp.stack(x), *seeds)  # a 2-seed state
     src = tmp_path / "two"
     ckpt.save_checkpoint(str(src), two, 0)
     actor, critic = ckpt.load_init_params(str(src), two)
