@@ -6,14 +6,13 @@
 The run directory and every option: ``python train.py --help`` (jaxcover.traincli).
 """
 
-from jaxcover.traincli import (  # noqa: F401  (the names tests and tools use from train.py)
+from jaxcover.rundir import (  # noqa: F401  (the names tests and tools use from train.py)
     Logger,
     check_out_dir,
-    main,
-    parse_args,
     trim_metrics,
     write_dagger_actors,
 )
+from jaxcover.traincli import main, parse_args  # noqa: F401
 
 if __name__ == "__main__":
     main()

@@ -24,12 +24,12 @@ import time
 import jax
 
 from jaxcover import domains as D
-from jaxcover import evalcli
+from jaxcover import evalcli, methods
 from jaxcover import evaluation as EV
 from jaxcover.config import LayoutConfig
 from jaxcover.controller import make_controller_policy
 from jaxcover.env import CoverageEnv, EnvConfig
-from jaxcover.evalcli import SHIPPED_POLICY, feasibility_table, load_policy_for_eval
+from jaxcover.methods import SHIPPED_POLICY, feasibility_table, load_policy_for_eval
 
 
 def _untagged(policy):
@@ -70,7 +70,7 @@ def main():
         env_cfg, pols = EnvConfig(), {"controller": make_controller_policy()}
     base_pols = pols
     if a.layout:
-        pols = evalcli.with_layout(pols, lcfg)
+        pols = methods.with_layout(pols, lcfg)
     env = CoverageEnv(env_cfg)
     doms = D.train_domains()
     feas = feasibility_table(doms, agents)
@@ -87,7 +87,7 @@ def main():
         run_pols = pols
         if not fast and a.layout:
             old = LayoutConfig(restarts=12, select="lowest", settle=0.0)  # the naive planner
-            run_pols = evalcli.with_layout(base_pols, old)
+            run_pols = methods.with_layout(base_pols, old)
             run_pols = {m: p if m == "controller" else _PlanInJit(p) for m, p in run_pols.items()}
             fast = True
         elif not fast:

@@ -24,8 +24,8 @@ import sys
 import time
 
 from jaxcover import checkpoint as ckpt
-from jaxcover import evalcli
 from jaxcover import evaluation as EV
+from jaxcover import methods
 from jaxcover.controller import make_controller_policy
 from jaxcover.layout import actor_policy
 
@@ -72,7 +72,7 @@ def main(argv=None):
         )
         info[f"round {r}"] = extra
     policies["controller"] = make_controller_policy(cfg.controller)
-    rows, _ = evalcli.evaluate_methods(
+    rows, _ = methods.evaluate_methods(
         policies, cfg.env, args.domains, tuple(args.agents), args.episodes
     )
     by = {(row["method"], row["agents"]): row for row in rows}

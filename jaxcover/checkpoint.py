@@ -13,6 +13,7 @@ import glob
 import json
 import os
 import re
+import tempfile
 import threading
 import uuid
 
@@ -84,8 +85,6 @@ def check_can_write(option: str, directory: str) -> None:
     """ValueError naming ``option`` unless a file can be created in the existing ``directory``
     (a probe file, removed at once): permission bits alone miss a read-only file system, and
     they do not bind root."""
-    import tempfile
-
     try:
         fd, probe = tempfile.mkstemp(prefix=".write-check-", dir=directory)
     except OSError as e:

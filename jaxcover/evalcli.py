@@ -9,293 +9,56 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import glob
+import importlib.util
 import os
-import re
 import sys
 import time
 
-import jax
 import numpy as np
 
 from jaxcover import checkpoint as ckpt
 from jaxcover import domains as D
-from jaxcover import evaluation as EV
-from jaxcover import parallel, planner, subcover
+from jaxcover import figures, parallel
 from jaxcover import robustness as R
 from jaxcover import safety as S
-from jaxcover.config import LayoutConfig, PlannerConfig, parse_settings
+from jaxcover.config import LayoutConfig
 from jaxcover.controller import ControllerConfig, make_controller_policy
-from jaxcover.env import CoverageEnv, EnvConfig, own_width
-from jaxcover.layout import PlannedPolicy, actor_policy
+from jaxcover.env import CoverageEnv, EnvConfig
+from jaxcover.methods import (  # noqa: F401  (also re-exported: the library part of eval.py)
+    CONTROLLER_KEYS,
+    CONTROLLER_PRESETS,
+    MAPPO_POLICY,
+    RESIDUAL_POLICY,
+    SHIPPED_POLICY,
+    evaluate_methods,
+    evaluate_policy_file,
+    expand_policy_paths,
+    feasibility_table,
+    load_columns,
+    load_policy_for_eval,
+    narrowed,
+    parse_controller,
+    planner_pairs,
+    planner_policy,
+    policy_labels,
+    with_layout,
+)
+from jaxcover.metrics import CLOSE_APPROACH
+from jaxcover.report import (
+    format_excluded,
+    format_motion_table,
+    format_seed_table,
+    format_summary,
+    summarize_across_seeds,
+    write_results,
+)
 
-_POLICIES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "policies")
-# python eval.py's default: the actor that reads its layout target (configs/plan_obs.yaml)
-SHIPPED_POLICY = os.path.join(_POLICIES, "shipped.msgpack")
-# the residual actor cloned from the planner expert (configs/planner.yaml; no layout input)
-RESIDUAL_POLICY = os.path.join(_POLICIES, "residual.msgpack")
-# the paper's pipeline, BC from the controller then MAPPO (configs/mappo.yaml)
-MAPPO_POLICY = os.path.join(_POLICIES, "mappo.msgpack")
 # python eval.py's columns beside the controller: (method name, policy file); the name says
 # how each was trained
 DEFAULT_COLUMNS = (
     ("MAPPO (BC + PPO)", MAPPO_POLICY),
     ("layout actor (BC + DAgger)", SHIPPED_POLICY),
 )
-# EnvConfig fields that shape only the reward: policies trained with different rewards are
-# evaluated on one environment
-_REWARD_FIELDS = ("reward", "outside_penalty", "inside_scale")
-
-
-def feasibility_table(domain_list, agent_counts):
-    """{"domain:n": {"min_phi": x, "feasible": bool}}: the shipped table of the built-in
-    domains, the user cache, and a fresh estimate (:mod:`jaxcover.subcover`) for the rest.
-    It depends on the polygons and counts only (Phi has no environment settings)."""
-    table = subcover.load_or_compute_table(
-        domain_list,
-        agent_counts,
-        subcover.user_cache_path(),
-        write=parallel.is_main_process(),  # one writer on multi-host runs
-    )
-    return {
-        f"{name}:{n}": {"min_phi": e.min_phi, "feasible": bool(e.feasible)}
-        for (name, n), e in table.items()
-    }
-
-
-def evaluate_methods(
-    policies: dict,
-    env_cfg: EnvConfig,
-    domain_spec="train",
-    agents=(5, 6, 7, 8, 9),
-    episodes=1000,
-    seed=0,
-    check_feasible=True,
-    mesh=None,
-    separation=EV.CLOSE_APPROACH,
-):
-    env = CoverageEnv(env_cfg)
-    domain_list = D.load_domains(domain_spec)
-    feas = feasibility_table(domain_list, agents) if check_feasible else None
-    key = jax.random.PRNGKey(seed)
-    return EV.evaluate(
-        env, policies, domain_list, agents, episodes, key, feas, mesh=mesh, separation=separation
-    )
-
-
-# eval.py --controller presets: the calibrated defaults, and eqn:fi with unit gains on both
-# potentials (the paper's law; c = 0.5, the best unit-gain damping of the calibration).
-CONTROLLER_PRESETS = {"calibrated": {}, "paper": {"c": 0.5, "a_h": 1.0, "a_i": 1.0}}
-_CONTROLLER_KEYS = ("c", "a_h", "a_i", "noise")
-
-
-def parse_controller(spec: str) -> ControllerConfig:
-    """``eval.py --controller``: a preset (``calibrated``, ``paper``) or ``NAME=VALUE,...`` over
-    :class:`ControllerConfig`'s gains (``c``, ``a_h``, ``a_i``, ``noise``), e.g.
-    ``c=0.5,a_h=1,a_i=1``. Gains not named keep the calibrated defaults."""
-    spec = spec.strip()
-    if spec in CONTROLLER_PRESETS:
-        kw = dict(CONTROLLER_PRESETS[spec])
-    else:
-        try:
-            kw = parse_settings(spec, dict.fromkeys(_CONTROLLER_KEYS, float), "controller")
-        except ValueError as e:
-            raise ValueError(f"{e}; or a preset: {', '.join(CONTROLLER_PRESETS)}") from None
-        if not kw:
-            raise ValueError(f"empty: a preset ({', '.join(CONTROLLER_PRESETS)}) or NAME=VALUE")
-        bad = [k for k, v in kw.items() if not (np.isfinite(v) and v >= 0)]
-        if bad:
-            raise ValueError(f"controller setting {bad[0]} must be finite and >= 0")
-    if kw.get("c", 1.0) <= 0:
-        raise ValueError("the damping c must be > 0 (eqn:fi)")
-    return ControllerConfig(**kw)
-
-
-def load_policy_for_eval(path: str):
-    """(policy fn, TrainConfig) for a policy file or run directory; an ``obs_plan`` actor plans
-    its layouts with the file's ``layout`` section."""
-    params, cfg, _ = ckpt.load_policy(path)
-    policy = actor_policy(cfg.network, params, ctrl_cfg=cfg.controller, layout_cfg=cfg.layout)
-    return policy, cfg
-
-
-def narrowed(policy, width: int):
-    """``policy`` reading only the first ``width`` columns of s^i: an actor trained without the
-    range sensor (``env.obs_rays``) run in an environment that has it (the sensor's readings
-    are appended after the paper's 8 features)."""
-
-    def run(key, obs, params, *args, **kw):
-        return policy(key, obs.replace(own=obs.own[..., :width]), params, *args, **kw)
-
-    if hasattr(policy, "init_plan"):  # a planned actor plans from the state, not from s^i
-        run.init_plan = policy.init_plan
-    return run
-
-
-def load_columns(columns):
-    """The default table's methods: {name: policy} for each (name, file) of ``columns``, run in
-    the widest of their environments, and that environment's (EnvConfig, ControllerConfig).
-    Their environments may differ in the reward and the range sensor only, and their
-    controllers not at all."""
-    loaded = [(name, path, *load_policy_for_eval(path)) for name, path in columns]
-    strip = lambda e: dataclasses.replace(  # noqa: E731
-        e, obs_rays=0, **{f: getattr(EnvConfig(), f) for f in _REWARD_FIELDS}
-    )
-    _, wide_path, _, wide = max(loaded, key=lambda x: x[3].env.obs_rays)
-    for name, path, _, c in loaded:
-        if strip(c.env) != strip(wide.env) or c.controller != wide.controller:
-            raise ValueError(
-                f"{path!r} ({name}) was trained with other env/controller settings than "
-                f"{wide_path!r}; evaluate it with --policy"
-            )
-    pols = {}
-    for name, _, pol, c in loaded:
-        width = own_width(c.env)
-        pols[name] = pol if width == own_width(wide.env) else narrowed(pol, width)
-    return pols, wide.env, wide.controller
-
-
-def with_layout(pols: dict, cfg: LayoutConfig) -> dict:
-    """``pols`` with every method but the controller run on a per-episode Lloyd layout
-    (:class:`jaxcover.layout.PlannedPolicy`, mode ``switch``, settings ``cfg``). When the
-    controller is the only method (``--policy controller``), a "policy" row is added: the
-    controller on the layout."""
-    if set(pols) == {"controller"}:
-        return {"policy": PlannedPolicy("switch", cfg, policy=pols["controller"]), **pols}
-    wrap = lambda pol: PlannedPolicy("switch", cfg, policy=pol)
-    return {m: pol if m == "controller" else wrap(pol) for m, pol in pols.items()}
-
-
-def evaluate_policy_file(
-    path, episodes=1000, agents=None, domains=None, out_dir=None, out_json=None, mesh=None
-):
-    policy, cfg = load_policy_for_eval(path)
-    agents = tuple(agents or cfg.eval.agents)
-    pols = {"policy": policy, "controller": make_controller_policy(cfg.controller)}
-    rows, excluded = evaluate_methods(
-        pols, cfg.env, domains or cfg.eval.domains, agents, episodes, mesh=mesh
-    )
-    EV.write_results(rows, excluded, out_json=out_json, out_dir=out_dir)
-    return rows, excluded
-
-
-def _seed_index(path: str) -> int:
-    m = re.search(r"policy_seed(\d+)\.msgpack$", os.path.basename(path))
-    return int(m.group(1)) if m else 0
-
-
-def expand_policy_paths(spec: str) -> list[str]:
-    """Policy files for ``--policy``: comma-separated files and run directories.
-
-    A run directory stands for all its seeds (``policy.msgpack``, ``policy_seed1.msgpack``, ...).
-    """
-    paths = []
-    for item in (x.strip() for x in spec.split(",")):
-        if not item:
-            continue
-        if os.path.isdir(item):
-            found = glob.glob(os.path.join(item, "policy.msgpack"))
-            found += glob.glob(os.path.join(item, "policy_seed*.msgpack"))
-            if not found:
-                raise ValueError(f"no policy.msgpack or policy_seed*.msgpack in {item!r}")
-            paths += sorted(found, key=_seed_index)
-        else:
-            paths.append(item)
-    if not paths:
-        raise ValueError(f"--policy {spec!r} names no policy")
-    real = [os.path.realpath(p) for p in paths]
-    dup = sorted({p for p, r in zip(paths, real, strict=True) if real.count(r) > 1})
-    if dup:  # it would count as two policies in the mean and spread across them
-        raise ValueError(f"--policy names {', '.join(dup)} more than once")
-    return paths
-
-
-_RESERVED_LABELS = ("controller", "planner")  # method names of the baseline rows
-
-
-def policy_labels(paths) -> list[str]:
-    """Short unique method names: the file stem, with its directory when stems repeat or
-    when the stem is a baseline's name (a file ``controller.msgpack`` is not the controller)."""
-    stems = [os.path.splitext(os.path.basename(p))[0] for p in paths]
-    labels = [
-        f"{os.path.basename(os.path.dirname(os.path.abspath(p)))}/{s}"
-        if stems.count(s) > 1 or s in _RESERVED_LABELS
-        else s
-        for p, s in zip(paths, stems, strict=True)
-    ]
-    if len(set(labels)) < len(labels):
-        labels = [f"{s}#{i}" for i, s in enumerate(labels)]
-    return labels
-
-
-def _mean_sd(values):
-    v = np.asarray([x for x in values if np.isfinite(x)], float)
-    if v.size == 0:
-        return float("nan"), float("nan"), 0
-    sd = float(np.std(v, ddof=1)) if v.size > 1 else 0.0
-    return float(np.mean(v)), sd, int(v.size)
-
-
-def summarize_across_seeds(rows, labels) -> list[dict]:
-    """Per agent count: mean, sample sd, min and max over the policies ``labels``."""
-    out = []
-    for n in sorted({r["agents"] for r in rows}):
-        sel = [r for r in rows if r["agents"] == n and r["method"] in labels]
-        if not sel:
-            continue
-        succ = [r["success_rate"] for r in sel]
-        s_mean, s_sd, _ = _mean_sd(succ)
-        t_mean, t_sd, t_n = _mean_sd([r["convergence_time_mean"] for r in sel])
-        p_mean, p_sd, _ = _mean_sd([r["final_phi_median"] for r in sel])
-        r_mean, r_sd, _ = _mean_sd([r.get("paired_time_ratio", float("nan")) for r in sel])
-        out.append(
-            {
-                "agents": n,
-                "policies": len(sel),
-                "episodes": sel[0]["episodes"],
-                "success_rate_mean": s_mean,
-                "success_rate_sd": s_sd,
-                "success_rate_min": float(min(succ)),
-                "success_rate_max": float(max(succ)),
-                "convergence_time_mean": t_mean,
-                "convergence_time_sd": t_sd,
-                "convergence_time_policies": t_n,
-                "final_phi_median_mean": p_mean,
-                "final_phi_median_sd": p_sd,
-                "paired_time_ratio_mean": r_mean,  # against the controller, episodes both solve
-                "paired_time_ratio_sd": r_sd,
-            }
-        )
-    return out
-
-
-def _pm(mean, sd, fmt=".2f") -> str:
-    """``mean ± sd``, or "-" where no policy has the value (e.g. none converged)."""
-    return f"{format(mean, fmt)} ± {format(sd, fmt)}" if np.isfinite(mean) else "-"
-
-
-def format_seed_table(summary, controller_rows=()) -> str:
-    """Markdown: per agent count, the policies' mean ± sd, min-max and the controller's success."""
-    ctrl = {r["agents"]: r for r in controller_rows}
-    lines = [
-        "| agents | policies | episodes each | success mean ± sd | success min-max "
-        "| conv. time (s) mean ± sd | paired time ratio mean ± sd | final Phi median, mean ± sd "
-        "| controller success |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in summary:
-        c = ctrl.get(r["agents"])
-        c_txt = "-" if c is None else f"{100 * c['success_rate']:.1f}%"
-        lines.append(
-            f"| {r['agents']} | {r['policies']} | {r['episodes']} "
-            f"| {100 * r['success_rate_mean']:.1f}% ± {100 * r['success_rate_sd']:.1f} "
-            f"| {100 * r['success_rate_min']:.1f}-{100 * r['success_rate_max']:.1f}% "
-            f"| {_pm(r['convergence_time_mean'], r['convergence_time_sd'])} "
-            f"| {_pm(r['paired_time_ratio_mean'], r['paired_time_ratio_sd'])} "
-            f"| {_pm(r['final_phi_median_mean'], r['final_phi_median_sd'], '.3f')} "
-            f"| {c_txt} |"
-        )
-    return "\n".join(lines)
 
 
 def _agents(s: str):
@@ -333,30 +96,6 @@ def _check_outputs(out_dir: str, out_json: str | None) -> None:
     ckpt.check_creatable("--out", out_dir, directory=True)
     if out_json is not None:
         ckpt.check_creatable("--json", out_json, directory=False)
-
-
-def planner_pairs(env_cfg, domains, agents, figures=False):
-    """The (domain, n) pairs the planner expert needs targets for: every pair evaluated, and
-    with ``figures`` the figures' episodes too (without targets it acts as the controller)."""
-    pairs = [(d, n) for d in D.load_domains(domains) for n in agents]
-    if figures:
-        from jaxcover.plots import figure_cases
-
-        have = {(d.name, n) for d, n in pairs}
-        for d, n in figure_cases(env_cfg, domains).values():
-            if (d.name, n) not in have:
-                have.add((d.name, n))
-                pairs.append((d, n))
-    return pairs
-
-
-def _planner_policy(env_cfg, ctrl_cfg, domains, agents, figures=False):
-    """The planner expert with targets for :func:`planner_pairs`."""
-    pairs = planner_pairs(env_cfg, domains, agents, figures)
-    print(f"planner: minimum-Phi targets for {len(pairs)} (domain, agents) pairs ...", flush=True)
-    cfg = PlannerConfig()
-    table = planner.make_target_table(pairs, env_cfg.max_agents, cfg.seed)
-    return planner.make_planner_policy(table, cfg, ctrl_cfg)
 
 
 def main(argv=None):
@@ -444,10 +183,10 @@ def main(argv=None):
     ap.add_argument(
         "--separation",
         type=float,
-        default=EV.CLOSE_APPROACH,
+        default=CLOSE_APPROACH,
         metavar="D",
         help="the motion table's close-approach distance: the share of episodes in which two "
-        f"agents come closer than D m at some step (default {EV.CLOSE_APPROACH:g})",
+        f"agents come closer than D m at some step (default {CLOSE_APPROACH:g})",
     )
     ap.add_argument(
         "--devices",
@@ -514,7 +253,7 @@ def main(argv=None):
         elif policy_path == "planner":
             env_cfg, ctrl_cfg = EnvConfig(), ControllerConfig()
             pols = {
-                "planner": _planner_policy(
+                "planner": planner_policy(
                     env_cfg, ctrl_cfg, a.domains, a.agents, figures=not a.no_figures
                 ),
                 "controller": make_controller_policy(ctrl_cfg),
@@ -598,7 +337,7 @@ def main(argv=None):
         "domains": a.domains,
         "seed": a.seed,
         "feasibility": not a.no_feasibility,
-        "controller": {k: getattr(ctrl_cfg, k) for k in _CONTROLLER_KEYS},
+        "controller": {k: getattr(ctrl_cfg, k) for k in CONTROLLER_KEYS},
         "eval_seconds": wall,
     }
     if a.layout is not None:
@@ -615,17 +354,17 @@ def main(argv=None):
         extra.update(policies=dict(zip(labels, paths, strict=True)), across_policies=summary)
     notes = [f"Every method with {avoid.describe()} (jaxcover.safety)."] if avoid else []
     if baseline is not None:
-        gains = ", ".join(f"{k}={getattr(ctrl_cfg, k):g}" for k in _CONTROLLER_KEYS)
+        gains = ", ".join(f"{k}={getattr(ctrl_cfg, k):g}" for k in CONTROLLER_KEYS)
         notes.append(f"The controller column runs eqn:fi with {gains} (--controller).")
     if noise:
         notes.append(f"Every method under {noise.describe()} (jaxcover.robustness).")
     try:  # every file is attempted; the tables are printed below either way
-        EV.write_results(rows, excluded, out_json=a.json, out_dir=a.out, extra=extra, notes=notes)
+        write_results(rows, excluded, out_json=a.json, out_dir=a.out, extra=extra, notes=notes)
         write_error = None
     except OSError as e:
         write_error = e
-    print("\n".join(notes + EV.format_summary(rows)))
-    print("\nmotion, over all episodes (beyond the paper):\n" + EV.format_motion_table(rows))
+    print("\n".join(notes + format_summary(rows)))
+    print("\nmotion, over all episodes (beyond the paper):\n" + format_motion_table(rows))
     across = os.path.join(a.out, "across_policies.md")
     if summary is None and os.path.exists(across):
         os.remove(across)  # an earlier multi-policy run's, not these results'
@@ -637,7 +376,7 @@ def main(argv=None):
         print(f"\nacross {len(labels)} policies ({', '.join(labels)}):")
         print(table)
     if excluded:
-        print(EV.format_excluded(excluded))
+        print(format_excluded(excluded))
     for n, r in {r["agents"]: r for r in rows if "per_domain" in r}.items():
         none = [k for k, e in r["per_domain"].items() if not e["episodes"]]
         if none:  # every method gets the same episodes
@@ -648,12 +387,8 @@ def main(argv=None):
     if write_error is not None:
         sys.exit(f"error: {write_error}")
     print(f"evaluation: {wall:.1f}s; results in {a.out}/")
-    if not a.no_figures:
-        try:
-            from jaxcover import plots
-        except ImportError:
-            return
-        plots.make_all_figures(
+    if not a.no_figures and importlib.util.find_spec("matplotlib") is not None:
+        figures.make_all_figures(
             a.out,
             env_cfg,
             ctrl_cfg,

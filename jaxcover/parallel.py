@@ -18,6 +18,7 @@ import sys
 
 import jax
 import numpy as np
+from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
@@ -183,7 +184,6 @@ def to_host(tree):
     """Global arrays -> NumPy on every process (all-gathers non-addressable shards)."""
     if jax.process_count() == 1:
         return jax.device_get(tree)
-    from jax.experimental import multihost_utils
 
     def get(x):
         if isinstance(x, jax.Array) and not x.is_fully_addressable:

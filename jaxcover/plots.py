@@ -1,26 +1,16 @@
-"""The paper's figures (Sec. V) and an episode animation, with matplotlib (Agg backend, PNG/GIF).
+"""Drawing the paper's figures (Sec. V) and an episode animation with matplotlib (Agg, PNG/GIF).
 
 Figure functions take plain arrays (NumPy or JAX) or :class:`jaxcover.rollout.Trajectory` objects
-recorded with ``record_positions=True``; :func:`make_all_figures` runs the rollouts and writes:
-
-* ``fig1_final.png`` (Fig. 1): final configurations, tails of the last 15 s, 6/8/9 agents on
-  convex (pentagon, heptagon, square) and non-convex (random) domains;
-* ``fig3_square9.png`` (Fig. 3): 9 agents on the square, snapshots at 5, 10, 30 s, controller
-  left and policy right, dashed tails of the last 10 s;
-* ``fig4_phi_square9.png`` (Fig. 4): Phi over time for the same episode (controller dashed red,
-  policy solid blue), whole duration and the last 20 s, threshold 0.15;
-* ``fig5_poly8.png``, ``fig6_poly9.png`` (Figs. 5, 6): as Fig. 3 on random non-convex polygons;
-* ``fig8_zero_shot.png`` (Fig. 8): 5 and 7 agents on the square (unseen in training);
-* ``episode_square9.gif``: the Fig. 3 episode, controller and policy side by side.
-
-Both methods see the same episode key (the same initial line) in every comparison.
+recorded with ``record_positions=True``: Fig. 1 (final configurations), Figs. 3, 5, 6
+(trajectory snapshots), Fig. 4 (Phi over time), Fig. 8 (zero-shot counts), the closest approach
+of two agents, and a GIF. Controller and policy are drawn side by side in fixed styles. The
+episodes the figures show and their rollouts: :mod:`jaxcover.figures`; training curves:
+:mod:`jaxcover.curves`.
 """
 
 from __future__ import annotations
 
-import json
 import os
-import time
 from collections.abc import Mapping, Sequence
 
 import matplotlib
@@ -33,13 +23,7 @@ import numpy as np  # noqa: E402
 from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
-from jaxcover import domains as D  # noqa: E402
-from jaxcover import tasks  # noqa: E402
-from jaxcover.config import load_config  # noqa: E402
-from jaxcover.controller import make_controller_policy  # noqa: E402
-from jaxcover.env import CoverageEnv  # noqa: E402
-from jaxcover.metrics import CLOSE_APPROACH, min_separation  # noqa: E402
-from jaxcover.rollout import rollout  # noqa: E402
+from jaxcover.metrics import min_separation  # noqa: E402
 
 PHI_THRESHOLD = 0.15
 DEFAULT_DT = 0.1
@@ -50,13 +34,6 @@ _METHOD_STYLE = {
     "policy": dict(color="tab:blue", linestyle="-"),
 }
 _OTHER_COLORS = ["tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:gray"]
-
-# Random training polygons shown at each agent count when the evaluated domain set contains
-# them: those jaxcover.config.PAPER_ENVS trains at 8 and 9 agents, which admit an l_d-subcover
-# (min Phi 0.140 and 0.130, jaxcover/data/subcover.json). No random training polygon admits one
-# at 6 agents; train_random107 comes closest (0.303).
-_PREFERRED_RANDOM = {6: "train_random107", 8: "train_random107", 9: "train_random104"}
-
 
 # --------------------------------------------------------------------------------------------
 # Small helpers
@@ -80,14 +57,6 @@ def _area(vertices) -> float:
     v = np.asarray(vertices, np.float64)
     x, y = v[:, 0], v[:, 1]
     return 0.5 * abs(float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)))
-
-
-def _is_convex(vertices) -> bool:
-    v = np.asarray(vertices, np.float64)
-    e = np.roll(v, -1, axis=0) - v
-    f = np.roll(e, -1, axis=0)
-    cross = e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0]
-    return bool(np.all(cross >= -1e-12) or np.all(cross <= 1e-12))
 
 
 def _traj_arrays(traj):
@@ -114,7 +83,7 @@ def _agent_colors(n: int):
     return [cmap(k) for k in range(n)]
 
 
-def _ordered(names) -> list[str]:
+def method_order(names) -> list[str]:
     """Controller first (left column), then policy, then the rest in the given order."""
     names = list(names)
     first = [m for m in ("controller", "policy") if m in names]
@@ -163,7 +132,8 @@ def _set_limits(ax, lims):
     ax.set_ylim(*lims[1])
 
 
-def _save(fig, path, dpi=150):
+def save_figure(fig, path, dpi=150):
+    """Write ``fig`` to ``path`` (its directory created) and close it; returns ``path``."""
     d = os.path.dirname(os.fspath(path))
     if d:
         os.makedirs(d, exist_ok=True)
@@ -270,7 +240,7 @@ def fig_trajectories(
 ):
     """Figs. 3, 5, 6: one row per time snapshot, one column per method (controller left, policy
     right), dashed tails of the last ``tail_seconds``. Rows share axis limits across columns."""
-    names = _ordered(rollouts)
+    names = method_order(rollouts)
     if not names:
         raise ValueError("no rollouts to draw")
     v = _vertices(domain)
@@ -292,7 +262,7 @@ def fig_trajectories(
                 ax.set_ylabel(f"t = {k * dt:g} s", fontsize=8)
     fig.suptitle(title or f"{_domain_name(domain)}, {n_agents} agents", fontsize=9)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def fig_phi(
@@ -300,7 +270,7 @@ def fig_phi(
 ):
     """Fig. 4: Phi(t) per method, whole duration (log scale) and the last ``zoom_seconds``
     (linear), with the success threshold as a horizontal line."""
-    names = _ordered(phi_curves)
+    names = method_order(phi_curves)
     if not names:
         raise ValueError("no Phi curves to draw")
     fig, (ax_all, ax_zoom) = plt.subplots(1, 2, figsize=(7.0, 2.7))
@@ -334,7 +304,7 @@ def fig_phi(
     if title:
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def closest_approach(pos, agent_mask) -> np.ndarray:
@@ -348,7 +318,7 @@ def fig_separation(path, rollouts: Mapping, dt=DEFAULT_DT, distance=None, title=
     """Beyond the paper: the closest approach of two agents over time per method (``rollouts``
     {method: (pos (T+1, A, 2), agent_mask)}, the same episode), with ``distance`` (e.g. a
     separation layer's D or the close-approach distance) as a horizontal line."""
-    names = _ordered(rollouts)
+    names = method_order(rollouts)
     if not names:
         raise ValueError("no trajectories to draw")
     fig, ax = plt.subplots(figsize=(4.2, 2.7))
@@ -367,7 +337,7 @@ def fig_separation(path, rollouts: Mapping, dt=DEFAULT_DT, distance=None, title=
     if title:
         ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _case_grid(path, cases, ncols, t_of_case, tail_steps, show_disks, suptitle=None):
@@ -391,7 +361,7 @@ def _case_grid(path, cases, ncols, t_of_case, tail_steps, show_disks, suptitle=N
     if suptitle:
         fig.suptitle(suptitle, fontsize=9)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def fig_final_configurations(
@@ -453,7 +423,7 @@ def animate_episode(
     dpi=60,
 ):
     """A GIF of one episode, methods side by side (every ``every``-th step, small and light)."""
-    names = _ordered(rollouts)
+    names = method_order(rollouts)
     if not names:
         raise ValueError("no rollouts to animate")
     v = _vertices(domain)
@@ -489,286 +459,3 @@ def animate_episode(
     anim.save(path_gif, writer=PillowWriter(fps=fps), dpi=dpi)
     plt.close(fig)
     return path_gif
-
-
-def read_metrics(path) -> list[dict]:
-    """Rows of a metrics.jsonl; for a resumed run, the last row of each (seed, iteration)."""
-    rows = {}
-    with open(path) as f:
-        for line in f:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                r = json.loads(line)
-            except json.JSONDecodeError:
-                continue  # a line cut short by an interrupted run
-            if isinstance(r, dict) and "iteration" in r:
-                rows[(int(r.get("seed", 0)), int(r["iteration"]))] = r
-    return [rows[k] for k in sorted(rows)]
-
-
-CURVES = (  # (metrics.jsonl key, title): the rows of fig_training_curves
-    ("eval_success_rate", "success rate (mean action)"),
-    ("eval_convergence_time", "convergence time (s, mean action)"),
-    ("episode_return", "episode return (rollouts)"),
-    ("entropy", "entropy"),
-    ("approx_kl", "approx. KL"),
-    ("clip_frac", "clip fraction"),
-    ("explained_variance", "explained variance (all)"),
-    ("explained_variance_inside", "explained variance (inside)"),
-)
-
-
-def fig_training_curves(path, run_dir, keys=None):
-    """PPO's learning curves from ``run_dir/metrics.jsonl``, one line per seed: each metric of
-    ``CURVES`` (or ``keys``) against env-steps (top row of each pair) and against the wall-clock
-    since the first row (bottom). Iteration 0 is the BC start (its evaluation only)."""
-    src = os.path.join(run_dir, "metrics.jsonl") if os.path.isdir(run_dir) else run_dir
-    rows = read_metrics(src)
-    if not rows:
-        raise ValueError(f"no metrics rows in {src}")
-    labels = dict(CURVES)
-    keys = list(keys or [k for k, _ in CURVES if any(k in r for r in rows)])
-    cfg_path = os.path.join(os.path.dirname(src), "config.yaml")
-    if any("env_steps" not in r for r in rows) and os.path.exists(cfg_path):
-        cfg = load_config(cfg_path)  # rows without env_steps: the iteration times the batch
-        per_iter = tasks.count_envs(cfg.ppo.envs, cfg.ppo.episodes_per_env) * cfg.env.max_steps
-        rows = [{"env_steps": r.get("iteration", 0) * per_iter, **r} for r in rows]
-    seeds = sorted({int(r.get("seed", 0)) for r in rows})
-    t0 = min(float(r.get("time", 0.0)) for r in rows)
-    cols = 4
-    pairs = -(-len(keys) // cols)
-    fig, axes = plt.subplots(2 * pairs, cols, figsize=(3.0 * cols, 2.3 * 2 * pairs), squeeze=False)
-    for idx, key in enumerate(keys):
-        r0, c = 2 * (idx // cols), idx % cols
-        for row, xname in ((r0, "env_steps"), (r0 + 1, "time")):
-            ax = axes[row, c]
-            for s in seeds:
-                pts = [
-                    (float(r.get(xname, 0.0)), r[key])
-                    for r in rows
-                    if int(r.get("seed", 0)) == s
-                    and isinstance(r.get(key), int | float)
-                    and np.isfinite(r[key])
-                ]
-                if not pts:
-                    continue
-                x, val = np.asarray(pts, np.float64).T
-                if xname == "time":
-                    x = (x - t0) / 60.0
-                ax.plot(x, val, lw=1.0, marker="." if len(x) < 30 else None, label=f"seed {s}")
-            if key.endswith("success_rate"):
-                ax.set_ylim(-0.03, 1.03)
-            if key.startswith("explained_variance"):
-                ax.set_ylim(-1.05, 1.05)
-            ax.set_xlabel("env-steps" if xname == "env_steps" else "wall-clock (min)", fontsize=8)
-            ax.set_title(labels.get(key, key), fontsize=8)
-            ax.tick_params(labelsize=7)
-            ax.grid(alpha=0.3, lw=0.5)
-    for idx in range(len(keys), pairs * cols):
-        for row in (2 * (idx // cols), 2 * (idx // cols) + 1):
-            axes[row, idx % cols].axis("off")
-    if len(seeds) > 1:
-        axes[0, 0].legend(fontsize=6)
-    fig.tight_layout()
-    return _save(fig, path)
-
-
-def fig_dagger_progress(path, bc_metrics):
-    """The learner's success rate and mean convergence time on its own DAgger rollouts after
-    each fit, against the wall-clock since BC started (``bc_metrics.json``'s
-    ``dagger_progress``, written by ``train.py``; one line per seed)."""
-    src = os.path.join(bc_metrics, "bc_metrics.json") if os.path.isdir(bc_metrics) else bc_metrics
-    with open(src) as f:
-        rows = json.load(f).get("dagger_progress") or []
-    if not rows:
-        raise ValueError(f"no dagger_progress in {src}")
-    seeds = sorted({int(r.get("seed", 0)) for r in rows})
-    fig, axes = plt.subplots(1, 2, figsize=(6.0, 2.6))
-    for ax, key, title in (
-        (axes[0], "success_rate", "learner success rate"),
-        (axes[1], "convergence_time", "convergence time (s)"),
-    ):
-        for s in seeds:
-            pts = sorted(
-                (r["round"], r["seconds"] / 60, r[key]) for r in rows if int(r.get("seed", 0)) == s
-            )
-            _, t, val = np.asarray(pts, np.float64).T
-            ax.plot(t, val, marker="o", ms=2.5, lw=1.0, label=f"seed {s}")
-        if key == "success_rate":
-            ax.set_ylim(-0.03, 1.03)
-        ax.set_xlabel("minutes since BC started", fontsize=8)
-        ax.set_title(title, fontsize=8)
-        ax.tick_params(labelsize=7)
-        ax.grid(alpha=0.3, lw=0.5)
-    if len(seeds) > 1:
-        axes[0].legend(fontsize=6)
-    fig.tight_layout()
-    return _save(fig, path)
-
-
-# --------------------------------------------------------------------------------------------
-# Driver
-# --------------------------------------------------------------------------------------------
-
-
-def _nonconvex_candidates(domain_spec):
-    found = []
-    if domain_spec:
-        try:
-            found = [d for d in D.load_domains(domain_spec) if not _is_convex(d.vertices)]
-        except ValueError:
-            found = []
-    return found or [d for d in D.train_domains() if not _is_convex(d.vertices)]
-
-
-def _pick_random(cands, n, k):
-    want = _PREFERRED_RANDOM.get(n)
-    for d in cands:
-        if d.name == want:
-            return d
-    return cands[k % len(cands)]
-
-
-def figure_cases(env_cfg, domain_spec: str = "train") -> dict:
-    """The episodes the figures show: tag -> (domain, n), those with n <= max_agents."""
-    cands = _nonconvex_candidates(domain_spec)
-    sq = D.square()
-    cases = {
-        "square9": (sq, 9),
-        "poly8": (_pick_random(cands, 8, 1), 8),
-        "poly9": (_pick_random(cands, 9, 0), 9),
-        "zs5": (sq, 5),
-        "zs7": (sq, 7),
-        "final_pentagon6": (D.pentagon(), 6),
-        "final_heptagon8": (D.heptagon(), 8),
-        "final_square9": (sq, 9),
-        "final_random6": (_pick_random(cands, 6, 2), 6),
-        "final_random8": (_pick_random(cands, 8, 1), 8),
-        "final_random9": (_pick_random(cands, 9, 0), 9),
-    }
-    return {k: c for k, c in cases.items() if 1 <= c[1] <= env_cfg.max_agents}
-
-
-def make_all_figures(
-    out_dir,
-    env_cfg,
-    ctrl_cfg=None,
-    *,
-    pols: Mapping | None = None,
-    domain_spec="train",
-    seed=0,
-    gif=True,
-    verbose=False,
-    separation=None,
-):
-    """Run the recorded rollouts and write every figure into ``out_dir`` (``separation``: the
-    distance marked in the closest-approach figure, m; default
-    :data:`jaxcover.metrics.CLOSE_APPROACH`).
-
-    ``pols`` maps method names to ``policy(key, obs, env_params) -> action`` (``"controller"``
-    and possibly ``"policy"``). One jit-compiled, vmapped rollout per method covers all cases
-    (agent counts and domains are traced parameters), so compilation happens once per method.
-    Cases with more agents than ``env_cfg.max_agents`` are skipped. Returns {figure: path}.
-    """
-    t_start = time.perf_counter()
-    if not pols:
-        pols = {"controller": make_controller_policy(ctrl_cfg)}
-    names = _ordered(pols)
-    # Figs. 1 and 8 show one method: the policy when given, else the first other one.
-    main = next((m for m in names if m != "controller"), names[0])
-    env = CoverageEnv(env_cfg)
-    dt = env_cfg.dt
-    cases = figure_cases(env_cfg, domain_spec)
-    sq = D.square()
-    written = {}
-    if not cases:
-        return written
-    tags = list(cases)
-    mv = max(D.MAX_VERTICES, *(len(d.vertices) for d, _ in cases.values()))
-    params = tasks.params_for(env_cfg, [cases[t] for t in tags], max_vertices=mv)
-    base = jax.random.PRNGKey(seed)
-    keys = jax.numpy.stack([jax.random.fold_in(base, i) for i in range(len(tags))])
-
-    trajs = {}
-    for m in names:
-        fn = jax.jit(
-            jax.vmap(lambda k, p, pol=pols[m]: rollout(env, pol, k, p, record_positions=True))
-        )
-        out = jax.device_get(fn(keys, params))
-        trajs[m] = {
-            t: (np.asarray(out.pos[i]), np.asarray(out.agent_mask[i]), np.asarray(out.phi[i]))
-            for i, t in enumerate(tags)
-        }
-    t_roll = time.perf_counter() - t_start
-
-    def both(tag):
-        return {m: trajs[m][tag][:2] for m in names}
-
-    os.makedirs(out_dir, exist_ok=True)
-    P = lambda f: os.path.join(out_dir, f)
-    if "square9" in cases:
-        written["fig3"] = fig_trajectories(
-            P("fig3_square9.png"), sq, 9, both("square9"), dt=dt, title="square, 9 agents"
-        )
-        written["fig4"] = fig_phi(
-            P("fig4_phi_square9.png"),
-            {m: trajs[m]["square9"][2] for m in names},
-            dt=dt,
-            title=r"square, 9 agents: $\Phi$(t)",
-        )
-        written["separation"] = fig_separation(
-            P("separation_square9.png"),
-            both("square9"),
-            dt=dt,
-            distance=CLOSE_APPROACH if separation is None else separation,
-            title="square, 9 agents: closest approach of two agents",
-        )
-    for tag, fname, key in (
-        ("poly8", "fig5_poly8.png", "fig5"),
-        ("poly9", "fig6_poly9.png", "fig6"),
-    ):
-        if tag in cases:
-            d, n = cases[tag]
-            written[key] = fig_trajectories(
-                P(fname), d, n, both(tag), dt=dt, title=f"{d.name} (non-convex), {n} agents"
-            )
-    finals = [
-        t
-        for t in (
-            "final_pentagon6",
-            "final_heptagon8",
-            "final_square9",
-            "final_random6",
-            "final_random8",
-            "final_random9",
-        )
-        if t in cases
-    ]
-    if finals:
-        fc = [
-            (f"{cases[t][0].name}, {cases[t][1]} agents", cases[t][0].vertices, *trajs[main][t][:2])
-            for t in finals
-        ]
-        written["fig1"] = fig_final_configurations(
-            P("fig1_final.png"),
-            fc,
-            dt=dt,
-            ncols=3,
-            title=f"{main}: final configurations, tails of the last 15 s",
-        )
-    zs = [t for t in ("zs5", "zs7") if t in cases]
-    if zs:
-        zc = [(f"{cases[t][1]} agents", sq.vertices, *trajs[main][t][:2]) for t in zs]
-        written["fig8"] = fig_zero_shot(
-            P("fig8_zero_shot.png"),
-            zc,
-            dt=dt,
-            title=f"{main}: {' and '.join(str(cases[t][1]) for t in zs)} agents on the square",
-        )
-    if gif and "square9" in cases:
-        written["gif"] = animate_episode(P("episode_square9.gif"), sq, 9, both("square9"), dt=dt)
-    if verbose:
-        print(f"figures: rollouts {t_roll:.1f}s, total {time.perf_counter() - t_start:.1f}s")
-    return written

@@ -529,8 +529,8 @@ def test_eval_cli_planner_expert(tmp_path):
     assert "planner vs controller (at least its success, at most 0.8x its mean time): n=8 " in table
     # with figures, the planner also gets targets for the figures' episodes (square/9, ...)
     from jaxcover.env import EnvConfig
-    from jaxcover.evalcli import planner_pairs
-    from jaxcover.plots import figure_cases
+    from jaxcover.figures import figure_cases
+    from jaxcover.methods import planner_pairs
 
     got = {(d.name, n) for d, n in planner_pairs(EnvConfig(), "square", (8,), figures=True)}
     assert got == {("square", 8)} | {(d.name, n) for d, n in figure_cases(EnvConfig()).values()}
@@ -568,7 +568,7 @@ def test_paired_times_on_hand_made_episodes():
 
 
 def test_summary_across_seeds_averages_paired_ratios():
-    from jaxcover.evalcli import format_seed_table, summarize_across_seeds
+    from jaxcover.report import format_seed_table, summarize_across_seeds
 
     def row(m, s, t, ratio):
         return {
@@ -665,7 +665,7 @@ def test_table_marks_missing_values_with_a_dash():
 
 def test_policy_labels_never_take_a_baseline_name():
     """A file named controller.msgpack would otherwise be overwritten by the controller's row."""
-    from jaxcover.evalcli import policy_labels
+    from jaxcover.methods import policy_labels
 
     got = policy_labels(
         ["runs/a/policy.msgpack", "runs/a/policy_seed1.msgpack", "x/controller.msgpack"]
@@ -736,7 +736,7 @@ def test_motion_statistics_match_numpy_on_recorded_positions():
 def test_controller_gains_option(tmp_path, capsys):
     """--controller sets the baseline column's gains (eqn:fi) and records them."""
     from jaxcover.controller import ControllerConfig
-    from jaxcover.evalcli import parse_controller
+    from jaxcover.methods import parse_controller
 
     assert parse_controller("paper") == ControllerConfig(c=0.5, a_h=1.0, a_i=1.0)
     assert parse_controller("calibrated") == ControllerConfig()
@@ -772,7 +772,7 @@ def _run_controller_gains(tmp_path, policy, *extra):
 @pytest.mark.slow
 def test_controller_gains_leave_a_residual_actor_unchanged(tmp_path):
     """A residual actor keeps the base it was trained with, so its rows do not change."""
-    from jaxcover.evalcli import RESIDUAL_POLICY
+    from jaxcover.methods import RESIDUAL_POLICY
 
     if not os.path.exists(RESIDUAL_POLICY):
         pytest.skip("no shipped policy")

@@ -182,7 +182,7 @@ def test_tiny_obs_plan_run_learns_saves_loads_and_evaluates(tiny_run, tmp_path, 
     rebuilds an obs_plan actor that eval loads as a policy planned with it ('observe') and
     evaluates; --layout is refused. (A whole run, marked slow; the default run's end-to-end
     test is test_training.py's test_train_then_evaluate_end_to_end.)"""
-    from jaxcover import evalcli
+    from jaxcover import evalcli, methods
 
     cfg, rs, m = tiny_run
     la = np.asarray(m["bc_actor_loss"])
@@ -190,7 +190,7 @@ def test_tiny_obs_plan_run_learns_saves_loads_and_evaluates(tiny_run, tmp_path, 
     assert la[50:60].mean() < 0.7 * la[:10].mean()  # the first fit (then a DAgger round's)
     path = str(tmp_path / "policy.msgpack")
     ckpt.save_policy(path, rs.actor_params, to_dict(cfg))
-    pol, got = evalcli.load_policy_for_eval(path)
+    pol, got = methods.load_policy_for_eval(path)
     assert isinstance(pol, layout.PlannedPolicy) and pol.mode == "observe"
     assert got.network.obs_plan
     assert got.layout == cfg.layout == pol.cfg and pol.cfg.restarts == 4

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from jaxcover import curves, figures, plots
 from jaxcover import domains as D
-from jaxcover import plots
 from jaxcover.controller import ControllerConfig, make_controller_policy
 from jaxcover.env import EnvConfig
 from jaxcover.rollout import Trajectory
@@ -122,14 +122,14 @@ def test_fig_training_curves(tmp_path):
                 }
                 f.write(json.dumps(row) + "\n")
         f.write('{"seed": 0, "iter')  # a line cut short by an interrupted run is skipped
-    check_image(plots.fig_training_curves(tmp_path / "train.png", str(tmp_path)))
-    assert len(plots.read_metrics(tmp_path / "metrics.jsonl")) == 20
+    check_image(curves.fig_training_curves(tmp_path / "train.png", str(tmp_path)))
+    assert len(curves.read_metrics(tmp_path / "metrics.jsonl")) == 20
 
 
 def test_make_all_figures_controller_only(tmp_path):
     env_cfg = EnvConfig(max_agents=9, max_steps=60)
     ctrl = ControllerConfig()
-    written = plots.make_all_figures(
+    written = figures.make_all_figures(
         str(tmp_path),
         env_cfg,
         ctrl,
@@ -158,7 +158,7 @@ def test_make_all_figures_respects_max_agents(tmp_path, monkeypatch):
         plots, "fig_zero_shot", lambda *a, **kw: titles.append(kw["title"]) or real(*a, **kw)
     )
     env_cfg = EnvConfig(max_agents=6, max_steps=20)
-    written = plots.make_all_figures(
+    written = figures.make_all_figures(
         str(tmp_path),
         env_cfg,
         ControllerConfig(),
@@ -181,7 +181,7 @@ def test_make_all_figures_with_a_planned_policy(tmp_path):
     small = LayoutConfig(grid=16, lloyd_iters=8, descent_steps=40, restarts=2)
     pols = {"controller": ctrl, "policy": PlannedPolicy("switch", small, policy=ctrl)}
     env_cfg = EnvConfig(max_agents=6, max_steps=20)
-    written = plots.make_all_figures(
+    written = figures.make_all_figures(
         str(tmp_path), env_cfg, ControllerConfig(), pols=pols, domain_spec="square", gif=False
     )
     assert set(written) == {"fig1", "fig8"}
@@ -202,18 +202,18 @@ def test_fig_dagger_progress(tmp_path):
         for s in (0, 1)
     ]
     (tmp_path / "bc_metrics.json").write_text(json.dumps({"dagger_progress": rows}))
-    check_image(plots.fig_dagger_progress(tmp_path / "dagger.png", str(tmp_path)))
+    check_image(curves.fig_dagger_progress(tmp_path / "dagger.png", str(tmp_path)))
     (tmp_path / "bc_metrics.json").write_text(json.dumps({"actor_loss": [1.0]}))
     with pytest.raises(ValueError, match="dagger_progress"):
-        plots.fig_dagger_progress(tmp_path / "none.png", str(tmp_path))
+        curves.fig_dagger_progress(tmp_path / "none.png", str(tmp_path))
 
 
 def test_random_figure_panels_show_pairs_that_admit_a_subcover():
     """Figs. 5/6 and Fig. 1's non-convex panels at 8 and 9 agents show polygons on which an
     l_d-subcover exists (the shipped minimum-Phi table), as the paper's captions claim."""
-    from jaxcover.evalcli import feasibility_table
+    from jaxcover.methods import feasibility_table
 
-    cases = plots.figure_cases(EnvConfig(), "train")
+    cases = figures.figure_cases(EnvConfig(), "train")
     for tag in ("poly8", "poly9", "final_random8", "final_random9"):
         d, n = cases[tag]
         assert feasibility_table([d], (n,))[f"{d.name}:{n}"]["feasible"], (tag, d.name, n)
