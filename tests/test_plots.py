@@ -173,6 +173,7 @@ def test_make_all_figures_respects_max_agents(tmp_path, monkeypatch):
         check_image(p)
 
 
+@pytest.mark.slow
 def test_make_all_figures_with_a_planned_policy(tmp_path):
     """eval.py --layout's figures: the planned policy plans inside each recorded rollout."""
     from jaxcover.layout import LayoutConfig, PlannedPolicy
