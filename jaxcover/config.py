@@ -141,9 +141,8 @@ class PPOConfig:
     # "potential": the env's R^i (eqn:reward-i). "time" (beyond the paper): -1 per step with
     # Phi >= 0.15, shared by the agents (losses.time_reward), i.e. the convergence time itself.
     objective: Literal["potential", "time"] = "potential"
-    # With objective "time": coefficient of the potential-based shaping
-    # coef * (gamma psi' - psi), psi = -log(max(Phi, 0.15) / 0.15) (losses.log_phi_shaping);
-    # 0 turns it off. About the steps per e-fold of Phi (the controller: ~17).
+    # objective "time": coef of the shaping coef * (gamma psi' - psi), psi = -log(max(Phi, 0.15)
+    # / 0.15) (losses.log_phi_shaping; 0: off); ~ the steps per e-fold of Phi (controller: 17)
     phi_shaping: float = 0.0
     anneal_lr: bool = False
     # Beyond the paper: the first actor_warmup iterations update the critic only (a fresh critic

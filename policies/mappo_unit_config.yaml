@@ -1,0 +1,138 @@
+seed: 0
+env:
+  max_agents: 9
+  dt: 0.1
+  max_steps: 300
+  v_max: 2.0
+  a_max: 2.0
+  reward: released
+  outside_penalty: 20.0
+  inside_scale: 0.5
+  obs_direction: paper
+  init_gap: 5.0
+  init_span: 4.0
+  init_jitter: 0.1
+  obs_rays: 0
+  obs_ray_range: 20.0
+controller:
+  c: 0.5
+  a_h: 1.0
+  a_i: 1.0
+  noise: 0.0
+  obs_direction: paper
+planner:
+  gain: 4.0
+  alpha: 0.5
+  blend: 0.5
+  sweeps: 3
+  seed: 0
+layout:
+  grid: 32
+  jitter: 0.05
+  restarts: 48
+  lloyd_iters: 30
+  descent_steps: 250
+  lr: 0.05
+  select: first
+  margin: 0.0
+  sweeps: 10
+  gain: 8.0
+  alpha: 0.4
+  settle: 6.0
+network:
+  lstm_hidden: 32
+  lstm_embed: 32
+  actor_hidden:
+  - 128
+  - 128
+  critic_model: 32
+  critic_key: 64
+  critic_ff: 128
+  critic_head: 128
+  input_scale: 0.2
+  init_log_std: -1.9
+  min_log_std: -1.9
+  max_log_std: -1.9
+  a_max: 2.0
+  use_ld: true
+  residual: true
+  critic_time: true
+  residual_scale: 2.0
+  residual_gate: 0.5
+  residual_gate_on_action: true
+  residual_frame: controller
+  obs_plan: false
+  plan_anchor: false
+bc:
+  enabled: true
+  trajectories: 400
+  envs:
+  - square:9
+  - pentagon:9
+  - train_random104:9
+  - heptagon:8
+  - square:8
+  - pentagon:8
+  - train_random107:8
+  - train_random108:8
+  - pentagon:6
+  - hexagon:6
+  steps: 500
+  batch_size: 256
+  actor_lr: 0.001
+  critic_lr: 0.001
+  critic: true
+  dagger_rounds: 0
+  dagger_trajectories: 1000
+  dagger_steps: 2000
+  expert: controller
+ppo:
+  iterations: 250
+  envs:
+  - square:9
+  - pentagon:9
+  - train_random104:9
+  - square:9
+  - heptagon:8
+  - square:8
+  - pentagon:8
+  - train_random107:8
+  - train_random108:8
+  - pentagon:6
+  - hexagon:6
+  - hexagon:6
+  episodes_per_env: 4
+  actor_lr: 0.001
+  critic_lr: 0.0005
+  clip_eps: 0.2
+  gamma: 0.995
+  epochs: 4
+  minibatches: 4
+  subsample: 0.25
+  ent_coef: 0.0
+  actor_grad_clip: 200.0
+  critic_grad_clip: 500.0
+  advantage: gae
+  gae_lambda: 0.95
+  normalize_advantage: true
+  advantage_norm: env
+  eval_every: 10
+  eval_seed: 12345
+  reward_scale: 1.0
+  objective: time
+  phi_shaping: 17.0
+  anneal_lr: false
+  actor_warmup: 3
+eval:
+  episodes: 1000
+  agents:
+  - 5
+  - 6
+  - 7
+  - 8
+  - 9
+  domains: train
+checkpoint_every: 10
+log_every: 1
+init_from: null
+init_from_strict: true
