@@ -78,6 +78,10 @@ class BatchObservation:
 # --------------------------------------------------------------------------------------------
 
 
+# the (B,) fields that EnvParams and BatchParams share unchanged
+_PER_TASK = ("n_agents", "l_d", "area", "outside_penalty", "inside_scale", "v_max", "a_max")
+
+
 def from_env_params(params: EnvParams) -> BatchParams:
     """Batched EnvParams (leading axis B) -> :class:`BatchParams`."""
     a = jnp.asarray(params.polygon.vertices, jnp.float32)  # (B, V, 2)
@@ -96,13 +100,7 @@ def from_env_params(params: EnvParams) -> BatchParams:
         inv_len2=t(1.0 / len2),
         inv_dy=t(inv_dy),
         vertex_mask=t(params.polygon.mask),
-        n_agents=params.n_agents,
-        l_d=params.l_d,
-        area=params.area,
-        outside_penalty=params.outside_penalty,
-        inside_scale=params.inside_scale,
-        v_max=params.v_max,
-        a_max=params.a_max,
+        **{k: getattr(params, k) for k in _PER_TASK},
     )
 
 
@@ -111,13 +109,7 @@ def to_env_params(bparams: BatchParams) -> EnvParams:
     verts = jnp.stack([bparams.ax.T, bparams.ay.T], axis=-1)
     return EnvParams(
         polygon=Polygon(vertices=verts, mask=bparams.vertex_mask.T),
-        n_agents=bparams.n_agents,
-        l_d=bparams.l_d,
-        area=bparams.area,
-        outside_penalty=bparams.outside_penalty,
-        inside_scale=bparams.inside_scale,
-        v_max=bparams.v_max,
-        a_max=bparams.a_max,
+        **{k: getattr(bparams, k) for k in _PER_TASK},
     )
 
 
