@@ -221,6 +221,7 @@ def test_a_margin_makes_usability_stricter():
         layout.LayoutConfig(margin=-0.01)
 
 
+@pytest.mark.slow  # ~22 s: compiles the planned evaluation path and the generic rollout
 def test_planned_episode_fn_equals_the_vmapped_rollout():
     """evaluation's host-side path for a planned policy (plans first; then the tracking law
     alone where the plan is usable and the wrapped policy elsewhere) gives the Phi curves of
