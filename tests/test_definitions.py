@@ -40,6 +40,7 @@ def test_bc_actor_loss_is_the_mean_over_real_agents():
     np.testing.assert_allclose(loss_a[0], want, rtol=1e-5)
 
 
+@pytest.mark.slow  # ~20 s: a DAgger round of BC fits
 def test_dagger_rollouts_are_the_learners():
     """An actor that is never trained (lr 0, init head ~0) cannot cover the square: DAgger's
     learner rollouts must report success 0 although the controller (the expert) succeeds."""

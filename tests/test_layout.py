@@ -143,7 +143,10 @@ def _assert_same_assigned_layouts(got, want, pos0, use, atol=1e-3):
         np.testing.assert_allclose(cost(gi), cost(wi), rtol=1e-3)
 
 
-@pytest.mark.parametrize("select", ["first", "lowest"])
+@pytest.mark.parametrize(
+    "select",
+    [pytest.param("first", marks=pytest.mark.slow), "lowest"],  # "first": ~16 s
+)
 def test_plan_batch_equals_make_plan_per_episode(select):
     """layout.plan_batch (host-side chunks of (episode, restart) lanes for "first", one vmapped
     program for "lowest") makes the plans that make_plan makes for one episode at a time,

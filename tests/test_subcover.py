@@ -4,6 +4,7 @@ import json
 
 import jax
 import numpy as np
+import pytest
 
 from jaxcover import domains, subcover
 
@@ -190,6 +191,7 @@ def test_cache_entries_of_other_search_settings_are_recomputed(tmp_path, monkeyp
     assert len(json.loads(open(path).read())) == len(settings)
 
 
+@pytest.mark.slow  # ~11 s: a multi-start descent
 def test_min_potential_keeps_the_best_point_seen():
     """With a step far too large the descent overshoots; the estimate is still at most Phi at
     the start point, which counts as seen."""
