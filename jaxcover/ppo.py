@@ -220,8 +220,6 @@ def make_train(
         return jax.vmap(lambda o, p: base_action(cfg_net, ctrl_cfg, o, p))(obs, task)
 
     width = own_width(cfg_env)  # s^i as the env observes it; the critic reads only these
-    shapes = jax.eval_shape(init_bc_free, jax.random.PRNGKey(0)).actor_params
-    n_actor_params = sum(x.size for x in jax.tree.leaves(shapes))
 
     def plan_envs(state):
         """network.obs_plan: each environment's layout plan (config.layout), made on the
@@ -301,7 +299,7 @@ def make_train(
         if cfg_ppo.objective == "time":  # the logged episode_return is then this objective's
             reward = losses.time_reward(phi, agent_mask)
         logged = reward  # episode_return: the objective's own return, without shaping
-        if cfg_ppo.objective == "time" and cfg_ppo.phi_shaping > 0:
+        if cfg_ppo.objective == "time" and cfg_ppo.phi_shaping > 0:  # potential-based, on top
             phi_prev = jnp.concatenate([phi0[None], phi[:-1]], axis=0)
             reward = reward + losses.log_phi_shaping(
                 phi_prev, phi, agent_mask, cfg_ppo.gamma, cfg_ppo.phi_shaping
@@ -380,7 +378,7 @@ def make_train(
             def lc(p):
                 b = mb_batch
                 v = critic.apply(p, b.own[..., :width], b.agent_mask, b.l_d, b.tfrac)
-                return losses.value_loss(v, mb_batch.target, mb_batch.agent_mask)
+                return losses.value_loss(v, b.target, b.agent_mask)
 
             def actor_step(pa, oa):
                 (loss_a, aux), ga = jax.value_and_grad(la, has_aux=True)(pa)
@@ -391,7 +389,7 @@ def make_train(
             def actor_frozen(pa, oa):
                 # neither forward nor backward pass; its diagnostics are not computed (NaN)
                 nan = jnp.full((), jnp.nan)
-                return pa, oa, (nan,) * 4 + (jnp.full((n_actor_params,), jnp.nan),)
+                return pa, oa, (nan,) * 4 + (jnp.full_like(ravel_pytree(pa)[0], jnp.nan),)
 
             # ppo.actor_warmup: the first iterations fit the critic alone (actor and its
             # optimiser state untouched), e.g. after a warm start from a policy file. A traced
