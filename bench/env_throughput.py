@@ -3,24 +3,27 @@
 One env-step = one step of all agents of one environment (9 agents, a 24-vertex random polygon
 from ``jaxcover.domains.random_polygon``). Implementations, all producing the same trajectory
 (positions and Phi after 30 steps are compared at start-up and the differences printed; the
-step-by-step agreement of observation, reward and Phi is asserted in tests/test_batched.py):
+step-by-step agreement with the NumPy oracle is asserted in tests/test_env.py, of the
+per-env and batch-minor calls in tests/test_batched.py):
 
-* ``jax``: ``CoverageEnv.step`` + ``controller_action`` in a ``lax.scan`` of ``--steps`` steps,
-  vmapped over the batch, one ``jit``; timed after a warm-up call, with ``block_until_ready``.
-* ``jax_batched``: the library's batch-minor kernel, ``jaxcover.batched.controller_rollout``
-  (same scan / jit / timing), with the one domain's params broadcast over the batch (batch-1
-  ``BatchParams``), as when all environments share a task;
-* ``jax_batched_perenv``: the same with one copy of the params per environment (the general
+* ``jax``: the environment, ``CoverageEnv.reset_batch`` / ``CoverageEnv.step_batch`` (its
+  batch-minor layout), with the batch-minor controller ``jaxcover.batched.controller_action``
+  in a ``lax.scan`` of ``--steps`` steps, one ``jit``, the one domain's params broadcast over
+  the batch (batch-1 params from ``env.batch_params``, as when all environments share a task);
+  timed after a warm-up call, with ``block_until_ready``.
+* ``jax_perenv_params``: the same with one copy of the params per environment (the general
   case: mixed domains and agent counts in one batch).
-* ``jax_batched_sharded`` (only with several devices, e.g. the CPU's cores as
-  ``XLA_FLAGS=--xla_force_host_platform_device_count=2``): ``jax_batched`` with the batch
-  split over the devices.
+* ``jax_vmap``: the per-environment calls, ``CoverageEnv.step`` + ``controller_action``,
+  vmapped over the batch (the same kernel with the batch axis first).
+* ``jax_sharded`` (only with several devices, e.g. the CPU's cores as
+  ``XLA_FLAGS=--xla_force_host_platform_device_count=2``): ``jax`` with the batch split over
+  the devices.
 * ``numpy``: :class:`NumpyCoverage` below (the env and the controller re-implemented in NumPy)
   vectorised over agents, Python loop over envs.
 * ``numpy_batched``: the same NumPy code applied to the whole (B, A, ...) batch at once.
 
-``--profile`` (on by default) times the parts of one step for the vmapped env and for the
-batch-minor kernel. The machine's load average is printed, since other work shares the CPU.
+``--profile`` (on by default) times the parts of one step per env under vmap and batch-minor.
+The machine's load average is printed, since other work shares the CPU.
 
     python bench/env_throughput.py [--json PATH] [--steps 100] [--no-profile]
     XLA_FLAGS=--xla_force_host_platform_device_count=2 python bench/env_throughput.py
@@ -201,7 +204,7 @@ N_AGENTS = 9
 JAX_BATCHES = (1, 16, 256, 1024, 4096, 16384)
 NUMPY_LOOP_BATCHES = (1, 16, 256)
 NUMPY_BATCHED_BATCHES = (1, 16, 256, 1024)
-JAX_IMPLS = ["jax", "jax_batched", "jax_batched_perenv"]
+JAX_IMPLS = ["jax", "jax_perenv_params", "jax_vmap"]
 
 
 def setup(seed: int):
@@ -211,7 +214,10 @@ def setup(seed: int):
     return env, domain, params
 
 
-def make_jax_rollout(env, params, steps, cfg=ControllerConfig()):
+def make_vmap_rollout(env, params, steps, cfg=ControllerConfig()):
+    """The per-environment calls (``env.step``, ``controller_action``) vmapped over the batch:
+    ``run(state, obs) -> (final positions (B, A, 2), Phi (B, steps))``."""
+
     @jax.jit
     def run(state, obs):
         def one(state, obs):
@@ -229,27 +235,36 @@ def make_jax_rollout(env, params, steps, cfg=ControllerConfig()):
     return run
 
 
-def make_batched_rollout(env, params, steps, per_env=False, cfg=ControllerConfig()):
-    """``jaxcover.batched.controller_rollout`` from the env's batched reset state.
+def make_batch_rollout(env, params, steps, per_env=False, cfg=ControllerConfig()):
+    """The environment's batch API: ``env.reset_batch`` once (outside the timed call: a rollout
+    keeps its state in this layout), then ``env.step_batch`` with the batch-minor controller
+    in a scan. ``run(bstate, bobs, bparams) -> (final BatchState, Phi (steps, B))``; params are
+    jit arguments, not constants. ``prepare(keys)`` resets ``len(keys)`` environments."""
 
-    The batch-minor state and params are built outside the timed call (a rollout API keeps
-    its state in this layout); params are jit arguments, not constants.
-    """
-    run = jax.jit(
-        lambda s, p: batched.controller_rollout(env.config, cfg, s, p, steps)
-    )  # fmt: skip
+    @jax.jit
+    def run(bstate, bobs, bparams):
+        def body(carry, _):
+            bstate, bobs = carry
+            action = batched.controller_action(bobs, bparams, cfg)
+            bstate, bobs, _, _, info = env.step_batch(bstate, action, bparams)
+            return (bstate, bobs), info["phi"]
 
-    def prepare(state):
-        b = state.pos.shape[0]
-        p = jax.tree.map(lambda x: jnp.broadcast_to(x, (b if per_env else 1,) + x.shape), params)
-        return batched.from_env_state(state), batched.from_env_params(p)
+        (bstate, _), phi = jax.lax.scan(body, (bstate, bobs), None, length=steps)
+        return bstate, phi
+
+    def prepare(keys):
+        b = len(keys)
+        batch = lambda n: jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), params)
+        bstate, bobs = jax.jit(env.reset_batch)(keys, batch(b))
+        return bstate, bobs, env.batch_params(batch(b if per_env else 1))
 
     return run, prepare
 
 
-def shard_batch_minor(bstate, bparams, devices):
-    """Split the batch (last) axis of a batch-minor state over ``devices``; params replicated
-    (batch-1) or split (per env). The jitted rollout then runs one shard per device."""
+def shard_batch_minor(bstate, bobs, bparams, devices):
+    """Split the batch (last) axis of a batch-minor state and observation over ``devices``;
+    params replicated (batch-1) or split (per env). The jitted rollout then runs one shard per
+    device."""
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     mesh = Mesh(np.asarray(devices), ("d",))
@@ -260,7 +275,7 @@ def shard_batch_minor(bstate, bparams, devices):
         spec = PartitionSpec(*([None] * (x.ndim - 1)), "d") if split else PartitionSpec()
         return jax.device_put(x, NamedSharding(mesh, spec))
 
-    return jax.tree.map(put, bstate), jax.tree.map(put, bparams)
+    return jax.tree.map(put, bstate), jax.tree.map(put, bobs), jax.tree.map(put, bparams)
 
 
 def numpy_env(params, n_agents, cfg=ControllerConfig()):
@@ -278,30 +293,34 @@ def numpy_env(params, n_agents, cfg=ControllerConfig()):
     )
 
 
+def reset_keys(batch, seed=0):
+    return jax.random.split(jax.random.PRNGKey(seed), batch)
+
+
 def reset_batch(env, params, batch, seed=0):
-    keys = jax.random.split(jax.random.PRNGKey(seed), batch)
-    return jax.vmap(lambda k: env.reset(k, params))(keys)
+    """``batch`` per-env resets (vmapped), the library's layout."""
+    return jax.vmap(lambda k: env.reset(k, params))(reset_keys(batch, seed))
 
 
 def check_agreement(seed, steps=30):
-    """Max |difference| of positions and Phi after ``steps`` steps: jax vs batched vs numpy."""
+    """Max |difference| of positions and Phi after ``steps`` steps: jax vs jax_vmap vs numpy."""
     lines = []
     for n in (N_AGENTS, 7):
         env = CoverageEnv(EnvConfig(max_agents=N_AGENTS))
         params = make_params(env.config, random_polygon(seed, n_vertices=24).polygon(), n)
         state, obs = reset_batch(env, params, 16, seed=1)
-        pos_j, phi_j = make_jax_rollout(env, params, steps)(state, obs)
-        run, prepare = make_batched_rollout(env, params, steps, per_env=True)
-        final, phi_b = run(*prepare(state))
+        pos_j, phi_j = make_vmap_rollout(env, params, steps)(state, obs)
+        run, prepare = make_batch_rollout(env, params, steps, per_env=True)
+        final, phi_b = run(*prepare(reset_keys(16, seed=1)))
         pos_b = batched.to_env_state(final).pos
         ne = numpy_env(params, n)
         out = ne.run(*ne.reset(np.asarray(state.pos)), steps)
         pos_j, phi_j = np.asarray(pos_j), np.asarray(phi_j)
         lines.append(
-            f"n={n}, {steps} steps, 16 envs: max|dpos| batched-jax "
-            f"{np.abs(np.asarray(pos_b) - pos_j).max():.1e}, numpy-jax "
-            f"{np.abs(out[0] - pos_j).max():.1e}; max|dPhi| batched-jax "
-            f"{np.abs(np.asarray(phi_b).T - phi_j).max():.1e}, numpy-jax "
+            f"n={n}, {steps} steps, 16 envs: max|dpos| jax-jax_vmap "
+            f"{np.abs(np.asarray(pos_b) - pos_j).max():.1e}, numpy-jax_vmap "
+            f"{np.abs(out[0] - pos_j).max():.1e}; max|dPhi| jax-jax_vmap "
+            f"{np.abs(np.asarray(phi_b).T - phi_j).max():.1e}, numpy-jax_vmap "
             f"{np.abs(out[5] - phi_j[:, -1]).max():.1e} (Phi at the end ~{phi_j[:, -1].mean():.2f})"
         )
     return lines
@@ -341,7 +360,8 @@ def _time_part(fn, x0, steps, batch, consts=()):
 
 
 def profile(env, params, batch, steps):
-    """Process-CPU ns per env-step of the parts of one step: vmapped env vs batch-minor kernel."""
+    """Process-CPU ns per env-step of the parts of one step: per env under vmap vs batch-minor
+    (the boundary query per env: jaxcover.geometry's general one, as the planner uses it)."""
     cfg = ControllerConfig()
     mask9 = jnp.ones((N_AGENTS,), bool)
     state, obs0 = reset_batch(env, params, batch)
@@ -379,9 +399,9 @@ def profile(env, params, batch, steps):
     state_r, obs_r = reset_batch(env, params, batch)
     rsteps = 2 * steps
     w = rsteps * batch
-    cur = _cpu_ns(make_jax_rollout(env, params, rsteps), state_r, obs_r, work=w)
-    run, prepare = make_batched_rollout(env, params, rsteps)
-    new = _cpu_ns(run, *prepare(state_r), work=w)
+    cur = _cpu_ns(make_vmap_rollout(env, params, rsteps), state_r, obs_r, work=w)
+    run, prepare = make_batch_rollout(env, params, rsteps)
+    new = _cpu_ns(run, *prepare(reset_keys(batch)), work=w)
     rows.append(("whole step in a rollout (controller + env step, scan)", cur, new))
     return rows
 
@@ -450,7 +470,7 @@ def main(argv=None):
     rows = []
     n_dev = len(jax.devices())
     if n_dev > 1:
-        JAX_IMPLS.append("jax_batched_sharded")
+        JAX_IMPLS.append("jax_sharded")
 
     def record(impl, batch, n_steps, times):
         wall, cpu = times
@@ -465,16 +485,16 @@ def main(argv=None):
 
     mt = args.min_time
     for b in args.batches:
+        for impl, per_env in (("jax", False), ("jax_perenv_params", True)):
+            run_b, prepare = make_batch_rollout(env, params, args.steps, per_env=per_env)
+            record(impl, b, args.steps, time_call2(run_b, *prepare(reset_keys(b)), min_time=mt))
         state, obs = reset_batch(env, params, b)
-        run = make_jax_rollout(env, params, args.steps)
-        record("jax", b, args.steps, time_call2(run, state, obs, min_time=mt))
-        for impl, per_env in (("jax_batched", False), ("jax_batched_perenv", True)):
-            run_b, prepare = make_batched_rollout(env, params, args.steps, per_env=per_env)
-            record(impl, b, args.steps, time_call2(run_b, *prepare(state), min_time=mt))
+        run = make_vmap_rollout(env, params, args.steps)
+        record("jax_vmap", b, args.steps, time_call2(run, state, obs, min_time=mt))
         if n_dev > 1 and b % n_dev == 0:
-            run_b, prepare = make_batched_rollout(env, params, args.steps)
-            sharded = shard_batch_minor(*prepare(state), jax.devices())
-            record("jax_batched_sharded", b, args.steps, time_call2(run_b, *sharded, min_time=mt))
+            run_b, prepare = make_batch_rollout(env, params, args.steps)
+            sharded = shard_batch_minor(*prepare(reset_keys(b)), jax.devices())
+            record("jax_sharded", b, args.steps, time_call2(run_b, *sharded, min_time=mt))
     ne = numpy_env(params, N_AGENTS)
     for b in args.numpy_batches:
         state, _ = reset_batch(env, params, b)
@@ -502,7 +522,7 @@ def main(argv=None):
             f"## profile, batch {b}, process-CPU ns per env-step (9 agents), load {os.getloadavg()[0]:.2f}"
         )
         print()
-        print("| part | jaxcover.env (vmap) | jaxcover.batched |")
+        print("| part | per env (vmap) | batch-minor |")
         print("|---|---:|---:|")
         for part, *vals in profile(env, params, b, min(args.steps, 50)):
             cells = ["-" if not np.isfinite(v) else f"{v:,.0f}" for v in vals]

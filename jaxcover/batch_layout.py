@@ -1,7 +1,12 @@
-"""The batch-minor layout of :mod:`jaxcover.batched`: its pytrees, every array (agents, batch)
-with the batch of environments last, and the conversions from and to the library's batched
-pytrees (leading batch axis: ``jax.vmap(env.reset)``, :func:`jaxcover.env.stack_params`,
-:func:`jaxcover.tasks.params_for`)."""
+"""The batch-minor layout of the environment kernel (:mod:`jaxcover.batched`): its pytrees, every
+array (agents, *batch) with the batch axes of environments last, and the conversions from and
+to the library's pytrees (batch axes first: ``jax.vmap(env.reset)``,
+:func:`jaxcover.env.stack_params`, :func:`jaxcover.tasks.params_for`).
+
+The conversions take any number of batch axes, none included: ``from_env_state`` of one
+environment's :class:`EnvState` (pos (A, 2)) gives (A,) components, of a (B,) batch (A, B)
+ones, and ``to_env_*`` inverts each.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +14,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxcover.env import OWN_FEATURES, EnvParams, EnvState, Observation
+from jaxcover.envdefs import EnvParams, EnvState, Observation
 from jaxcover.geometry import Polygon
 
 _TINY = 1e-12  # as geometry._TINY
@@ -22,7 +27,7 @@ _TINY = 1e-12  # as geometry._TINY
 
 @struct.dataclass
 class BatchParams:
-    """A batch of :class:`EnvParams` with per-edge constants, batch last.
+    """A batch of :class:`EnvParams` with per-edge constants, batch axes last (V: vertices).
 
     Edge e runs from vertex e to vertex e+1 (cyclic); padded vertices repeat vertex 0, so padded
     edges are degenerate and need no mask (see :mod:`jaxcover.geometry`).
@@ -48,7 +53,8 @@ class BatchParams:
 
 @struct.dataclass
 class BatchState:
-    """A batch of :class:`EnvState`; positions and velocities per component, (A, B) each."""
+    """A batch of :class:`EnvState`; positions and velocities per component, (A, B) each
+    (B: the batch axes, any number)."""
 
     px: jax.Array
     py: jax.Array
@@ -66,7 +72,9 @@ class BatchObservation:
     values as a scalar loop, which costs more than the whole environment step.
     """
 
-    own: tuple  # 8 x (A, B): p_x, p_y, v_x, v_y, unit d (x, y), |d|, I(p); zero for padded agents
+    # 8 + obs_rays x (A, B): p_x, p_y, v_x, v_y, unit d (x, y), |d|, I(p), then the range
+    # readings (EnvConfig.obs_rays); zero for padded agents
+    own: tuple
     others_x: tuple  # A-1 x (A, B): slot k of o~^i, x of p^i - p^j (descending norm, invalid first)
     others_y: tuple  # A-1 x (A, B)
     others_mask: tuple  # A-1 x (A, B) bool
@@ -74,7 +82,7 @@ class BatchObservation:
 
 
 # --------------------------------------------------------------------------------------------
-# Conversions (leading batch axis <-> batch last)
+# Conversions (batch axes first <-> batch axes last)
 # --------------------------------------------------------------------------------------------
 
 
@@ -82,89 +90,105 @@ class BatchObservation:
 _PER_TASK = ("n_agents", "l_d", "area", "outside_penalty", "inside_scale", "v_max", "a_max")
 
 
+def _last(x):
+    """(*batch, K) -> (K, *batch)."""
+    return jnp.moveaxis(x, -1, 0)
+
+
+def _first(x):
+    """(K, *batch) -> (*batch, K)."""
+    return jnp.moveaxis(x, 0, -1)
+
+
 def from_env_params(params: EnvParams) -> BatchParams:
-    """Batched EnvParams (leading axis B) -> :class:`BatchParams`."""
-    a = jnp.asarray(params.polygon.vertices, jnp.float32)  # (B, V, 2)
+    """EnvParams (batch axes first, e.g. (B,) from stack_params, or none) -> BatchParams."""
+    a = jnp.asarray(params.polygon.vertices, jnp.float32)  # (*batch, V, 2)
     b = jnp.roll(a, -1, axis=-2)
     ab = b - a
     len2 = jnp.maximum(jnp.sum(ab * ab, axis=-1), _TINY)
     inv_dy = 1.0 / jnp.where(ab[..., 1] != 0, ab[..., 1], 1.0)
-    t = lambda x: jnp.moveaxis(x, 0, -1)
     return BatchParams(
-        ax=t(a[..., 0]),
-        ay=t(a[..., 1]),
-        by=t(b[..., 1]),
-        abx=t(ab[..., 0]),
-        aby=t(ab[..., 1]),
-        len2=t(len2),
-        inv_len2=t(1.0 / len2),
-        inv_dy=t(inv_dy),
-        vertex_mask=t(params.polygon.mask),
+        ax=_last(a[..., 0]),
+        ay=_last(a[..., 1]),
+        by=_last(b[..., 1]),
+        abx=_last(ab[..., 0]),
+        aby=_last(ab[..., 1]),
+        len2=_last(len2),
+        inv_len2=_last(1.0 / len2),
+        inv_dy=_last(inv_dy),
+        vertex_mask=_last(params.polygon.mask),
         **{k: getattr(params, k) for k in _PER_TASK},
     )
 
 
 def to_env_params(bparams: BatchParams) -> EnvParams:
     """Inverse of :func:`from_env_params`."""
-    verts = jnp.stack([bparams.ax.T, bparams.ay.T], axis=-1)
+    verts = jnp.stack([_first(bparams.ax), _first(bparams.ay)], axis=-1)
     return EnvParams(
-        polygon=Polygon(vertices=verts, mask=bparams.vertex_mask.T),
+        polygon=Polygon(vertices=verts, mask=_first(bparams.vertex_mask)),
         **{k: getattr(bparams, k) for k in _PER_TASK},
     )
 
 
 def from_env_action(action) -> jax.Array:
-    """Actions (B, A, 2) -> (2, A, B)."""
-    return jnp.transpose(action, (2, 1, 0))
+    """Actions (*batch, A, 2) -> (2, A, *batch)."""
+    return jnp.moveaxis(action, (-1, -2), (0, 1))
 
 
 def to_env_action(action) -> jax.Array:
-    """Actions (2, A, B) -> (B, A, 2)."""
-    return jnp.transpose(action, (2, 1, 0))
+    """Actions (2, A, *batch) -> (*batch, A, 2)."""
+    return jnp.moveaxis(action, (0, 1), (-1, -2))
 
 
 def from_env_state(state: EnvState) -> BatchState:
-    """Batched EnvState (leading axis B) -> :class:`BatchState`."""
+    """EnvState (batch axes first, or none) -> :class:`BatchState`."""
     return BatchState(
-        px=state.pos[..., 0].T,
-        py=state.pos[..., 1].T,
-        vx=state.vel[..., 0].T,
-        vy=state.vel[..., 1].T,
+        px=_last(state.pos[..., 0]),
+        py=_last(state.pos[..., 1]),
+        vx=_last(state.vel[..., 0]),
+        vy=_last(state.vel[..., 1]),
         t=state.t,
-        agent_mask=state.agent_mask.T,
+        agent_mask=_last(state.agent_mask),
     )
 
 
 def to_env_state(bstate: BatchState) -> EnvState:
     """Inverse of :func:`from_env_state`."""
     return EnvState(
-        pos=jnp.stack([bstate.px.T, bstate.py.T], axis=-1),
-        vel=jnp.stack([bstate.vx.T, bstate.vy.T], axis=-1),
+        pos=jnp.stack([_first(bstate.px), _first(bstate.py)], axis=-1),
+        vel=jnp.stack([_first(bstate.vx), _first(bstate.vy)], axis=-1),
         t=bstate.t,
-        agent_mask=bstate.agent_mask.T,
+        agent_mask=_first(bstate.agent_mask),
     )
 
 
+def _columns(x):
+    """(*batch, A, K) -> K columns (A, *batch)."""
+    return tuple(_last(x[..., k]) for k in range(x.shape[-1]))
+
+
+def _stack(cols):
+    """K columns (A, *batch) -> (*batch, A, K)."""
+    return jnp.moveaxis(jnp.stack(cols, axis=-1), 0, -2)
+
+
 def from_env_obs(obs: Observation) -> BatchObservation:
-    """Batched Observation (leading axis B) -> :class:`BatchObservation` (the paper's 8 own
-    features: a range sensor, ``EnvConfig.obs_rays``, is not carried by the kernel)."""
-    cols = lambda x: tuple(x[:, :, k].T for k in range(x.shape[2]))
+    """Observation (batch axes first, or none) -> :class:`BatchObservation`."""
     return BatchObservation(
-        own=cols(obs.own[..., :OWN_FEATURES]),
-        others_x=cols(obs.others[..., 0]),
-        others_y=cols(obs.others[..., 1]),
-        others_mask=cols(obs.others_mask),
-        agent_mask=obs.agent_mask.T,
+        own=_columns(obs.own),
+        others_x=_columns(obs.others[..., 0]),
+        others_y=_columns(obs.others[..., 1]),
+        others_mask=_columns(obs.others_mask),
+        agent_mask=_last(obs.agent_mask),
     )
 
 
 def to_env_obs(bobs: BatchObservation) -> Observation:
     """Inverse of :func:`from_env_obs`."""
-    stack = lambda cols: jnp.stack(cols, axis=-1).transpose(1, 0, 2)  # (B, A, K)
-    others = jnp.stack([stack(bobs.others_x), stack(bobs.others_y)], axis=-1)
+    others = jnp.stack([_stack(bobs.others_x), _stack(bobs.others_y)], axis=-1)
     return Observation(
-        own=stack(bobs.own),
+        own=_stack(bobs.own),
         others=others,
-        others_mask=stack(bobs.others_mask),
-        agent_mask=bobs.agent_mask.T,
+        others_mask=_stack(bobs.others_mask),
+        agent_mask=_first(bobs.agent_mask),
     )

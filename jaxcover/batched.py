@@ -1,33 +1,37 @@
-"""Batch-minor environment kernel: ``CoverageEnv.step`` and the classical controller for a batch.
+"""The environment kernel: observation, step and potentials of the coverage environment, and the
+classical controller, in the batch-minor layout.
 
-Same maths as ``jax.vmap(CoverageEnv(config).step)`` and ``jax.vmap(controller_action)``, laid
-out for throughput on CPU: every array is (agents, batch) with the batch of environments as the
-last (fastest) axis, one array per feature / per slot, so each fused elementwise loop vectorises
-over environments instead of over axes of length 2, 9 or 24. The algorithms differ from
-:mod:`jaxcover.geometry` / :mod:`jaxcover.env`, with the same results:
+This is the one implementation of the environment's maths: :class:`jaxcover.env.CoverageEnv`
+calls it for one environment (its ``reset`` / ``observe`` / ``step`` / ``potential``) and for a
+batch (``reset_batch`` / ``observe_batch`` / ``step_batch`` / ``potential_batch``). Every array
+is (agents, *batch) with the environments' batch axes last (the fastest on CPU), one array per
+feature / per slot (:mod:`jaxcover.batch_layout`), so each fused elementwise loop vectorises
+over environments instead of over axes of length 2, 9 or 24; ``*batch`` may be empty (one
+environment, e.g. under ``jax.vmap``). Where the general geometry (:mod:`jaxcover.geometry`)
+maps a query over edges, the kernel unrolls it:
 
 * boundary query: an unrolled running minimum over the (static number of) edges gives the
-  nearest edge, with per-edge constants precomputed once in :class:`BatchParams` (instead of a
-  vmap over edges + argmin + gather);
+  nearest edge, with per-edge constants precomputed once in :class:`BatchParams`; the result
+  equals :func:`jaxcover.geometry.boundary_features` (tolerances, on-boundary normal and the
+  gradient of [[d]] included);
 * sort of the others by descending norm: each slot's rank is counted by comparisons, with ties
-  in index order, which reproduces the env's ``argsort(-key, stable=True)`` exactly (instead of
-  argsort + take_along_axis);
+  in index order (the order of a stable argsort);
 * values with many consumers (nearest edge, ranks) are "pinned" so that XLA computes them once
   (see :func:`_pin`).
 
 Padded agents (``n_agents < max_agents``) and padded polygon vertices (repeats of vertex 0)
-behave as in the library env. Conversions ``from_env_*`` / ``to_env_*``
-(:mod:`jaxcover.batch_layout`, re-exported here) map the library's batched pytrees (leading
-batch axis, e.g. from ``jax.vmap(env.reset)``, :func:`jaxcover.env.stack_params` or
-:func:`jaxcover.tasks.params_for`) to this layout and back. Params with batch size 1 broadcast
-over any state batch (one task for all environments; faster, fewer loads).
+change nothing for the real agents. Conversions ``from_env_*`` / ``to_env_*``
+(:mod:`jaxcover.batch_layout`, re-exported here) map the library's pytrees (batch axes first)
+to this layout and back. Params with batch size 1 broadcast over any state batch (one task for
+all environments; faster, fewer loads).
 
     bparams = batched.from_env_params(params)                 # params: (B, ...) EnvParams
-    bstate = batched.from_env_state(jax.vmap(env.reset)(keys, params)[0])
+    bstate, bobs = env.reset_batch(keys, params)
     final, phi = batched.controller_rollout(env.config, ControllerConfig(), bstate, bparams)
 
 Paper references: dynamics (eqn:dynamics), U_h (eqn:Vh), U_I (eqn:VI), Phi^i (eqn:energy-i),
-Phi (eqn:energy-total), reward R^i (eqn:reward-i), controller (eqn:fi).
+Phi (eqn:energy-total), reward R^i (eqn:reward-i), internal state s^i and relative observation
+o~^i (Sec. IV-A), controller (eqn:fi).
 """
 
 from __future__ import annotations
@@ -50,25 +54,20 @@ from jaxcover.batch_layout import (  # noqa: F401  (the conversions, re-exported
     to_env_state,
 )
 from jaxcover.controller import TIE_DIRECTION, ControllerConfig
-from jaxcover.env import (
-    EnvConfig,
-    clip_norm,
-    u_h,
-    u_i,
-)
-from jaxcover.geometry import safe_sqrt
+from jaxcover.envdefs import EnvConfig, clip_norm, u_h, u_i
+from jaxcover.geometry import ray_directions, safe_sqrt
 
 _TINY = 1e-12  # as geometry._TINY
 
 
 # --------------------------------------------------------------------------------------------
-# Kernel pieces (component arrays, batch last)
+# Kernel pieces (component arrays (A, *batch), batch axes last)
 # --------------------------------------------------------------------------------------------
 
 
 @jax.custom_jvp
 def _clip_norm(x, y, max_norm):
-    """Scale (x, y) down to norm <= max_norm, as :func:`jaxcover.env.clip_norm` (inf allowed),
+    """Scale (x, y) down to norm <= max_norm, as :func:`jaxcover.envdefs.clip_norm` (inf allowed),
     whose written-out derivative it uses (autodiff of this expression is NaN for an infinite
     bound)."""
     scale = jnp.minimum(1.0, max_norm / jnp.maximum(safe_sqrt(x * x + y * y), _TINY))
@@ -77,7 +76,7 @@ def _clip_norm(x, y, max_norm):
 
 @_clip_norm.defjvp
 def _clip_norm_jvp(primals, tangents):
-    """The tangent of :func:`jaxcover.env.clip_norm` on the stacked (..., 2) vectors; only
+    """The tangent of :func:`jaxcover.envdefs.clip_norm` on the stacked (..., 2) vectors; only
     differentiation pays for the stacking, the forward pass keeps the batch-minor layout."""
     x, y, max_norm = primals
     dx, dy, dm = tangents
@@ -92,12 +91,12 @@ def _clip_norm_jvp(primals, tangents):
 
 def boundary_query(bparams: BatchParams, px, py):
     """Nearest boundary point (qx, qy), crossing parity and the nearest edge's outward unit
-    normal (nx, ny) of points (A, B) (vertices are counter-clockwise,
+    normal (nx, ny) of points (A, *batch) (vertices are counter-clockwise,
     :func:`jaxcover.geometry.make_polygon`).
 
     An unrolled running minimum over the edges finds the nearest edge (strict ``<``: the first
     minimum, like argmin; a product by 1/|ab|^2 for speed). The nearest point is then computed
-    on that edge with the env's arithmetic (a division), so it equals
+    on that edge with geometry's arithmetic (a division), so it equals
     :func:`jaxcover.geometry.boundary_projection` bit for bit unless two edges tie to rounding.
     """
     p = bparams
@@ -153,14 +152,15 @@ def _pin(x, bound):
 
 
 def _other(x, s):
-    """Column s of x[j_of]: agent i's s-th other (j = s if s < i else s + 1), elementwise."""
+    """Column s of x[j_of]: agent i's s-th other (j = s if s < i else s + 1), elementwise over
+    x (A, *batch)."""
     rows = jax.lax.broadcasted_iota(jnp.int32, x.shape, 0)
     return jnp.where(rows > s, x[s], x[s + 1])
 
 
 def _pairs(px, py, mask):
-    """Unsorted o~^i in index order: A-1 columns (A, B) of p^i - p^j (zero where invalid) and
-    of keys |p^i - p^j|^2 (inf where invalid)."""
+    """Unsorted o~^i in index order: A-1 columns (A, *batch) of p^i - p^j (zero where invalid)
+    and of keys |p^i - p^j|^2 (inf where invalid)."""
     xs, ys, ks = [], [], []
     for s in range(px.shape[0] - 1):
         x, y = px - _other(px, s), py - _other(py, s)
@@ -172,13 +172,21 @@ def _pairs(px, py, mask):
 
 
 def sort_others(px, py, mask):
-    """o~^i as :func:`jaxcover.env.sort_others`: A-1 columns (A, B) each of x, y and mask.
+    """o~^i: the relative positions p^i - p^j of the other real agents by descending norm, as
+    A-1 columns (A, *batch) each of x, y and mask.
 
-    Slot s goes to rank #{t < s: k_t >= k_s} + #{t > s: k_t > k_s} for keys k = |p^i - p^j|^2
-    (inf for invalid pairs): descending with ties in index order, i.e. exactly the env's stable
-    argsort. The ranks are pinned (computed once); each output slot then selects its entry.
+    Invalid entries (self, padded agents) sort first, so real entries end the sequence and the
+    nearest agent is the last one an LSTM sees. Slot s goes to rank #{t < s: k_t >= k_s} +
+    #{t > s: k_t > k_s} for keys k = |p^i - p^j|^2 (inf for invalid pairs): descending with ties
+    in index order, i.e. exactly ``argsort(-k, stable=True)``. The keys and the ranks are
+    pinned (computed once); each output slot then selects its entry.
     """
     xs, ys, ks = _pairs(px, py, mask)
+    # Each key computed once: a key recomputed in every comparison that reads it may round
+    # differently in each (with or without a fused multiply-add), and two slots then share a
+    # rank.
+    one = _runtime_one(px)
+    ks = [k / one for k in ks]
     n = len(ks)
     ranks = []
     for s in range(n):
@@ -199,41 +207,103 @@ def sort_others(px, py, mask):
     return tuple(sx), tuple(sy), tuple(om)
 
 
-def _observe(config: EnvConfig, bparams: BatchParams, px, py, vx, vy, mask):
-    """Observation (Sec. IV-A) plus inside flags and signed distance [[d]], all (A, B)."""
+def _boundary(bparams: BatchParams, px, py):
+    """Boundary quantities of points (A, *batch), as :func:`jaxcover.geometry.boundary_features`:
+    unit vector (ux, uy), |d|, inside flags, indicator I(p) and signed distance [[d]].
+
+    Within float32 rounding of an edge a point counts as on the boundary (outside), the
+    tolerance relative to the point's and the polygon's vertices' magnitude; there the unit
+    vector is the nearest edge's outward normal, and [[d]] keeps its value with the normal as its
+    gradient (geometry's fix for |d|'s zero gradient at d = 0).
+    """
     qx, qy, odd, nx, ny = boundary_query(bparams, px, py)
     dx, dy = px - qx, py - qy
     dist = safe_sqrt(dx * dx + dy * dy)
-    # As geometry.boundary_features: within float32 rounding of an edge counts as outside, the
-    # tolerance relative to the point's and the polygon's vertices' magnitude.
-    vmag = jnp.max(jnp.maximum(jnp.abs(bparams.ax), jnp.abs(bparams.ay)), axis=0)  # (B,)
+    vmag = jnp.max(jnp.maximum(jnp.abs(bparams.ax), jnp.abs(bparams.ay)), axis=0)  # (*batch)
     mag = jnp.maximum(jnp.maximum(jnp.abs(px), jnp.abs(py)), vmag)
     on_boundary = dist <= 1e-6 * mag
     inside = odd & ~on_boundary
     ind = jnp.where(inside, -1.0, 1.0)
     safe = jnp.where(on_boundary, 1.0, dist)
-    # on the boundary: the outward normal, as geometry.boundary_features
     ux, uy = jnp.where(on_boundary, nx, dx / safe), jnp.where(on_boundary, ny, dy / safe)
+    sg = jax.lax.stop_gradient
+    dn = dx * nx + dy * ny
+    kept = jnp.where(on_boundary, sg(ind * dist), ind * dist)
+    signed = kept + jnp.where(on_boundary, dn - sg(dn), 0.0)
+    return ux, uy, dist, inside, ind, signed
+
+
+def ray_distances(bparams: BatchParams, px, py, n_rays: int, max_range: float):
+    """The range sensor as :func:`jaxcover.geometry.ray_distances`: ``n_rays`` columns
+    (A, *batch), the distance along world-frame direction k to the first boundary crossing,
+    capped at ``max_range``.
+
+    Ray p + t u meets edge a + s (b - a) at t = (w x e) / (u x e), s = (w x u) / (u x e) with
+    w = a - p, e = b - a; hits need t >= 0 and -1e-6 <= s <= 1 + 1e-6 (a ray through a vertex
+    does not slip between its two edges). Degenerate (padding) edges and edges parallel to the
+    ray never hit. Computed over (rays, edges, agents, *batch) at once and reduced over the
+    edges (a few operations to compile, unlike an unrolled loop over rays and edges).
+    """
+    p = bparams
+    dirs = ray_directions(n_rays)
+    ux, uy = _expand(dirs[:, 0], px.ndim + 2), _expand(dirs[:, 1], px.ndim + 2)  # (K, 1, 1, ...)
+    edge = lambda x: x[None, :, None]  # (V, *batch) -> (1, V, 1, *batch)
+    ax, ay, abx, aby = edge(p.ax), edge(p.ay), edge(p.abx), edge(p.aby)
+    scale = jnp.maximum(jnp.sqrt(abx * abx + aby * aby), _TINY)
+    den = ux * aby - uy * abx  # (K, V, 1, *batch)
+    ok = jnp.abs(den) > 1e-9 * scale
+    safe = jnp.where(ok, den, 1.0)
+    wx, wy = ax - px[None, None], ay - py[None, None]  # (1, V, A, *batch)
+    t = (wx * aby - wy * abx) / safe
+    s = (wx * uy - wy * ux) / safe
+    hit = ok & (t >= 0.0) & (s >= -1e-6) & (s <= 1.0 + 1e-6)
+    dist = jnp.minimum(jnp.min(jnp.where(hit, t, jnp.inf), axis=1), max_range)  # (K, A, *batch)
+    return list(dist)
+
+
+def _expand(x, ndim):
+    """(K,) -> (K, 1, ..., 1) with ``ndim`` axes in all."""
+    return x.reshape((-1,) + (1,) * (ndim - 1))
+
+
+def _observe(config: EnvConfig, bparams: BatchParams, px, py, vx, vy, mask):
+    """Observation (Sec. IV-A) plus inside flags and signed distance [[d]], all (A, *batch).
+
+    s^i = (p, v, unit d, |d|, I(p)) with unit d = d / |d| for ``obs_direction="paper"`` or
+    -I(p) d / |d| (pointing into the domain) for "inward", then ``config.obs_rays`` range
+    readings; o~^i by :func:`sort_others`.
+    """
+    ux, uy, dist, inside, ind, signed = _boundary(bparams, px, py)
     if config.obs_direction == "inward":
         ux, uy = -ind * ux, -ind * uy
-    own = tuple(jnp.where(mask, f, 0.0) for f in (px, py, vx, vy, ux, uy, dist, ind))
+    own = (px, py, vx, vy, ux, uy, dist, ind)
+    if config.obs_rays:
+        own += tuple(ray_distances(bparams, px, py, config.obs_rays, config.obs_ray_range))
+    own = tuple(jnp.where(mask, f, 0.0) for f in own)
     ox, oy, om = sort_others(px, py, mask)
     obs = BatchObservation(own=own, others_x=ox, others_y=oy, others_mask=om, agent_mask=mask)
-    return obs, inside, ind * dist
+    return obs, inside, signed
 
 
 def observe(config: EnvConfig, bstate: BatchState, bparams: BatchParams) -> BatchObservation:
-    """The observation of every agent of every environment (as ``CoverageEnv.observe``)."""
+    """The observation of every agent of every environment (``CoverageEnv.observe``)."""
     s = bstate
     return _observe(config, bparams, s.px, s.py, s.vx, s.vy, s.agent_mask)[0]
 
 
 def _phi_i(px, py, mask, signed, l_d):
-    """Phi^i = 2 U_h + sum_j U_I (eqn:energy-i), summed over j in index order like the env."""
+    """Phi^i = 2 U_h + sum_j U_I (eqn:energy-i), summed over j in index order."""
     u = 0.0
     for x, y, k in zip(*_pairs(px, py, mask), strict=True):
         u = u + jnp.where(k < jnp.inf, u_i(safe_sqrt(x * x + y * y), l_d), 0.0)
     return jnp.where(mask, 2.0 * u_h(signed, l_d) + u, 0.0)
+
+
+def potentials(bparams: BatchParams, px, py, mask):
+    """Individual potentials Phi^i (A, *batch) of positions (A, *batch) (eqn:energy-i), zero for
+    padded agents; Phi (eqn:energy-total) is their sum over agents. Differentiable in p."""
+    signed = _boundary(bparams, px, py)[5]
+    return _phi_i(px, py, mask, signed, bparams.l_d)
 
 
 # --------------------------------------------------------------------------------------------
@@ -241,21 +311,32 @@ def _phi_i(px, py, mask, signed, l_d):
 # --------------------------------------------------------------------------------------------
 
 
-def step(config: EnvConfig, bstate: BatchState, action, bparams: BatchParams):
-    """One step of every environment, as ``jax.vmap(CoverageEnv(config).step)``.
+def dynamics(config: EnvConfig, bparams: BatchParams, px, py, vx, vy, action, mask):
+    """Bounded double integrator (eqn:dynamics) over one step dt, components (A, *batch).
 
-    ``action`` is (2, A, B). Dynamics (eqn:dynamics): a clipped to a_max, v' = v + a dt clipped to
+    a (``action`` (2, A, *batch)) is clipped to |a| <= a_max, v' = v + a dt clipped to
+    |v'| <= v_max, and p' = p + (v + v') dt / 2, which is the exact update p + v dt + a dt^2 / 2
+    whenever the velocity bound is inactive. Returns (p'_x, p'_y, v'_x, v'_y).
+    """
+    dt = config.dt
+    ax, ay = _clip_norm(action[0], action[1], bparams.a_max)
+    ax, ay = jnp.where(mask, ax, 0.0), jnp.where(mask, ay, 0.0)
+    vx2, vy2 = _clip_norm(vx + ax * dt, vy + ay * dt, bparams.v_max)
+    return px + 0.5 * (vx + vx2) * dt, py + 0.5 * (vy + vy2) * dt, vx2, vy2
+
+
+def step(config: EnvConfig, bstate: BatchState, action, bparams: BatchParams):
+    """One step of every environment (``CoverageEnv.step`` / ``step_batch``).
+
+    ``action`` is (2, A, *batch). Dynamics (eqn:dynamics): a clipped to a_max, v' = v + a dt clipped to
     v_max, p' = p + (v + v') dt / 2. Reward R^i (eqn:reward-i) from Phi^i at t+1
     (eqn:energy-i): -inside_scale Phi^i inside, -outside_penalty outside. Returns
-    ``(bstate, bobs, reward (A, B), done (B,), info)`` with info ``phi`` (B,) = Phi
-    (eqn:energy-total), ``phi_i`` (A, B) and ``inside`` (A, B).
+    ``(bstate, bobs, reward (A, *batch), done (*batch), info)`` with info ``phi`` (*batch) = Phi
+    (eqn:energy-total), ``phi_i`` (A, *batch) and ``inside`` (A, *batch).
     """
     s, p = bstate, bparams
-    mask, dt = s.agent_mask, config.dt
-    ax, ay = _clip_norm(action[0], action[1], p.a_max)
-    ax, ay = jnp.where(mask, ax, 0.0), jnp.where(mask, ay, 0.0)
-    vx, vy = _clip_norm(s.vx + ax * dt, s.vy + ay * dt, p.v_max)
-    px, py = s.px + 0.5 * (s.vx + vx) * dt, s.py + 0.5 * (s.vy + vy) * dt
+    mask = s.agent_mask
+    px, py, vx, vy = dynamics(config, p, s.px, s.py, s.vx, s.vy, action, mask)
     obs, inside, signed = _observe(config, p, px, py, vx, vy, mask)
     phi_i = _phi_i(px, py, mask, signed, p.l_d)
     reward = jnp.where(inside, -p.inside_scale * phi_i, -p.outside_penalty)
@@ -267,7 +348,7 @@ def step(config: EnvConfig, bstate: BatchState, action, bparams: BatchParams):
 
 
 def _coincident_ties(px, py, mask):
-    """:func:`jaxcover.controller.coincident_ties` on (A, B) columns: sum over the real agents
+    """:func:`jaxcover.controller.coincident_ties` on (A, *batch) columns: sum over the real agents
     j != i at exactly agent i's position of sign(i - j)."""
     rows = jax.lax.broadcasted_iota(jnp.int32, px.shape, 0)
     tie = jnp.zeros_like(px)
@@ -277,18 +358,28 @@ def _coincident_ties(px, py, mask):
     return tie
 
 
+def _agent_noise(key, shape):
+    """Standard normal draws (2, A, *batch) for agents of environments of shape (A, *batch):
+    ``jax.random.normal(k, (A, 2))`` with each environment's key k."""
+    batch = shape[1:]
+    flat = key.reshape((-1,) + key.shape[len(batch) :])  # keys (N,) typed or (N, 2) raw
+    z = jax.vmap(lambda k: jax.random.normal(k, (shape[0], 2)))(flat)  # (N, A, 2)
+    return jnp.moveaxis(z.reshape(batch + (shape[0], 2)), (-1, -2), (0, 1))
+
+
 def controller_action(bobs: BatchObservation, bparams: BatchParams, cfg: ControllerConfig,
                       key=None):  # fmt: skip
-    """The classical controller (eqn:fi) for every agent, (2, A, B), as
-    ``jax.vmap(jaxcover.controller.controller_action)``:
+    """The classical controller (eqn:fi) for every agent, (2, A, *batch), as
+    :func:`jaxcover.controller.controller_action` for each environment:
 
         a^i = -a_h ([[d]] + l_d/2)_+ grad[[d]] - a_I sum_j (|p^{ij}| - l_d)_- p^{ij}/|p^{ij}| - c v^i
 
-    norm-clipped to a_max. ``key``: one PRNG key per environment, shape (B,) typed or (B, 2)
-    raw, used only when ``cfg.noise > 0``; the noise equals the vmapped controller's.
+    norm-clipped to a_max. ``key``: one PRNG key per environment, shape (*batch) typed or
+    (*batch, 2) raw, used only when ``cfg.noise > 0``; the noise equals the per-env
+    controller's.
     """
     own, l_d = bobs.own, bparams.l_d
-    vx, vy, ux, uy, dist, ind = own[2:]
+    vx, vy, ux, uy, dist, ind = own[2:8]
     # Outward normal grad [[d]]: I * unit for the paper's direction, -unit for "inward".
     nx, ny = (ind * ux, ind * uy) if cfg.obs_direction == "paper" else (-ux, -uy)
     g = -cfg.a_h * jax.nn.relu(ind * dist + 0.5 * l_d)
@@ -305,9 +396,8 @@ def controller_action(bobs: BatchObservation, bparams: BatchParams, cfg: Control
     fx = g * nx + cfg.a_i * sx - cfg.c * vx
     fy = g * ny + cfg.a_i * sy - cfg.c * vy
     if cfg.noise > 0 and key is not None:
-        n_agents = vx.shape[0]
-        z = jax.vmap(lambda k: jax.random.normal(k, (n_agents, 2)))(key)  # (B, A, 2)
-        fx, fy = fx + cfg.noise * z[..., 0].T, fy + cfg.noise * z[..., 1].T
+        z = _agent_noise(key, vx.shape)
+        fx, fy = fx + cfg.noise * z[0], fy + cfg.noise * z[1]
     fx, fy = _clip_norm(fx, fy, bparams.a_max)
     m = bobs.agent_mask
     return jnp.stack([jnp.where(m, fx, 0.0), jnp.where(m, fy, 0.0)])

@@ -18,16 +18,15 @@ those states are the learner's Monte-Carlo returns.
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
 
 from jaxcover import layout, losses, metrics
+from jaxcover.batch_layout import from_env_action, from_env_state, to_env_obs, to_env_state
 from jaxcover.controller import ControllerConfig, controller_action, make_controller_policy
-from jaxcover.env import CoverageEnv, EnvParams, own_width
+from jaxcover.env import CoverageEnv, EnvParams, EnvState, own_width
 from jaxcover.networks import Actor, Critic, NetworkConfig, base_action
 
 
@@ -80,30 +79,32 @@ def generate_data(
         starts = jax.vmap(lambda k, p: env.reset(jax.random.split(k)[0], p)[0])(keys, task)
         plans = jax.lax.map(lambda sp: init_plan(*sp), (starts, task), batch_size=plan_chunk)
 
-    def one(k, params, plan):
-        k_reset, k_run = jax.random.split(k)
-        state, obs = env.reset(k_reset, params)
-        phi0 = env.potential(state, params)
-        act = policy if plan is None else functools.partial(policy, plan=plan)
+    # one batch-minor env step per time step (CoverageEnv.step_batch), the policy vmapped
+    k_reset, k_run = jnp.moveaxis(jax.vmap(jax.random.split)(keys), 1, 0)
+    bstate, bobs = env.reset_batch(k_reset, task)
+    bparams = env.batch_params(task)
+    phi0 = env.potential_batch(bstate, bparams)
+    if plans is None:
+        act = jax.vmap(policy)
+    else:
+        planned = jax.vmap(lambda k, o, p, pl: policy(k, o, p, plan=pl))
+        act = lambda k, o, p: planned(k, o, p, plans)
 
-        def body(carry, kk):
-            state, obs = carry
-            a = act(kk, obs, params)
-            new_state, obs, r, _, info = env.step(state, a, params)
-            if objective == "time":
-                r = losses.time_reward(info["phi"], state.agent_mask)
-            return (new_state, obs), (state.pos, state.vel, r, info["phi"])
+    def body(carry, kk):
+        bstate, bobs = carry
+        state = to_env_state(bstate)
+        a = act(kk, to_env_obs(bobs), task)
+        bstate2, bobs2, r, _, info = env.step_batch(bstate, from_env_action(a), bparams)
+        r = jnp.moveaxis(r, 0, -1)  # (B, A)
+        if objective == "time":
+            r = losses.time_reward(info["phi"], state.agent_mask)
+        return (bstate2, bobs2), (state.pos, state.vel, r, info["phi"])
 
-        ks = jax.random.split(k_run, env.config.max_steps)
-        _, (pos, vel, rew, phi) = jax.lax.scan(body, (state, obs), ks)
-        return (
-            pos,
-            vel,
-            discounted_returns(losses.shape_reward(rew, reward_scale), gamma),
-            jnp.concatenate([phi0[None], phi]),
-        )
-
-    pos, vel, ret, phi = jax.vmap(one)(keys, task, plans)
+    ks = jnp.swapaxes(jax.vmap(lambda k: jax.random.split(k, env.config.max_steps))(k_run), 0, 1)
+    _, (pos, vel, rew, phi) = jax.lax.scan(body, (bstate, bobs), ks)  # (T, B, ...)
+    ret = discounted_returns(losses.shape_reward(rew, reward_scale), gamma)
+    pos, vel, ret = (jnp.swapaxes(x, 0, 1) for x in (pos, vel, ret))
+    phi = jnp.concatenate([phi0[:, None], phi.T], axis=1)
     return ExpertData(pos=pos, vel=vel, returns=ret, task=task, phi=phi, plan=plans)
 
 
@@ -156,7 +157,8 @@ def sample_batch(
     task = jax.tree.map(lambda x: x[i], data.task)
     pos, vel = data.pos[i, j], data.vel[i, j]
     mask = jax.vmap(env.agent_mask)(task)
-    obs = jax.vmap(lambda p, v, m, pr: env._observe(p, v, m, pr)[0])(pos, vel, mask, task)
+    state = EnvState(pos=pos, vel=vel, t=jnp.zeros(batch_size, jnp.int32), agent_mask=mask)
+    obs = to_env_obs(env.observe_batch(from_env_state(state), env.batch_params(task)))
     controller = jax.vmap(lambda o, pr: controller_action(o, pr, ctrl))
     plan = None if data.plan is None else jax.tree.map(lambda x: x[i], data.plan)
     if expert is None:

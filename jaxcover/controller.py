@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxcover import geometry
-from jaxcover.env import EnvParams, Observation, clip_norm
+from jaxcover.envdefs import EnvParams, Observation, clip_norm
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """The paper's evaluation protocol (Sec. V-B, Table 1).
 
 For each agent count n, ``episodes`` simulations of 30 s are spread round-robin over the domains
-that admit an l_d-subcover at n (per :mod:`jaxcover.subcover`), all in one vmapped scan. Success
+that admit an l_d-subcover at n (per :mod:`jaxcover.subcover`), all in one scan. Success
 is Phi < 0.15 before 30 s and staying below; the convergence time is averaged over successes.
 Beside each time, the issue's physical reference: the double-integrator minimum time, from rest to
 rest under a_max and v_max, for the agent that must travel farthest to reach the domain shrunk by
@@ -38,7 +38,7 @@ from jaxcover.report import (  # noqa: F401  (the rows' comparisons and formats,
     versus_controller,
     write_results,
 )
-from jaxcover.rollout import rollout, start_state
+from jaxcover.rollout import rollout_batch, start_state
 
 
 @dataclass
@@ -130,9 +130,11 @@ def make_episode_fn(env: CoverageEnv, policy, mesh=None):
     :class:`jaxcover.metrics.Motion`.
 
     With a ``mesh`` (:func:`jaxcover.parallel.make_mesh`) the episodes are split over its devices
-    and the results gathered (replicated), so that every host can read them. The classical
-    controller (a policy from :func:`jaxcover.controller.make_controller_policy`) runs on the
-    batch-minor kernel :mod:`jaxcover.batched`: same episodes, same noise draws, equal to
+    and the results gathered (replicated), so that every host can read them. The environment
+    steps the whole batch in its batch-minor layout (:func:`jaxcover.rollout.rollout_batch`,
+    the policy vmapped over the episodes); the classical controller (a policy from
+    :func:`jaxcover.controller.make_controller_policy`) runs batch-minor too
+    (:func:`jaxcover.batched.controller_rollout`): same episodes, same noise draws, equal to
     float32 rounding, several times faster. A planned policy (:class:`jaxcover.layout.
     PlannedPolicy`) is planned first and run by sub-batches
     (:func:`_planned_episode_fn`; the same Phi curves to float32 rounding; ``stats`` then
@@ -142,27 +144,21 @@ def make_episode_fn(env: CoverageEnv, policy, mesh=None):
     if getattr(policy, "make_plans", None) is not None:
         return _planned_episode_fn(env, policy, mesh)
 
-    def one(key, params):
-        traj = rollout(env, policy, key, params, motion=True)
-        pos0 = start_state(env, key, params).pos
-        return traj.phi, _bounds(pos0, env.agent_mask(params), params), _motion(traj.motion)
+    def policy_batch(keys, params):  # the policy vmapped, the env stepped batch-minor
+        traj = rollout_batch(env, policy, keys, params, motion=True)
+        pos0 = jax.vmap(lambda k, p: start_state(env, k, p))(keys, params).pos
+        lb = jax.vmap(_bounds)(pos0, jax.vmap(env.agent_mask)(params), params)
+        return traj.phi, lb, _motion(traj.motion)
 
-    def start(key, params):
-        k_reset, k_run = jax.random.split(key)
-        state, obs = env.reset(k_reset, params)
-        lb = _bounds(state.pos, state.agent_mask, params)
-        return state, obs, k_run, env.potential(state, params), lb
-
-    def controller_batch(keys, params):  # the batch-minor kernel over the whole batch
-        state, obs, k_run, phi0, lb = jax.vmap(start)(keys, params)
+    def controller_batch(keys, params):  # controller and env both batch-minor
+        k_reset, k_run = jnp.moveaxis(jax.vmap(jax.random.split)(keys), 1, 0)
+        bstate, bobs = env.reset_batch(k_reset, params)
+        bparams = env.batch_params(params)
+        state = batched.to_env_state(bstate)
+        lb = jax.vmap(_bounds)(state.pos, state.agent_mask, params)
+        phi0 = env.potential_batch(bstate, bparams)
         _, phi, motion = batched.controller_rollout(
-            env.config,
-            ctrl_cfg,
-            batched.from_env_state(state),
-            batched.from_env_params(params),
-            key=k_run,
-            bobs=batched.from_env_obs(obs),
-            motion=True,
+            env.config, ctrl_cfg, bstate, bparams, key=k_run, bobs=bobs, motion=True
         )
         return jnp.concatenate([phi0[:, None], phi.T], axis=1), lb, _motion(motion)
 
@@ -172,7 +168,7 @@ def make_episode_fn(env: CoverageEnv, policy, mesh=None):
         return jax.jit(lambda key, params: split(jax.random.split(key, n(params)), params))
 
     if ctrl_cfg is None:
-        return episodes(jax.vmap(one))
+        return episodes(policy_batch)
     run = episodes(controller_batch)
     run.batch_minor = True
     return run
@@ -197,12 +193,12 @@ def _planned_episode_fn(env: CoverageEnv, policy, mesh=None):
     start = jax.jit(parallel.split_gathered(starts, mesh))
 
     def runner(pol, with_plan):
-        def one(key, params, state, plan):
+        def batch(keys, params, state, plan):
             plan = plan if with_plan else None
-            traj = rollout(env, pol, key, params, start=state, plan=plan, motion=True)
+            traj = rollout_batch(env, pol, keys, params, start=state, plan=plan, motion=True)
             return traj.phi, _motion(traj.motion)
 
-        return jax.jit(parallel.split_gathered(jax.vmap(one), mesh))
+        return jax.jit(parallel.split_gathered(batch, mesh))
 
     if policy.mode == "switch":
         parts = ((True, runner(policy.track, True)), (False, runner(policy.policy, False)))

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxcover.env import pair_mask
+from jaxcover.envdefs import pair_mask
 
 PHI_THRESHOLD = 0.15
 CLOSE_APPROACH = 0.5  # m: the default close-approach distance of the motion statistics

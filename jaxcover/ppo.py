@@ -29,6 +29,7 @@ from jax.flatten_util import ravel_pytree
 
 from jaxcover import bc, layout, losses, metrics, parallel, planner, tasks
 from jaxcover import checkpoint as ckpt
+from jaxcover.batch_layout import from_env_action, to_env_obs, to_env_state
 from jaxcover.config import TrainConfig
 from jaxcover.env import CoverageEnv, EnvParams, Observation, own_width
 from jaxcover.networks import (
@@ -235,25 +236,35 @@ def make_train(
             return obs.own
         return jnp.concatenate([obs.own, jax.vmap(layout.plan_features)(obs, plans)], -1)
 
+    def reset_envs(key):
+        """Every environment of ``task`` reset (one key each), in the env's batch-minor layout
+        (the batch last: split over devices along it), with its params and Phi at t = 0."""
+        keys = shard(jax.random.split(key, n_env))
+        bstate, bobs = env.reset_batch(keys, shard(task))
+        bparams = env.batch_params(task)
+        return bstate, bobs, bparams, env.potential_batch(bstate, bparams)
+
     def collect(pa, key):
         k_reset, k_run = jax.random.split(key)
-        state, obs = jax.vmap(env.reset)(shard(jax.random.split(k_reset, n_env)), shard(task))
-        phi0 = jax.vmap(env.potential)(state, task)
-        plans = plan_envs(state)
+        bstate, bobs, bparams, phi0 = reset_envs(k_reset)
+        plans = plan_envs(to_env_state(bstate))
         l_d = task.l_d[:, None]
 
         def body(carry, k):
-            state, obs = shard(carry)  # environments split over devices
+            bstate, bobs = shard(carry, -1)  # environments split over devices
+            obs = to_env_obs(bobs)  # (B, A, ...) for the networks
             base = base_actions(obs)
             own = actor_own(obs, plans)
             mean, log_std = actor.apply(pa, own, obs.others, obs.others_mask, l_d, base)
             action = mean + jnp.exp(log_std) * jax.random.normal(k, mean.shape)
             logp = gaussian_log_prob(mean, log_std, action)
-            state2, obs2, reward, _, info = jax.vmap(env.step)(state, action, task)
+            step = env.step_batch(bstate, from_env_action(action), bparams)
+            bstate2, bobs2, reward, _, info = step
+            reward = jnp.moveaxis(reward, 0, -1)  # (B, A)
             out = (own, obs.others, obs.others_mask, action, base, logp, reward, info["phi"])
-            return (state2, obs2), shard(out)
+            return (bstate2, bobs2), shard(out)
 
-        (_, _), traj = jax.lax.scan(body, (state, obs), jax.random.split(k_run, T))
+        (_, _), traj = jax.lax.scan(body, (bstate, bobs), jax.random.split(k_run, T))
         return traj, phi0
 
     eval_key = jax.random.PRNGKey(cfg_ppo.eval_seed)  # the same start states at every iteration
@@ -261,20 +272,20 @@ def make_train(
     def evaluate_mean(pa):
         """(success rate, mean convergence time) of the actor's mean action on ``task``'s
         environments from fixed start states: the deterministic policy that eval.py measures."""
-        state, obs = jax.vmap(env.reset)(shard(jax.random.split(eval_key, n_env)), shard(task))
-        phi0 = jax.vmap(env.potential)(state, task)
-        plans = plan_envs(state)
+        bstate, bobs, bparams, phi0 = reset_envs(eval_key)
+        plans = plan_envs(to_env_state(bstate))
         l_d = task.l_d[:, None]
 
         def body(carry, _):
-            state, obs = shard(carry)
+            bstate, bobs = shard(carry, -1)
+            obs = to_env_obs(bobs)
             own = actor_own(obs, plans)
             mean, _ = actor.apply(pa, own, obs.others, obs.others_mask, l_d, base_actions(obs))
             mean = jnp.where(obs.agent_mask[..., None], mean, 0.0)
-            state2, obs2, _, _, info = jax.vmap(env.step)(state, mean, task)
-            return (state2, obs2), info["phi"]
+            bstate2, bobs2, _, _, info = env.step_batch(bstate, from_env_action(mean), bparams)
+            return (bstate2, bobs2), info["phi"]
 
-        _, phi = jax.lax.scan(body, (state, obs), None, length=T)
+        _, phi = jax.lax.scan(body, (bstate, bobs), None, length=T)
         succ, ctime = metrics.success_and_time(jnp.concatenate([phi0[None], phi]).T, cfg_env.dt)
         return jnp.mean(succ.astype(jnp.float32)), jnp.nanmean(ctime)
 

@@ -1,4 +1,8 @@
-"""The batch-minor kernel (``jaxcover.batched``) against ``jax.vmap`` of the library env.
+"""The environment kernel (``jaxcover.batched``) called on a batch in the batch-minor layout
+(``CoverageEnv.step_batch`` and friends) against ``jax.vmap`` of the per-environment calls
+(``CoverageEnv.step``: the same kernel on one environment), and the batch-minor controller
+against ``jax.vmap`` of :func:`jaxcover.controller.controller_action`. The environment against
+the NumPy oracle is tests/test_env.py.
 
 One mixed batch (square, regular polygons, random polygons; 5 to 9 real agents padded to 9;
 4 to 12 real vertices padded to 12) is shared by every test, and each compiled function is built
@@ -17,7 +21,7 @@ import pytest
 
 from jaxcover import batched, domains
 from jaxcover.controller import ControllerConfig, controller_action
-from jaxcover.env import CoverageEnv, EnvConfig, make_params, stack_params
+from jaxcover.env import CoverageEnv, EnvConfig, make_params, sort_others, stack_params
 
 A = 9
 V = 12  # vertices after padding (fewer than the usual 24: faster compiles)
@@ -131,7 +135,7 @@ def _assert_obs_close(got, ref, vertices):
     d/|d| comes from a difference p - P(p) that cancels near the boundary: one ulp of P(p) or
     of p (which XLA may round differently with or without a fused multiply-add) moves it by
     about ulp(|p|)/|d|, so its tolerance scales with 1/|d|; and where two edges are equally
-    near to float32 precision, the two implementations may pick either.
+    near to float32 precision, the two calls may pick either.
     """
     got, ref = _np(got), _np(ref)
     np.testing.assert_array_equal(got.agent_mask, ref.agent_mask)
@@ -159,9 +163,9 @@ def _assert_obs_close(got, ref, vertices):
 
 @pytest.mark.parametrize("name", list(CONFIGS))
 def test_step_matches_vmapped_env(name):
-    """All 300 states of a controller episode (10 envs, 7 domains, 5-9 agents) stepped by both
-    implementations with the same action: controller, observation, reward, Phi^i, Phi, done
-    agree."""
+    """All 300 states of a controller episode (10 envs, 7 domains, 5-9 agents) stepped per env
+    under vmap and as one batch-minor call with the same action: controller, observation,
+    reward, Phi^i, Phi, done agree."""
     f = _fns(name)
     states, params = _recorded("paper-paper")  # valid states for either config
     obs = jax.jit(jax.vmap(CoverageEnv(f["cfg"]).observe))(states, params)
@@ -202,7 +206,7 @@ def test_step_matches_vmapped_env(name):
 def test_rollout_matches_vmapped_env():
     """A free-running 300-step episode with symmetry-breaking noise, one key per env: the noise
     equals the vmapped controller's (same per-step key split as jaxcover.rollout). The two
-    implementations differ only in float32 rounding (e.g. 1/|ab|^2 products, fused multiply-adds),
+    layouts and controllers differ only in float32 rounding (XLA's fused multiply-adds),
     which the closed loop can amplify, so Phi is compared to 1e-3 of the episode's largest Phi:
     a real difference (a wrong sign, a missing term, a wrong agent) moves Phi by far more."""
     f = _fns("paper-paper")
@@ -275,17 +279,25 @@ def test_padded_agents_are_inert():
 
 
 def test_sort_reproduces_stable_argsort_with_ties():
-    """Exact distance ties (agents on a lattice) keep the env's order, padded agents included."""
-    from jaxcover.env import sort_others
-
+    """Exact distance ties (agents on a lattice) keep index order, as NumPy's stable argsort
+    of the negated squared norms (invalid pairs first), padded agents included."""
     rng = np.random.default_rng(0)
     pos = rng.integers(-2, 3, size=(64, A, 2)).astype(np.float32)  # many equal distances
     mask = np.arange(A)[None] < rng.integers(2, A + 1, size=(64, 1))
-    ref_o, ref_m = jax.jit(jax.vmap(sort_others))(jnp.asarray(pos), jnp.asarray(mask))
+    rel = pos[:, :, None] - pos[:, None]  # (64, A, A, 2): p^i - p^j
+    valid = mask[:, :, None] & mask[:, None] & ~np.eye(A, dtype=bool)
+    key = np.where(valid, (rel * rel).sum(-1), np.inf)
+    order = np.argsort(-key, axis=-1, kind="stable")[..., 1:]  # drop one invalid (self)
+    ref_m = np.take_along_axis(valid, order, -1)
+    ref_o = np.where(ref_m[..., None], np.take_along_axis(rel, order[..., None], 2), 0.0)
     ox, oy, om = jax.jit(batched.sort_others)(pos[..., 0].T, pos[..., 1].T, mask.T)
     got_o = np.stack([np.stack(ox, -1), np.stack(oy, -1)], -1).transpose(1, 0, 2, 3)
-    np.testing.assert_array_equal(got_o, np.asarray(ref_o))
-    np.testing.assert_array_equal(np.stack(om, -1).transpose(1, 0, 2), np.asarray(ref_m))
+    np.testing.assert_array_equal(got_o, ref_o)
+    np.testing.assert_array_equal(np.stack(om, -1).transpose(1, 0, 2), ref_m)
+    # the per-env form (jaxcover.env.sort_others) is the same kernel with no batch axis
+    per_env = jax.jit(jax.vmap(sort_others))(jnp.asarray(pos), jnp.asarray(mask))
+    np.testing.assert_array_equal(np.asarray(per_env[0]), ref_o)
+    np.testing.assert_array_equal(np.asarray(per_env[1]), ref_m)
 
 
 def test_broadcast_params_equal_per_env_params():
@@ -352,7 +364,7 @@ def test_rollout_rejects_mismatched_direction():
 def test_agents_on_the_boundary_are_pushed_inward(ulps):
     """On an edge (|d| = 0, or ``ulps`` float32 steps inside, which counts as on it) the unit
     vector is the outward normal, so U_h's force (eqn:Vh: a_h (l_d/2) along the inward normal at
-    rest) acts there in the library env and in the batch-minor kernel alike."""
+    rest) acts there per env and in the batch-minor call alike."""
     cfg = EnvConfig(max_agents=4)
     env = CoverageEnv(cfg)
     params = stack_params([make_params(cfg, domains.square().polygon(V), 4)])
@@ -377,7 +389,7 @@ def test_agents_on_the_boundary_are_pushed_inward(ulps):
 
 @pytest.mark.parametrize("bound", [np.inf, 0.5])
 def test_step_gradient_equals_the_env_step(bound):
-    """d(velocity)/d(action) of one step equals the library env's, finite with unbounded
+    """d(velocity)/d(action) of one batch-minor step equals the per-env step's, finite with unbounded
     dynamics (v_max = a_max = inf, as in the released code: dt times the identity) and with a
     bound that clips some agents."""
     f = _fns("paper-paper")

@@ -408,35 +408,50 @@ def test_phi_positive_after_any_small_move():
 
 
 def test_agent_padding_invariance():
-    n = 6
+    """Padding the agent axis (6 real agents in 9 or 16 slots) changes nothing for the real
+    agents: the same start from the same key, and from every state of an episode the same
+    controller action, and the same step, observation and reward for a random action. XLA may round one expression differently
+    for arrays of 9 and of 16 agents (a fused multiply-add in one loop and not in the other), so
+    the step is compared from the same states, to float32 rounding, and padded outputs are
+    exactly zero."""
+    n, k = 6, 5
     dom = _domain("random")
-    out = {}
+    starts, steps = {}, {}
+    action = 2.0 * np.random.default_rng(0).normal(size=(STEPS, n, 2)).astype(np.float32)
     for a in (9, 16):
         cfg, params, _ = _setup(dom, n, a)
         _, _, episode, reset, _ = _fns(cfg)
         state, obs0 = reset(jax.random.PRNGKey(3), params)
-        ep = jax.tree.map(np.asarray, episode(state, params))
-        out[a] = (np.asarray(state.pos), obs0, ep)
-    (p9, o9, e9), (p16, o16, e16) = out[9], out[16]
-    np.testing.assert_array_equal(p9[:n], p16[:n])  # same key -> same real start
-    np.testing.assert_array_equal(np.asarray(o9.own)[:n], np.asarray(o16.own)[:n])
-    pos9, vel9, obs9, r9, phi9, _ = e9
-    pos16, vel16, obs16, r16, phi16, _ = e16
-    k = n - 1
-    np.testing.assert_array_equal(pos9[:, :n], pos16[:, :n])
-    np.testing.assert_array_equal(vel9[:, :n], vel16[:, :n])
-    np.testing.assert_array_equal(obs9.own[:, :n], obs16.own[:, :n])
-    np.testing.assert_array_equal(obs9.others[:, :n, -k:], obs16.others[:, :n, -k:])
-    assert obs9.others_mask[:, :n, -k:].all() and obs16.others_mask[:, :n, -k:].all()
-    assert not obs9.others_mask[:, :n, :-k].any() and not obs16.others_mask[:, :n, :-k].any()
-    np.testing.assert_array_equal(obs16.others[:, :n, :-k], 0.0)
-    np.testing.assert_array_equal(r9[:, :n], r16[:, :n])
-    # The whole trajectory is bit-identical; only the final reduction Phi = sum_i Phi^i runs
-    # over 9 vs 16 terms (zeros for padding) and may round differently in the last ulp.
-    np.testing.assert_allclose(phi9, phi16, rtol=1e-6, atol=0)
+        starts[a] = (np.asarray(state.pos), np.asarray(obs0.own))
+        if a == 9:
+            pos, vel = (np.asarray(x) for x in episode(state, params)[:2])  # (T, 9, 2)
+        pad = lambda x, a=a: np.pad(x[:, :n], ((0, 0), (0, a - n), (0, 0)))
+        states = EnvState(
+            pos=pad(pos), vel=pad(vel), t=np.zeros(len(pos), np.int32),
+            agent_mask=np.broadcast_to(np.arange(a) < n, (len(pos), a)),
+        )  # fmt: skip
+        fn = jax.jit(jax.vmap(_fns(cfg)[1], in_axes=(0, 0, None)))
+        steps[a] = jax.tree.map(np.asarray, fn(states, jnp.asarray(pad(action)), params))
+    np.testing.assert_array_equal(starts[9][0][:n], starts[16][0][:n])  # same key, same start
+    np.testing.assert_array_equal(starts[9][1][:n], starts[16][1][:n])
+    close = lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-5)
+    (c9, s9, o9, r9, _, i9), (c16, s16, o16, r16, _, i16) = steps[9], steps[16]
+    close(c9[:, :n], c16[:, :n])
+    close(s9.pos[:, :n], s16.pos[:, :n])
+    close(s9.vel[:, :n], s16.vel[:, :n])
+    close(o9.own[:, :n], o16.own[:, :n])
+    close(o9.others[:, :n, -k:], o16.others[:, :n, -k:])
+    assert o9.others_mask[:, :n, -k:].all() and o16.others_mask[:, :n, -k:].all()
+    assert not o9.others_mask[:, :n, :-k].any() and not o16.others_mask[:, :n, :-k].any()
+    np.testing.assert_array_equal(o16.others[:, :n, :-k], 0.0)
+    close(r9[:, :n], r16[:, :n])
+    np.testing.assert_allclose(i9["phi"], i16["phi"], rtol=1e-5, atol=1e-4)
+    np.testing.assert_array_equal(i9["inside"][:, :n], i16["inside"][:, :n])
     np.testing.assert_array_equal(r16[:, n:], 0.0)
-    np.testing.assert_array_equal(obs16.own[:, n:], 0.0)
-    assert not obs16.others_mask[:, n:].any()
+    np.testing.assert_array_equal(c16[:, n:], 0.0)
+    np.testing.assert_array_equal(s16.pos[:, n:], 0.0)
+    np.testing.assert_array_equal(o16.own[:, n:], 0.0)
+    assert not o16.others_mask[:, n:].any()
 
 
 def test_range_sensor_observation():

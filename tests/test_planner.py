@@ -70,20 +70,19 @@ def test_planner_action_tracks_then_hands_over_to_the_controller():
     params = jax.tree.map(lambda x: x[0], params)
     cfg, ctrl = planner.PlannerConfig(), ControllerConfig()
     t = table.targets[0, 9]
-    mask = jnp.ones(9, bool)
     # at the targets, at rest: the controller's action (zero at its equilibrium, the 3x3 grid)
-    obs = env._observe(t, jnp.zeros_like(t), mask, params)[0]
+    obs = env.reset_to(t, params)[1]
     a = planner.planner_action(obs, params, table, cfg, ctrl)
     np.testing.assert_allclose(a, controller_action(obs, params, ctrl), atol=1e-6)
     # far below the domain, at rest: full acceleration towards the assigned targets
     start = t - jnp.array([0.0, 12.0])
-    obs = env._observe(start, jnp.zeros_like(t), mask, params)[0]
+    obs = env.reset_to(start, params)[1]
     a = np.asarray(planner.planner_action(obs, params, table, cfg, ctrl))
     np.testing.assert_allclose(np.linalg.norm(a, axis=-1), float(params.a_max), rtol=1e-4)
     assert np.all(a[:, 1] > 0.9 * np.linalg.norm(a, axis=-1))  # upwards, to targets above
     # within planner.blend of the targets: the tracking law blended into the controller
     near = t + 0.05
-    obs = env._observe(near, jnp.zeros_like(t), mask, params)[0]
+    obs = env.reset_to(near, params)[1]
     a = np.asarray(planner.planner_action(obs, params, table, cfg, ctrl))
     track, dist = planner.tracking_action(
         t - near, jnp.zeros_like(t), params.v_max, params.a_max, cfg.gain, cfg.alpha
@@ -115,7 +114,7 @@ def test_table_tells_domains_apart_and_falls_back_to_the_controller():
         params = jax.tree.map(lambda x: x[0], tasks.params_for(env.config, [(dom, n)]))
         mask = jnp.arange(9) < n
         start = jnp.stack([jnp.linspace(-4.0, 4.0, 9), jnp.full(9, -8.0)], -1)
-        obs = env._observe(start, jnp.zeros_like(start), mask, params)[0]
+        obs = env.reset_to(start, params)[1]
         np.testing.assert_allclose(
             planner.planner_action(obs, params, table, cfg, ctrl),
             jnp.where(mask[:, None], controller_action(obs, params, ctrl), 0.0),

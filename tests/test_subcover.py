@@ -149,7 +149,8 @@ def test_shipped_table_covers_builtin_domains(tmp_path, monkeypatch):
 def test_descend_final_and_best_points_and_padding():
     """subcover.descend: the final point (the layout planner's) or the lowest Phi seen along
     the same descent (the search's); Phi is the env's at the returned positions; padded agents
-    stay where they are; 0 steps return the start."""
+    stay where they are; 0 steps return the start. (Phi to float32 rounding: the descent's
+    compiled program may fuse the potential's multiply-adds where the eager call does not.)"""
     import jax.numpy as jnp
 
     from jaxcover.env import EnvConfig, make_params, total_potential
@@ -165,12 +166,12 @@ def test_descend_final_and_best_points_and_padding():
     (p_fin, phi_fin), (p_best, phi_best) = run(pos0, False), run(pos0, True)
     phi_start = float(total_potential(pos0, mask, params))
     for p, phi in ((p_fin, phi_fin), (p_best, phi_best)):
-        assert float(phi) == float(total_potential(p, mask, params))
+        assert float(phi) == pytest.approx(float(total_potential(p, mask, params)), rel=1e-6)
         np.testing.assert_array_equal(np.asarray(p)[5], np.asarray(pos0)[5])  # padded agent
     assert float(phi_best) < float(phi_fin) and float(phi_best) < phi_start
     p0, phi0 = subcover.descend(pos0, mask, params, 0, 1.0)
     np.testing.assert_array_equal(np.asarray(p0), np.asarray(pos0))
-    assert float(phi0) == phi_start
+    assert float(phi0) == pytest.approx(phi_start, rel=1e-6)
 
 
 def test_cache_entries_of_other_search_settings_are_recomputed(tmp_path, monkeypatch):
