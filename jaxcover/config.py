@@ -144,6 +144,10 @@ class PPOConfig:
     # objective "time": coef of the shaping coef * (gamma psi' - psi), psi = -log(max(Phi, 0.15)
     # / 0.15) (losses.log_phi_shaping; 0: off); ~ the steps per e-fold of Phi (controller: 17)
     phi_shaping: float = 0.0
+    # objective "time": an episode still at Phi >= 0.15 after its last step (a failure) costs
+    # this many steps more (losses.failure_penalty), so that PPO does not buy a lower mean time
+    # with fewer successes (0: off).
+    fail_penalty: float = 0.0
     anneal_lr: bool = False
     # Beyond the paper: the first actor_warmup iterations update the critic only (a fresh critic
     # learns the warm-started actor's values before the actor follows its advantages).
@@ -170,6 +174,8 @@ class PPOConfig:
             )
         if self.phi_shaping < 0:
             raise ConfigError(f"ppo.phi_shaping must be >= 0, got {self.phi_shaping}")
+        if self.fail_penalty < 0:
+            raise ConfigError(f"ppo.fail_penalty must be >= 0, got {self.fail_penalty}")
         if self.eval_every < 0:
             raise ConfigError(f"ppo.eval_every must be >= 0, got {self.eval_every}")
         if self.advantage not in ("mc", "gae"):

@@ -80,6 +80,17 @@ def time_reward(phi, agent_mask, threshold: float = PHI_THRESHOLD):
     return -above * mask / n
 
 
+def failure_penalty(phi, agent_mask, penalty: float, threshold: float = PHI_THRESHOLD):
+    """Terminal cost for ``ppo.objective: time``: -penalty on the last step of an episode that
+    ends at Phi >= threshold (it failed), split equally over the real agents, zero elsewhere.
+    ``phi`` (T, ...) is Phi after each step, ``agent_mask`` (T, ..., A) -> (T, ..., A)."""
+    mask = agent_mask.astype(jnp.float32)
+    n = jnp.maximum(jnp.sum(mask, axis=-1, keepdims=True), 1.0)
+    last = jnp.zeros(phi.shape, jnp.float32).at[-1].set(1.0)
+    failed = (phi[-1] >= threshold).astype(jnp.float32)
+    return (-penalty * last * failed)[..., None] * mask / n
+
+
 def log_phi_shaping(phi_prev, phi, agent_mask, gamma: float, coef: float, threshold=PHI_THRESHOLD):
     """Potential-based shaping (Ng, Harada and Russell 1999) for ``ppo.objective: time``:
     coef * (gamma psi(s_{t+1}) - psi(s_t)) with psi = -log(max(Phi, threshold) / threshold),

@@ -298,6 +298,8 @@ def make_train(
         tfrac = jnp.broadcast_to((jnp.arange(T, dtype=jnp.float32) / T)[:, None], reward.shape[:2])
         if cfg_ppo.objective == "time":  # the logged episode_return is then this objective's
             reward = losses.time_reward(phi, agent_mask)
+            if cfg_ppo.fail_penalty > 0:
+                reward = reward + losses.failure_penalty(phi, agent_mask, cfg_ppo.fail_penalty)
         logged = reward  # episode_return: the objective's own return, without shaping
         if cfg_ppo.objective == "time" and cfg_ppo.phi_shaping > 0:  # potential-based, on top
             phi_prev = jnp.concatenate([phi0[None], phi[:-1]], axis=0)

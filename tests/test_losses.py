@@ -179,3 +179,15 @@ def test_successive_cosine():
     np.testing.assert_allclose(float(losses.successive_cosine(g)), 0.0, atol=1e-7)
     np.testing.assert_allclose(float(losses.successive_cosine(g[:2])), 1.0, rtol=1e-6)
     np.testing.assert_allclose(float(losses.successive_cosine(g[2:])), -1.0, rtol=1e-6)
+
+
+def test_failure_penalty_only_on_the_last_step_of_failed_episodes():
+    """-penalty at the last step of an episode that ends at Phi >= 0.15, split over its real
+    agents; nothing for an episode that ends below, nothing before the last step."""
+    phi = jnp.asarray([[3.0, 3.0], [0.1, 2.0], [0.1, 0.15]])  # (T=3, B=2): B0 ends below
+    mask = jnp.broadcast_to(jnp.asarray([True, True, False]), (3, 2, 3))
+    f = losses.failure_penalty(phi, mask, 100.0)
+    chex.assert_shape(f, (3, 2, 3))
+    np.testing.assert_array_equal(np.asarray(f[:2]), 0.0)
+    np.testing.assert_array_equal(np.asarray(f[2, 0]), 0.0)
+    np.testing.assert_allclose(np.asarray(f[2, 1]), [-50.0, -50.0, 0.0])
