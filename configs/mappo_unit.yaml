@@ -9,7 +9,10 @@
 #  - std fixed at 0.15 (min = max log-std): at 0.5 the unit-gain controller's noisy rollouts
 #    never succeed, and the time objective is then -300 in every episode (no signal);
 #  - ppo.advantage: gae with ppo.phi_shaping: 17 (about the steps per e-fold of Phi), actor lr
-#    1e-3, 3 critic-only iterations first.
+#    1e-3, 3 critic-only iterations first;
+#  - ppo.fail_penalty: 150: an episode that ends at Phi >= 0.15 costs 150 steps more. Discounted
+#    at 0.995, a failure otherwise costs about as much as 5 s of a success, and PPO trades
+#    success for time (without it: 8 agents 56.2% -> 45.1%).
 # python train.py --config configs/mappo_unit.yaml
 seed: 0
 env:
@@ -49,6 +52,7 @@ ppo:
   advantage_norm: env
   objective: time
   phi_shaping: 17.0
+  fail_penalty: 150.0
   actor_warmup: 3
   reward_scale: 1.0
   eval_every: 10
