@@ -121,6 +121,7 @@ ppo:
   reward_scale: 1.0
   objective: time
   phi_shaping: 17.0
+  fail_penalty: 150.0
   anneal_lr: false
   actor_warmup: 3
 eval:
