@@ -185,6 +185,12 @@ CASES = [
     ("random", 9, 9, "released", "paper", 2.0, None),  # large random actions (clipping)
     ("random", 6, 12, "paper", "paper", 0.3, None),  # padded to 12 agents
 ]
+# Each new (reward, direction, max_agents) compiles: the default run keeps one case of each
+# kind of check (the rest run with -m slow).
+_SLOW_CASES = {2, 4, 5}
+CASE_PARAMS = [
+    pytest.param(c, marks=pytest.mark.slow) if i in _SLOW_CASES else c for i, c in enumerate(CASES)
+]
 
 
 def _domain(name):
@@ -195,7 +201,7 @@ def _domain(name):
     }[name]()
 
 
-@pytest.mark.parametrize("case", CASES, ids=lambda c: "-".join(map(str, c[:5])))
+@pytest.mark.parametrize("case", CASE_PARAMS, ids=lambda c: "-".join(map(str, c[:5])))
 def test_env_matches_reference_per_step(case):
     """Both driven by the same actions from the same float32 state at every step (re-synced),
     so the differences are one step of float32 arithmetic."""
@@ -407,6 +413,7 @@ def test_phi_positive_after_any_small_move():
 # ------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_agent_padding_invariance():
     """Padding the agent axis (6 real agents in 9 or 16 slots) changes nothing for the real
     agents: the same start from the same key, and from every state of an episode the same
@@ -514,6 +521,7 @@ def test_rollout_deterministic():
     assert int(t1.final_state.t) == STEPS
 
 
+@pytest.mark.slow
 def test_rollout_from_a_given_start():
     """``rollout(start=...)`` replaces the start line and keeps the policy's keys: from
     env.reset's own start a noisy controller gives the default rollout's episode; from rest at

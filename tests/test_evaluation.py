@@ -366,6 +366,7 @@ def test_old_policy_files_load_and_removed_options_are_refused(tmp_path):
         load_config(None, ["layout.grids=4"])
 
 
+@pytest.mark.slow
 def test_lower_bound_below_achieved_times():
     """Every successful episode's convergence time is at least its physical lower bound."""
     import jax
@@ -674,6 +675,7 @@ def test_policy_labels_never_take_a_baseline_name():
     assert policy_labels(["a/p.msgpack", "b/p.msgpack"]) == ["a/p", "b/p"]
 
 
+@pytest.mark.slow
 def test_motion_statistics_match_numpy_on_recorded_positions():
     """Trajectory.motion (summed inside the scan) against NumPy on the recorded positions:
     closest approach over all samples, path per agent, mean |dv/dt| (velocities recovered from
@@ -733,6 +735,7 @@ def test_motion_statistics_match_numpy_on_recorded_positions():
     assert float(creep.motion.effort) == pytest.approx(0.01 / 6, rel=1e-4)
 
 
+@pytest.mark.slow
 def test_controller_gains_option(tmp_path, capsys):
     """--controller sets the baseline column's gains (eqn:fi) and records them."""
     from jaxcover.controller import ControllerConfig
@@ -790,6 +793,7 @@ def test_controller_gains_leave_a_residual_actor_unchanged(tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_eval_default_columns(tmp_path, monkeypatch):
     """The default table: the controller beside each shipped method, named by how it was
     trained; an actor without the range sensor runs on the first 8 columns of s^i and gets the

@@ -170,6 +170,7 @@ def _random_convex(rng):
     return v if rng.uniform() < 0.5 else v[::-1].copy()
 
 
+@pytest.mark.slow
 def test_random_convex_vs_shapely():
     rng = np.random.default_rng(7)
     polys = []

@@ -85,6 +85,7 @@ def test_lloyd_matches_a_numpy_lloyd_on_a_nonconvex_polygon():
     assert np.allclose(np.asarray(got)[5], pos[5])  # the padded slot stays
 
 
+@pytest.mark.slow
 def test_plan_is_unusable_where_no_subcover_exists():
     """Five agents in the square admit no l_d-subcover (min Phi 0.423): the plan says so."""
     sq = domains.square()
@@ -147,6 +148,7 @@ def _assert_same_assigned_layouts(got, want, pos0, use, atol=1e-3):
     "select",
     [pytest.param("first", marks=pytest.mark.slow), "lowest"],  # "first": ~16 s
 )
+@pytest.mark.slow
 def test_plan_batch_equals_make_plan_per_episode(select):
     """layout.plan_batch (host-side chunks of (episode, restart) lanes for "first", one vmapped
     program for "lowest") makes the plans that make_plan makes for one episode at a time,
@@ -209,6 +211,7 @@ def test_first_usable_restart_is_kept_and_usability_does_not_depend_on_select():
     assert np.any(ok.sum(1) > 1) and np.any(np.argmax(ok, 1)[ok.any(1)] > 0)  # a real choice
 
 
+@pytest.mark.slow
 def test_a_margin_makes_usability_stricter():
     """LayoutConfig.margin: a plan is usable below 0.15 - margin; with a wide margin fewer
     episodes are, each of them below the stricter level (more restarts drawn for the rest)."""
@@ -253,6 +256,7 @@ def test_planned_episode_fn_equals_the_vmapped_rollout():
     np.testing.assert_allclose(phi, np.asarray(want), rtol=1e-4, atol=1e-4)
 
 
+@pytest.mark.slow
 def test_planned_controller_tracks_its_layout_in_a_rollout():
     """rollout() makes the plan at the start; 'switch' on the controller drives 9 agents to the
     grid and holds it (Phi ~ 0 at the end, agents on their targets and nearly at rest)."""

@@ -143,6 +143,7 @@ def test_speed_gate_keeps_only_controller_rest_points(nets):
     assert np.abs(np.asarray(moving - base)[:N]).max() > 1e-3
 
 
+@pytest.mark.slow
 def test_rollout_differentiable_at_rest(nets):
     """Gradients of a closed-loop episode's Phi w.r.t. the actor's parameters are finite when
     agents are exactly at rest with zero controller force (the 3x3 grid in the square, an exact

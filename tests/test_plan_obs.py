@@ -61,6 +61,7 @@ def test_plan_features_are_the_offsets_to_the_targets_and_zero_for_padding():
     assert np.all(f[4:] == 0) and np.abs(f[:4]).max() > 1.0  # the start line is outside
 
 
+@pytest.mark.slow
 def test_observe_mode_feeds_the_offsets_to_the_actor():
     """PlannedPolicy('observe') is the actor applied to s^i with the offsets appended; an
     obs_plan actor called without them is refused, naming the wrapper."""
@@ -151,6 +152,7 @@ def test_generate_data_keeps_each_trajectorys_plan_and_sample_batch_reads_it():
     np.testing.assert_allclose(np.asarray(label), np.asarray(want_label), atol=1e-5)
 
 
+@pytest.mark.slow
 def test_obs_plan_pretraining_needs_the_layout_section():
     """bc.pretrain plans with the layout section it is given, never a default of its own."""
     env, params, _, _ = _obs()
@@ -229,6 +231,7 @@ def test_tiny_obs_plan_run_learns_saves_loads_and_evaluates(tiny_run, tmp_path, 
         evalcli.main(["--policy", path, "--layout", "switch", "--episodes", "2", "--agents", "4"])
 
 
+@pytest.mark.slow
 def test_plan_anchor_gives_zero_action_at_rest_on_the_target():
     """network.plan_anchor: an agent at rest on its target gets exactly no action, whatever the
     weights and the others; moving, or off its target, it gets the MLP's difference."""

@@ -126,6 +126,7 @@ def test_fig_training_curves(tmp_path):
     assert len(curves.read_metrics(tmp_path / "metrics.jsonl")) == 20
 
 
+@pytest.mark.slow
 def test_make_all_figures_controller_only(tmp_path):
     env_cfg = EnvConfig(max_agents=9, max_steps=60)
     ctrl = ControllerConfig()
@@ -152,6 +153,7 @@ def test_make_all_figures_controller_only(tmp_path):
         check_image(written[key])
 
 
+@pytest.mark.slow
 def test_make_all_figures_respects_max_agents(tmp_path, monkeypatch):
     titles, real = [], plots.fig_zero_shot
     monkeypatch.setattr(

@@ -28,6 +28,7 @@ def _phi(policy, params, seed=0):
     return jax.jit(jax.vmap(lambda k, p: rollout(ENV, policy, k, p).phi))(keys, params)
 
 
+@pytest.mark.slow
 def test_zero_noise_is_the_unwrapped_policy_and_noise_changes_the_closed_loop():
     ctrl = make_controller_policy()
     params = _task()
@@ -88,6 +89,7 @@ def test_actuation_noise_has_its_std_and_skips_padded_agents():
     assert abs(np.mean(a[:, mask])) < 0.05
 
 
+@pytest.mark.slow
 def test_traced_stds_give_the_float_stds_episodes():
     """The bench's premise: one program vmapped over the stds runs each level's episodes."""
     ctrl = make_controller_policy()
@@ -124,6 +126,7 @@ def test_parse_noise_and_its_errors():
             R.parse_noise(spec)
 
 
+@pytest.mark.slow
 def test_eval_cli_noise(tmp_path, capsys):
     out = tmp_path / "out"
     args = ["--policy", "controller", "--episodes", "4", "--agents", "6", "--domains", "pentagon"]

@@ -146,6 +146,7 @@ def test_shipped_table_covers_builtin_domains(tmp_path, monkeypatch):
     assert "tri|" in (tmp_path / "c.json").read_text()
 
 
+@pytest.mark.slow
 def test_descend_final_and_best_points_and_padding():
     """subcover.descend: the final point (the layout planner's) or the lowest Phi seen along
     the same descent (the search's); Phi is the env's at the returned positions; padded agents
