@@ -153,6 +153,7 @@ def test_domain_table_shows_min_phi():
     assert line == "| 8 | pentagon | 0.142 | 10 | 50.0% / 12.00 s | 50.0% / 12.00 s |"
 
 
+@pytest.mark.slow
 def test_domains_without_episodes_and_excluded_pairs_in_the_table(tmp_path, capsys):
     """One episode over n = 6's two feasible training domains: the one without episodes shows
     "-" (not nan%) and is not counted; the excluded pairs are listed in table.md too."""
@@ -175,6 +176,7 @@ def _nan_for_null(x):
     return float("nan") if x is None else x
 
 
+@pytest.mark.slow
 def test_unwritable_outputs(tmp_path, monkeypatch, capsys):
     """Every results file is attempted, and the ones that fail are named; a --json file that
     exists but cannot be replaced is refused before the evaluation."""

@@ -271,6 +271,7 @@ def test_coincident_ties_by_index():
     np.testing.assert_array_equal(np.asarray(coincident_ties(pos, mask)), [-2, 0, 0, 2, 0])
 
 
+@pytest.mark.slow
 def test_coincident_agents_separate_under_the_controller():
     """Two agents started at one point stay together forever without a tie-break (their
     forces are equal by symmetry); with it they separate and Phi falls, in the library env and

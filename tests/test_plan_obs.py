@@ -51,6 +51,7 @@ def _obs(n=6, max_agents=6, seed=0):
     return env, params, state, obs
 
 
+@pytest.mark.slow
 def test_plan_features_are_the_offsets_to_the_targets_and_zero_for_padding():
     env, params, state, obs = _obs(n=4)
     plan = layout.make_plan(state.pos, state.agent_mask, params, CFG)

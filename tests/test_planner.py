@@ -64,6 +64,7 @@ def _square_setup(n):
     return env, table
 
 
+@pytest.mark.slow
 def test_planner_action_tracks_then_hands_over_to_the_controller():
     env, table = _square_setup(9)
     params = tasks.params_for(env.config, [(D.square(), 9)])

@@ -166,6 +166,7 @@ def test_a_planned_policy_under_noise_plans_exactly_and_acts_on_measured_states(
     assert not np.allclose(split, exact, atol=1e-3)
 
 
+@pytest.mark.slow
 def test_sensor_noises_are_independent_and_actuation_noise_comes_before_the_clip():
     env = CoverageEnv(EnvConfig(max_agents=4))
     p = jax.tree.map(lambda x: x[0], tasks.params_from_specs(env.config, ["square:3"]))

@@ -84,6 +84,7 @@ def test_planned_policy_parts_are_wrapped():
     assert float(_run(hybrid.policy, pos).min_separation) < 0.2
 
 
+@pytest.mark.slow
 def test_parse_and_cli(tmp_path, capsys):
     assert S.parse_avoid("0.5") == S.AvoidConfig(0.5) and not S.AvoidConfig()
     for bad in ("x", "-1", "inf", "0.5:2"):

@@ -64,6 +64,7 @@ def test_estimate_does_not_depend_on_list_position(tmp_path):
     assert c1[("square", 6)].min_phi == c2[("square", 6)].min_phi == alone[("square", 6)].min_phi
 
 
+@pytest.mark.slow
 def test_shipped_entry_is_what_the_search_computes():
     """A shipped min-Phi entry is reproduced by the search itself (default settings, seed 0,
     no table, no cache), so the package's table is a cache, not a separate source of truth."""

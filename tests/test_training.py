@@ -60,6 +60,7 @@ def jitted(trainer):
     }
 
 
+@pytest.mark.slow
 def test_bc_loss_falls(jitted):
     rs = jitted["init"](jax.random.PRNGKey(0))
     _, m = jitted["pretrain"](rs, jax.random.PRNGKey(1))
