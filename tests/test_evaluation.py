@@ -227,6 +227,7 @@ def test_eval_is_deterministic(tmp_path):
     assert ra == rb
 
 
+@pytest.mark.slow
 def test_eval_cli_user_domains_and_errors(tmp_path, capsys):
     good = tmp_path / "polys.json"
     good.write_text(json.dumps([[[0, 0], [8, 0], [8, 8], [0, 8]]]))

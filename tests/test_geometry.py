@@ -220,6 +220,7 @@ def _polygon_or_skip(v):
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
 )
+@pytest.mark.slow
 @given(v=star_polygons(), seed=st.integers(0, 2**32 - 1))
 def test_star_polygons_vs_shapely_and_reference(v, seed):
     pg, v32 = _polygon_or_skip(v)

@@ -65,6 +65,7 @@ def test_shapes_and_finite(nets):
     np.testing.assert_allclose(m2[1], mean, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_padding_invariance_9_vs_16(nets):
     """A 6-agent task padded to 9 or to 16 agents: identical real-agent outputs."""
     o9, p9 = _obs(9)

@@ -51,6 +51,7 @@ def test_table_flags():
     assert len(subcover.table_to_json(table)) == 2
 
 
+@pytest.mark.slow
 def test_estimate_does_not_depend_on_list_position(tmp_path):
     """A domain's min-Phi estimate is the same alone and behind another domain, so a cached
     estimate is the one any later list would have computed."""

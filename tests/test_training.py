@@ -190,6 +190,7 @@ def test_dagger_rounds_aggregate_and_fit(trainer, tmp_path):
     np.testing.assert_allclose(np.asarray(base2), np.asarray(label), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_library_init_from_checkpoint(tmp_path, jitted):
     """make_train(config with init_from).init(key) starts from the checkpoint's parameters."""
     rs = jax.tree.map(lambda x: x[None], jitted["init"](jax.random.PRNGKey(4)))  # one seed
