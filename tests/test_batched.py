@@ -360,6 +360,7 @@ def test_rollout_rejects_mismatched_direction():
         )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("ulps", [0, 2])
 def test_agents_on_the_boundary_are_pushed_inward(ulps):
     """On an edge (|d| = 0, or ``ulps`` float32 steps inside, which counts as on it) the unit

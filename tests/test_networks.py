@@ -176,6 +176,7 @@ def test_rollout_differentiable_at_rest(nets):
     assert all(bool(jnp.all(jnp.isfinite(g))) for g in leaves)
 
 
+@pytest.mark.slow
 def test_range_sensor_widens_the_input():
     """With env.obs_rays = K the networks take 8 + K own features (init_networks' width), and
     a 6-agent task padded to 9 or 16 agents still gives the same real-agent outputs."""

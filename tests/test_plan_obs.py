@@ -84,6 +84,7 @@ def test_observe_mode_feeds_the_offsets_to_the_actor():
         layout.PlannedPolicy("observe", CFG)
 
 
+@pytest.mark.slow
 def test_switch_demonstrator_tracks_a_usable_plan_and_defers_elsewhere():
     env, params, state, obs = _obs()
     plan = layout.make_plan(state.pos, state.agent_mask, params, CFG)

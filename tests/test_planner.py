@@ -94,6 +94,7 @@ def test_planner_action_tracks_then_hands_over_to_the_controller():
     np.testing.assert_allclose(a, want, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_table_tells_domains_apart_and_falls_back_to_the_controller():
     """Every built-in domain has its own signature, whatever the vertex padding; a pair
     without targets (unseen domain, agent count not in the table) gets the controller."""

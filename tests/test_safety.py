@@ -45,6 +45,7 @@ def test_head_on_agents_are_kept_apart():
         assert 0.8 * d < float(m.min_separation) < 1.6 * d, d
 
 
+@pytest.mark.slow
 def test_layer_changes_nothing_where_agents_are_apart():
     """Beyond 1.5 D plus the stopping gap the override's weight is exactly 0, so the action is
     the policy's bit for bit; within it the two agents of a pair get opposite overrides."""

@@ -76,6 +76,7 @@ def test_shipped_entry_is_what_the_search_computes():
     assert abs(fresh[("pentagon", 6)].min_phi - shipped[("pentagon", 6)].min_phi) < 1e-5
 
 
+@pytest.mark.slow
 def test_cache_roundtrip(tmp_path):
     path = str(tmp_path / "sub.json")
     kw = dict(starts=8, steps=200)
