@@ -65,6 +65,13 @@ def shape_reward(reward, scale: float, log_scale: float = 0.0):
     return reward * scale
 
 
+def _split_over_agents(team, agent_mask):
+    """A team reward ``team`` (...,) split equally over the real agents: (..., A)."""
+    mask = agent_mask.astype(jnp.float32)
+    n = jnp.maximum(jnp.sum(mask, axis=-1, keepdims=True), 1.0)
+    return team[..., None] * mask / n
+
+
 def time_reward(phi, agent_mask, threshold: float = PHI_THRESHOLD):
     """Reward of the ``ppo.objective: time`` option (beyond the paper): -1 for every step after
     which Phi_{t+1} >= threshold, split equally over the real agents.
@@ -74,21 +81,16 @@ def time_reward(phi, agent_mask, threshold: float = PHI_THRESHOLD):
     below early: the evaluation metric itself, rather than the potential as a proxy for it.
     ``phi`` (...,), ``agent_mask`` (..., A) -> (..., A).
     """
-    mask = agent_mask.astype(jnp.float32)
-    n = jnp.maximum(jnp.sum(mask, axis=-1, keepdims=True), 1.0)
-    above = (phi >= threshold).astype(jnp.float32)[..., None]
-    return -above * mask / n
+    return _split_over_agents(-(phi >= threshold).astype(jnp.float32), agent_mask)
 
 
 def failure_penalty(phi, agent_mask, penalty: float, threshold: float = PHI_THRESHOLD):
     """Terminal cost for ``ppo.objective: time``: -penalty on the last step of an episode that
     ends at Phi >= threshold (it failed), split equally over the real agents, zero elsewhere.
     ``phi`` (T, ...) is Phi after each step, ``agent_mask`` (T, ..., A) -> (T, ..., A)."""
-    mask = agent_mask.astype(jnp.float32)
-    n = jnp.maximum(jnp.sum(mask, axis=-1, keepdims=True), 1.0)
     last = jnp.zeros(phi.shape, jnp.float32).at[-1].set(1.0)
     failed = (phi[-1] >= threshold).astype(jnp.float32)
-    return (-penalty * last * failed)[..., None] * mask / n
+    return _split_over_agents(-penalty * last * failed, agent_mask)
 
 
 def log_phi_shaping(phi_prev, phi, agent_mask, gamma: float, coef: float, threshold=PHI_THRESHOLD):
@@ -99,14 +101,11 @@ def log_phi_shaping(phi_prev, phi, agent_mask, gamma: float, coef: float, thresh
     steps still to go, so a step that lowers Phi faster than expected is credited at once
     rather than through a 300-step return. ``phi_prev``, ``phi`` (...,) are Phi before and after
     the step, ``agent_mask`` (..., A) -> (..., A)."""
-    mask = agent_mask.astype(jnp.float32)
-    n = jnp.maximum(jnp.sum(mask, axis=-1, keepdims=True), 1.0)
 
     def psi(x):
         return -jnp.log(jnp.maximum(x, threshold) / threshold)
 
-    f = coef * (gamma * psi(phi) - psi(phi_prev))
-    return f[..., None] * mask / n
+    return _split_over_agents(coef * (gamma * psi(phi) - psi(phi_prev)), agent_mask)
 
 
 def gae_advantages(rewards, values, gamma: float, lam: float):
