@@ -157,15 +157,18 @@ class MaskedLSTM(nn.Module):
         w_h = self.param("w_h", nn.initializers.orthogonal(), (h_dim, 4 * h_dim))
         b = self.param("b", nn.initializers.zeros, (4 * h_dim,))
         lead = xs.shape[:-2]
-        gx = jnp.einsum("...ld,dg->l...g", xs, w_x) + b  # (L, ..., 4H): time-major
+        # One matmul per gate: on XLA:CPU, slicing the gates out of one (..., 4H) product makes
+        # the cell about 2x slower. The parameters keep one matrix (the policy-file format).
+        w_xg, w_hg, b_g = (jnp.split(w, 4, axis=-1) for w in (w_x, w_h, b))
+        xs_t = jnp.moveaxis(xs, -2, 0)  # (L, ..., D): time-major
+        gx = tuple(xs_t @ w + bb for w, bb in zip(w_xg, b_g, strict=True))
         m = jnp.moveaxis(mask, -1, 0)[..., None]  # (L, ..., 1)
         zeros = jnp.zeros(lead + (h_dim,), xs.dtype)
 
         def cell(carry, inp):
             c, h = carry
             g, mk = inp
-            g = g + h @ w_h
-            i, f, gg, o = jnp.split(g, 4, axis=-1)
+            i, f, gg, o = (gk + h @ w for gk, w in zip(g, w_hg, strict=True))
             c_new = nn.sigmoid(f + 1.0) * c + nn.sigmoid(i) * jnp.tanh(gg)
             h_new = nn.sigmoid(o) * jnp.tanh(c_new)
             return (jnp.where(mk, c_new, c), jnp.where(mk, h_new, h)), None

@@ -11,7 +11,7 @@ import reference_numpy as ref
 
 from jaxcover import domains
 from jaxcover.env import CoverageEnv, EnvConfig, make_params
-from jaxcover.networks import Actor, Critic, NetworkConfig, init_networks
+from jaxcover.networks import Actor, Critic, MaskedLSTM, NetworkConfig, init_networks
 
 CFG = NetworkConfig(lstm_hidden=8, lstm_embed=8, actor_hidden=(16, 16), critic_model=8,
                     critic_key=8, critic_ff=16, critic_head=16, use_ld=True)  # fmt: skip
@@ -263,3 +263,25 @@ def test_controller_frame_residual_is_rotation_equivariant(angle):
 def test_residual_frame_is_checked():
     with pytest.raises(ValueError, match="residual_frame"):
         NetworkConfig(residual=True, residual_frame="body")
+
+
+def test_masked_lstm_matches_numpy_cell():
+    """MaskedLSTM against a NumPy LSTM (gates i, f, g, o; forget bias +1): masked steps keep the
+    state, and the final hidden state agrees to float32 rounding."""
+    rng = np.random.default_rng(0)
+    xs = rng.normal(size=(3, 5, 2)).astype(np.float32)
+    mask = np.array([[1, 1, 1, 0, 0], [1, 1, 1, 1, 1], [1, 0, 1, 0, 1]], bool)
+    lstm = MaskedLSTM(4)
+    p = _perturb(lstm.init(jax.random.PRNGKey(0), xs, mask), 2)
+    got = np.asarray(lstm.apply(p, xs, mask))
+    w_x, w_h, b = (np.asarray(p["params"][k], np.float64) for k in ("w_x", "w_h", "b"))
+    sig = lambda z: 1.0 / (1.0 + np.exp(-z))  # noqa: E731
+    c = np.zeros((3, 4))
+    h = np.zeros((3, 4))
+    for t in range(5):
+        i, f, g, o = np.split(xs[:, t] @ w_x + h @ w_h + b, 4, axis=-1)
+        c_new = sig(f + 1.0) * c + sig(i) * np.tanh(g)
+        h_new = sig(o) * np.tanh(c_new)
+        m = mask[:, t, None]
+        c, h = np.where(m, c_new, c), np.where(m, h_new, h)
+    np.testing.assert_allclose(got, h, atol=2e-6)
