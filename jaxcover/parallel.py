@@ -79,6 +79,29 @@ def maybe_initialize_distributed(environ=None) -> bool:
     return jax.process_count() > 1
 
 
+def compilation_cache_dir(environ=None) -> str | None:
+    """Where the CLIs keep XLA's compiled programs between runs: ``$JAXCOVER_XLA_CACHE``, else
+    ``$XDG_CACHE_HOME/jaxcover/xla`` (default ``~/.cache/...``); None when the variable is
+    ``off`` or empty (no cache)."""
+    env = os.environ if environ is None else environ
+    if "JAXCOVER_XLA_CACHE" in env:
+        path = env["JAXCOVER_XLA_CACHE"].strip()
+        return None if path.lower() in ("", "off", "0") else path
+    base = env.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache"))
+    return os.path.join(base, "jaxcover", "xla")
+
+
+def enable_compilation_cache(environ=None) -> str | None:
+    """JAX's persistent compilation cache at :func:`compilation_cache_dir`: a rerun of the same
+    command loads its programs instead of compiling them (on this CPU most of an evaluation's
+    time is compilation). The results do not depend on it. Returns the directory or None."""
+    path = compilation_cache_dir(environ)
+    if path is not None:
+        jax.config.update("jax_compilation_cache_dir", path)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    return path
+
+
 def is_main_process() -> bool:
     return jax.process_index() == 0
 

@@ -78,6 +78,7 @@ def main(argv=None):
     args = parse_args(argv)
     try:
         multihost = parallel.maybe_initialize_distributed()  # before any device is touched
+        parallel.enable_compilation_cache()
     except ValueError as e:
         sys.exit(f"error: {e}")
     main_proc = parallel.is_main_process()

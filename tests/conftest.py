@@ -36,6 +36,10 @@ def _compile_speed_flags() -> str:
     return COMPILE_SPEED_FLAGS if r.returncode == 0 else ""
 
 
+# the CLIs run in-process here: no persistent compilation cache (jaxcover.parallel), so a test
+# never depends on what an earlier run compiled
+os.environ.setdefault("JAXCOVER_XLA_CACHE", "off")
+
 if "JAXCOVER_TEST_XLA_FLAGS" not in os.environ:  # decided once; pytest may load us twice
     os.environ["JAXCOVER_TEST_XLA_FLAGS"] = _compile_speed_flags()
     os.environ["XLA_FLAGS"] = (

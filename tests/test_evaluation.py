@@ -9,7 +9,7 @@ import pytest
 
 from jaxcover import domains as D
 from jaxcover import evaluation as EV
-from jaxcover import metrics, tasks
+from jaxcover import metrics, parallel, tasks
 from jaxcover.evalcli import main
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -819,3 +819,10 @@ def test_eval_default_columns(tmp_path, monkeypatch):
     assert rows["controller"] == single["controller"]
     with pytest.raises(SystemExit, match="one policy"):
         main(args + ["--layout", "switch"])
+
+
+def test_compilation_cache_dir_follows_the_environment():
+    assert parallel.compilation_cache_dir({"JAXCOVER_XLA_CACHE": "/x/y"}) == "/x/y"
+    for off in ("off", "", "0", " OFF "):
+        assert parallel.compilation_cache_dir({"JAXCOVER_XLA_CACHE": off}) is None
+    assert parallel.compilation_cache_dir({"XDG_CACHE_HOME": "/c"}) == "/c/jaxcover/xla"
