@@ -269,13 +269,10 @@ def _expand(x, ndim):
 def _observe(config: EnvConfig, bparams: BatchParams, px, py, vx, vy, mask):
     """Observation (Sec. IV-A) plus inside flags and signed distance [[d]], all (A, *batch).
 
-    s^i = (p, v, unit d, |d|, I(p)) with unit d = d / |d| for ``obs_direction="paper"`` or
-    -I(p) d / |d| (pointing into the domain) for "inward", then ``config.obs_rays`` range
+    s^i = (p, v, unit d, |d|, I(p)) with unit d = d / |d|, then ``config.obs_rays`` range
     readings; o~^i by :func:`sort_others`.
     """
     ux, uy, dist, inside, ind, signed = _boundary(bparams, px, py)
-    if config.obs_direction == "inward":
-        ux, uy = -ind * ux, -ind * uy
     own = (px, py, vx, vy, ux, uy, dist, ind)
     if config.obs_rays:
         own += tuple(ray_distances(bparams, px, py, config.obs_rays, config.obs_ray_range))
@@ -380,8 +377,7 @@ def controller_action(bobs: BatchObservation, bparams: BatchParams, cfg: Control
     """
     own, l_d = bobs.own, bparams.l_d
     vx, vy, ux, uy, dist, ind = own[2:8]
-    # Outward normal grad [[d]]: I * unit for the paper's direction, -unit for "inward".
-    nx, ny = (ind * ux, ind * uy) if cfg.obs_direction == "paper" else (-ux, -uy)
+    nx, ny = ind * ux, ind * uy  # outward normal grad [[d]] = I * d/|d|
     g = -cfg.a_h * jax.nn.relu(ind * dist + 0.5 * l_d)
     sx = sy = 0.0
     for x, y, m in zip(bobs.others_x, bobs.others_y, bobs.others_mask, strict=True):
@@ -428,11 +424,6 @@ def controller_rollout(
     keys per environment exactly as :func:`jaxcover.rollout.rollout` splits its ``k_run``.
     ``bobs`` is the observation of ``bstate`` (computed when not given).
     """
-    if cfg.obs_direction != config.obs_direction:
-        raise ValueError(
-            f"ControllerConfig.obs_direction={cfg.obs_direction!r} must match "
-            f"EnvConfig.obs_direction={config.obs_direction!r}"
-        )
     steps = config.max_steps if steps is None else steps
     if bobs is None:
         bobs = observe(config, bstate, bparams)

@@ -203,7 +203,7 @@ def _shape_mismatch(flat_w, flat_g):
 
 
 # what a warm-started network computes, beyond its parameter shapes (init_from_strict)
-_INIT_ENV_KEYS = ("obs_direction", "obs_rays", "obs_ray_range")
+_INIT_ENV_KEYS = ("obs_rays", "obs_ray_range")
 _INIT_CONTROLLER_KEYS = ("c", "a_h", "a_i")  # a residual actor's base
 
 

@@ -299,9 +299,9 @@ class TrainConfig:
     # Warm start: actor and critic from this checkpoint (or a run directory's newest one)
     # instead of BC pre-training; fresh optimiser states. E.g. sweep PPO settings from one BC.
     init_from: str | None = None
-    # The source's network section, its observation settings (env.obs_direction, obs_rays,
-    # obs_ray_range) and, for a residual actor, its base controller's gains must equal this
-    # run's (they change what the same weights compute); false loads it anyway.
+    # The source's network section, its observation settings (env.obs_rays, env.obs_ray_range)
+    # and, for a residual actor, its base controller's gains must equal this run's (they
+    # change what the same weights compute); false loads it anyway.
     init_from_strict: bool = True
 
     def __post_init__(self):
@@ -309,8 +309,6 @@ class TrainConfig:
             raise ConfigError(
                 f"network.a_max ({self.network.a_max}) must equal env.a_max ({self.env.a_max})"
             )
-        if self.controller.obs_direction != self.env.obs_direction:
-            raise ConfigError("controller.obs_direction must equal env.obs_direction")
         if not 0 <= self.seed < 2**32:  # a PRNGKey keeps 32 bits: larger seeds repeat smaller ones
             raise ConfigError(f"seed must be in 0..{2**32 - 1}, got {self.seed}")
         if self.checkpoint_every <= 0:
@@ -401,6 +399,10 @@ REMOVED_OPTIONS: dict[str, Any] = {
     "network.residual_settle_ratio": 4.0,
     "bc.expert_avoid": 0.0,
     "ppo.reward_log_scale": 0.0,
+    # s^i's unit vector is the paper's d/|d|; policy files and configs saved with the option
+    # carry obs_direction: paper in both sections
+    "env.obs_direction": "paper",
+    "controller.obs_direction": "paper",
 }
 # Options folded into another key: old key -> (new key in the same section, {old value: new
 # value}). A saved config with the old key reads as the new one; both at odds is refused.
@@ -495,9 +497,6 @@ def load_config(path: str | None = None, overrides: list[str] | None = None) -> 
     if env_amax is not None and "a_max" not in (data.get("network") or {}):
         data.setdefault("network", {})
         data["network"] = {**data["network"], "a_max": env_amax}
-    env_dir = (data.get("env") or {}).get("obs_direction")
-    if env_dir is not None and "obs_direction" not in (data.get("controller") or {}):
-        data["controller"] = {**(data.get("controller") or {}), "obs_direction": env_dir}
     return from_dict(TrainConfig, data)
 
 

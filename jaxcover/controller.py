@@ -33,13 +33,8 @@ class ControllerConfig:
     a_h: float = 8.0  # boundary gain (paper: 1, MATLAB code: 2)
     a_i: float = 8.0  # interaction gain (paper and MATLAB code: 1)
     noise: float = 0.0  # std of Gaussian symmetry-breaking noise added to the action
-    obs_direction: str = "paper"  # must match EnvConfig.obs_direction
 
     def __post_init__(self):
-        if self.obs_direction not in ("paper", "inward"):
-            raise ValueError(
-                f"obs_direction must be 'paper' or 'inward', got {self.obs_direction!r}"
-            )
         if self.noise < 0:
             raise ValueError(f"noise must be >= 0, got {self.noise}")
 
@@ -62,7 +57,7 @@ def coincident_ties(pos, agent_mask):
     return jnp.sum(jnp.where(same, sign, 0.0), axis=1)
 
 
-def potential_force(obs: Observation, l_d, a_h=1.0, a_i=1.0, obs_direction: str = "paper"):
+def potential_force(obs: Observation, l_d, a_h=1.0, a_i=1.0):
     """-a_h grad U_h - a_I sum_j grad U_I (eqn:fi without the damping term), (A, 2).
 
     Agents at exactly one point are told apart by index (:data:`TIE_DIRECTION`; the agents'
@@ -71,8 +66,7 @@ def potential_force(obs: Observation, l_d, a_h=1.0, a_i=1.0, obs_direction: str 
     own = obs.own
     unit, dist, ind = own[:, 4:6], own[:, 6], own[:, 7]
     signed = ind * dist
-    # Outward normal grad [[d]]: I * d/|d| for the paper's direction; the inward unit is -normal.
-    normal = ind[:, None] * unit if obs_direction == "paper" else -unit
+    normal = ind[:, None] * unit  # outward normal grad [[d]] = I * d/|d|
     f_h = -a_h * jax.nn.relu(signed + 0.5 * l_d)[:, None] * normal
     rel = obs.others  # (A, A-1, 2), p^i - p^j
     r = geometry.safe_norm(rel)
@@ -93,7 +87,7 @@ def controller_action(
     settling base of :mod:`jaxcover.networks` passes it scaled); the damping c is unchanged.
     """
     if force is None:
-        force = potential_force(obs, params.l_d, cfg.a_h, cfg.a_i, cfg.obs_direction)
+        force = potential_force(obs, params.l_d, cfg.a_h, cfg.a_i)
     a = force - cfg.c * obs.own[:, 2:4]
     if cfg.noise > 0 and key is not None:
         a = a + cfg.noise * jax.random.normal(key, a.shape)

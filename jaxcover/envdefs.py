@@ -44,8 +44,6 @@ class EnvConfig:
     reward: Literal["paper", "released"] = "paper"
     outside_penalty: float = 20.0
     inside_scale: float = 0.5
-    # Unit vector feature: "paper" d/|d| with d = p - P(p); "inward" points into the domain.
-    obs_direction: Literal["paper", "inward"] = "paper"
     # Initial line below the domain: height gap + span * r below the lowest vertex, spacing
     # l_d - 1 + 2 r (the authors' released code), plus a per-agent Gaussian offset of std
     # init_jitter.
@@ -72,10 +70,6 @@ class EnvConfig:
             )
         if self.reward not in ("paper", "released"):
             raise ValueError(f"reward must be 'paper' or 'released', got {self.reward!r}")
-        if self.obs_direction not in ("paper", "inward"):
-            raise ValueError(
-                f"obs_direction must be 'paper' or 'inward', got {self.obs_direction!r}"
-            )
 
 
 @struct.dataclass

@@ -290,7 +290,7 @@ def main(argv=None):
                 pols["controller"] = controller
                 fig_pols = {"policy": loaded[0][0], "controller": controller}
         if baseline is not None:  # the baseline column's gains; a residual base keeps its own
-            ctrl_cfg = dataclasses.replace(baseline, obs_direction=env_cfg.obs_direction)
+            ctrl_cfg = baseline
             pols["controller"] = make_controller_policy(ctrl_cfg)
             if fig_pols is not None:
                 fig_pols["controller"] = pols["controller"]

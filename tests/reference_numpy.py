@@ -205,13 +205,12 @@ def rewards(pos, verts, l_d, scheme, area=None, outside_penalty=20.0, inside_sca
 # ------------------------------------------------------------------------------------------
 
 
-def own_features(pos, vel, verts, direction="paper"):
+def own_features(pos, vel, verts):
     """s^i = (p, v, unit, |d|, I) per real agent, (n, 8)."""
     pos = np.asarray(pos, np.float64)
     vel = np.asarray(vel, np.float64)
     b = boundary(pos, verts)
-    unit = b.unit if direction == "paper" else -b.indicator[:, None] * b.unit
-    return np.concatenate([pos, vel, unit, b.dist[:, None], b.indicator[:, None]], axis=1)
+    return np.concatenate([pos, vel, b.unit, b.dist[:, None], b.indicator[:, None]], axis=1)
 
 
 def sorted_others(pos, max_agents):
@@ -292,7 +291,6 @@ class RefEnv:
     v_max: float = 5.0
     a_max: float = 3.0
     reward: str = "paper"
-    obs_direction: str = "paper"
     outside_penalty: float = 20.0
     inside_scale: float = 0.5
 
@@ -303,7 +301,7 @@ class RefEnv:
 
     def observe(self, pos, vel, max_agents):
         own = np.zeros((max_agents, 8))
-        own[: self.n] = own_features(pos, vel, self.verts, self.obs_direction)
+        own[: self.n] = own_features(pos, vel, self.verts)
         others, mask = sorted_others(pos, max_agents)
         return own, others, mask
 

@@ -40,8 +40,8 @@ PAIRS = [(DOMAINS[i % len(DOMAINS)], AGENTS[i % len(AGENTS)]) for i in range(10)
 B = len(PAIRS)
 # name -> (EnvConfig, controller noise); the noisy one also tests the per-env noise keys.
 CONFIGS = {
-    "paper-paper": (EnvConfig(max_agents=A), 0.3),
-    "released-inward": (EnvConfig(max_agents=A, reward="released", obs_direction="inward"), 0.0),
+    "paper": (EnvConfig(max_agents=A), 0.3),
+    "released": (EnvConfig(max_agents=A, reward="released"), 0.0),
 }
 
 
@@ -54,7 +54,7 @@ def _params(cfg):
 def _fns(name: str):
     cfg, noise = CONFIGS[name]
     env = CoverageEnv(cfg)
-    ccfg = ControllerConfig(obs_direction=cfg.obs_direction, noise=noise)
+    ccfg = ControllerConfig(noise=noise)
     params = _params(cfg)
     keys = jax.random.split(jax.random.PRNGKey(0), B)
     state, obs = jax.jit(jax.vmap(env.reset))(keys, params)
@@ -167,7 +167,7 @@ def test_step_matches_vmapped_env(name):
     under vmap and as one batch-minor call with the same action: controller, observation,
     reward, Phi^i, Phi, done agree."""
     f = _fns(name)
-    states, params = _recorded("paper-paper")  # valid states for either config
+    states, params = _recorded("paper")  # valid states for either config
     obs = jax.jit(jax.vmap(CoverageEnv(f["cfg"]).observe))(states, params)
     keys = jax.random.split(jax.random.PRNGKey(2), STEPS * B)
     action = f["ref_act"](obs, params, keys)
@@ -209,7 +209,7 @@ def test_rollout_matches_vmapped_env():
     layouts and controllers differ only in float32 rounding (XLA's fused multiply-adds),
     which the closed loop can amplify, so Phi is compared to 1e-3 of the episode's largest Phi:
     a real difference (a wrong sign, a missing term, a wrong agent) moves Phi by far more."""
-    f = _fns("paper-paper")
+    f = _fns("paper")
     keys = jax.random.split(jax.random.PRNGKey(5), B)
     _, r_phi = _np(f["ref_episode"](f["state"], f["obs"], f["params"], keys))
     bp, bs = batched.from_env_params(f["params"]), batched.from_env_state(f["state"])
@@ -224,7 +224,7 @@ def test_rollout_matches_vmapped_env():
 
 
 def test_noisy_action_matches_vmapped_controller():
-    f = _fns("paper-paper")
+    f = _fns("paper")
     keys = jax.random.split(jax.random.PRNGKey(6), B)
     ref = f["ref_act"](f["obs"], f["params"], keys)
     bp = batched.from_env_params(f["params"])
@@ -242,8 +242,8 @@ def test_noisy_action_matches_vmapped_controller():
 def test_padded_agents_are_inert():
     """Garbage in the padded agents' positions and velocities changes nothing for the real
     agents, and every padded output is zero."""
-    f = _fns("paper-paper")
-    states, params = _recorded("paper-paper")
+    f = _fns("paper")
+    states, params = _recorded("paper")
     bp, bs = batched.from_env_params(params), batched.from_env_state(states)
     pad = ~bs.agent_mask
     assert pad.any()
@@ -328,7 +328,7 @@ def test_broadcast_params_equal_per_env_params():
 
 
 def test_conversions_round_trip():
-    f = _fns("paper-paper")
+    f = _fns("paper")
     params, state, obs = f["params"], f["state"], f["obs"]
     chex.assert_trees_all_equal(batched.to_env_params(batched.from_env_params(params)), params)
     chex.assert_trees_all_equal(batched.to_env_state(batched.from_env_state(state)), state)
@@ -343,7 +343,7 @@ def test_conversions_round_trip():
 
 
 def test_rollout_deterministic():
-    f = _fns("paper-paper")
+    f = _fns("paper")
     bp, bs = batched.from_env_params(f["params"]), batched.from_env_state(f["state"])
     keys = jax.random.split(jax.random.PRNGKey(11), B)
     (s1, p1), (s2, p2) = (_np(f["b_rollout"](bs, bp, keys)) for _ in range(2))
@@ -351,13 +351,6 @@ def test_rollout_deterministic():
     np.testing.assert_array_equal(p1, p2)
     _, p3 = f["b_rollout"](bs, bp, jax.random.split(jax.random.PRNGKey(12), B))
     assert not np.array_equal(p1, np.asarray(p3))
-
-
-def test_rollout_rejects_mismatched_direction():
-    with pytest.raises(ValueError, match="obs_direction"):
-        batched.controller_rollout(
-            EnvConfig(obs_direction="inward"), ControllerConfig(), None, None
-        )
 
 
 @pytest.mark.slow
@@ -393,7 +386,7 @@ def test_step_gradient_equals_the_env_step(bound):
     """d(velocity)/d(action) of one batch-minor step equals the per-env step's, finite with unbounded
     dynamics (v_max = a_max = inf, as in the released code: dt times the identity) and with a
     bound that clips some agents."""
-    f = _fns("paper-paper")
+    f = _fns("paper")
     params = f["params"].replace(
         v_max=jnp.full_like(f["params"].v_max, bound), a_max=jnp.full_like(f["params"].a_max, bound)
     )

@@ -18,7 +18,7 @@ from jaxcover.networks import Actor, init_networks
 
 def _bc_setup():
     env = CoverageEnv(EnvConfig(max_agents=4, max_steps=10))
-    ctrl = ControllerConfig(obs_direction=env.config.obs_direction)
+    ctrl = ControllerConfig()
     task = tasks.params_from_specs(env.config, ["square:3"], repeat=2)  # one padded agent
     data = bc.generate_expert_data(env, ctrl, jax.random.PRNGKey(0), task, 0.99, 0.01)
     return env, ctrl, data
@@ -47,7 +47,7 @@ def test_dagger_rollouts_are_the_learners():
     from types import SimpleNamespace
 
     env = CoverageEnv(EnvConfig(max_agents=4))
-    ctrl = ControllerConfig(obs_direction=env.config.obs_direction)
+    ctrl = ControllerConfig()
     task = tasks.params_from_specs(env.config, ["square:4"], repeat=2)
     cfg = SimpleNamespace(
         actor_lr=0.0,
@@ -74,7 +74,7 @@ def test_dagger_rollouts_are_the_learners():
 def test_rollout_phi_starts_at_the_start_state():
     env = CoverageEnv(EnvConfig(max_agents=4, max_steps=5))
     params = make_params(env.config, domains.square().polygon(), 4)
-    pol = make_controller_policy(ControllerConfig(obs_direction=env.config.obs_direction))
+    pol = make_controller_policy(ControllerConfig())
     key = jax.random.PRNGKey(0)
     tr = rollout.rollout(env, pol, key, params)
     start = rollout.start_state(env, key, params)

@@ -39,14 +39,14 @@ STEPS = 300
 
 def _gains(cfg: EnvConfig) -> dict:
     """The controller gains the JAX side uses, for the NumPy reference."""
-    c = controller.ControllerConfig(obs_direction=cfg.obs_direction)
+    c = controller.ControllerConfig()
     return {"c": c.c, "a_h": c.a_h, "a_i": c.a_i}
 
 
 @functools.cache
 def _fns(cfg: EnvConfig):
     env = CoverageEnv(cfg)
-    ccfg = controller.ControllerConfig(obs_direction=cfg.obs_direction)
+    ccfg = controller.ControllerConfig()
 
     @jax.jit
     def observe_act_step(state, action, params):
@@ -77,8 +77,8 @@ def _fns(cfg: EnvConfig):
 
 @functools.cache
 def _reset(max_agents, init_jitter=0.1):
-    """reset() depends only on the agent padding and the initial-line settings (and the
-    observation direction, whose 'paper' default we use), so share one compilation."""
+    """reset() depends only on the agent padding and the initial-line settings, so share one
+    compilation."""
     return jax.jit(CoverageEnv(EnvConfig(max_agents=max_agents, init_jitter=init_jitter)).reset)
 
 
@@ -93,7 +93,6 @@ def _setup(dom, n, max_agents=9, v_max=None, **cfg_kw):
         v_max=float(params.v_max),
         a_max=float(params.a_max),
         reward=cfg.reward,
-        obs_direction=cfg.obs_direction,
         outside_penalty=cfg.outside_penalty,
         inside_scale=cfg.inside_scale,
     )
@@ -176,16 +175,16 @@ def _compare_obs(obs, renv, pos, vel, a, tol):
 # ------------------------------------------------------------------------------------------
 
 CASES = [
-    # domain, n, max_agents, reward, obs_direction, action noise, v_max
-    ("square", 9, 9, "paper", "paper", 0.0, None),
-    ("pentagon", 6, 9, "paper", "paper", 0.0, None),
-    ("square", 5, 9, "released", "inward", 0.5, None),
-    ("pentagon", 5, 9, "released", "inward", 1.0, 1.0),  # velocity bound active
-    ("random", 6, 9, "paper", "inward", 0.0, None),
-    ("random", 9, 9, "released", "paper", 2.0, None),  # large random actions (clipping)
-    ("random", 6, 12, "paper", "paper", 0.3, None),  # padded to 12 agents
+    # domain, n, max_agents, reward, action noise, v_max
+    ("square", 9, 9, "paper", 0.0, None),
+    ("pentagon", 6, 9, "paper", 0.0, None),
+    ("square", 5, 9, "released", 0.5, None),
+    ("pentagon", 5, 9, "released", 1.0, 1.0),  # velocity bound active
+    ("random", 6, 9, "paper", 0.0, None),
+    ("random", 9, 9, "released", 2.0, None),  # large random actions (clipping)
+    ("random", 6, 12, "paper", 0.3, None),  # padded to 12 agents
 ]
-# Each new (reward, direction, max_agents) compiles: the default run keeps one case of each
+# Each new (reward, max_agents) compiles: the default run keeps one case of each
 # kind of check (the rest run with -m slow).
 _SLOW_CASES = {2, 4, 5}
 CASE_PARAMS = [
@@ -201,14 +200,12 @@ def _domain(name):
     }[name]()
 
 
-@pytest.mark.parametrize("case", CASE_PARAMS, ids=lambda c: "-".join(map(str, c[:5])))
+@pytest.mark.parametrize("case", CASE_PARAMS, ids=lambda c: "-".join(map(str, c[:4])))
 def test_env_matches_reference_per_step(case):
     """Both driven by the same actions from the same float32 state at every step (re-synced),
     so the differences are one step of float32 arithmetic."""
-    name, n, a, reward, direction, noise, v_max = case
-    cfg, params, renv = _setup(
-        _domain(name), n, a, v_max=v_max, reward=reward, obs_direction=direction
-    )
+    name, n, a, reward, noise, v_max = case
+    cfg, params, renv = _setup(_domain(name), n, a, v_max=v_max, reward=reward)
     env, observe_act_step, *_, reset, _ = _fns(cfg)
     state, _ = reset(jax.random.PRNGKey(CASES.index(case)), params)
     pos = np.asarray(state.pos, np.float64)[:n]
@@ -260,13 +257,10 @@ def test_env_matches_reference_per_step(case):
         assert n_vclip > 0  # the velocity bound was active
 
 
-@pytest.mark.parametrize(
-    "name, n, direction",
-    [("square", 9, "paper"), ("pentagon", 6, "inward"), ("random", 8, "paper")],
-)
-def test_env_matches_reference_free_running(name, n, direction):
+@pytest.mark.parametrize("name, n", [("square", 9), ("pentagon", 6), ("random", 8)])
+def test_env_matches_reference_free_running(name, n):
     """Both run their own controller from the same start for 300 steps without re-syncing."""
-    cfg, params, renv = _setup(_domain(name), n, 9, obs_direction=direction)
+    cfg, params, renv = _setup(_domain(name), n, 9)
     env, _, episode, reset, _ = _fns(cfg)
     state, _ = reset(jax.random.PRNGKey(n), params)
     j_pos, j_vel, _, j_rew, j_phi, _ = jax.tree.map(np.asarray, episode(state, params))
@@ -316,8 +310,7 @@ def test_dynamics_bounds_and_exact_update():
 def test_reward_values(reward):
     n = 4
     # Same configs as the episode cases (one compilation each).
-    direction = "paper" if reward == "paper" else "inward"
-    cfg, params, renv = _setup(domains.square(), n, 9, reward=reward, obs_direction=direction)
+    cfg, params, renv = _setup(domains.square(), n, 9, reward=reward)
     env, observe_act_step, *_ = _fns(cfg)
     pos = np.array([[0.0, 0.0], [1.0, 0.5], [4.9, 0.0], [7.0, 0.0]])  # last one outside
     _, s2, _, rew, _, info = observe_act_step(
@@ -535,9 +528,7 @@ def test_rollout_from_a_given_start():
     the first 10 steps to 1e-5, the whole episode to 1e-3."""
     cfg, params, _ = _setup(domains.square(), 9, 9)
     env = _fns(cfg)[0]
-    ctrl = controller.make_controller_policy(
-        controller.ControllerConfig(obs_direction=cfg.obs_direction)
-    )
+    ctrl = controller.make_controller_policy(controller.ControllerConfig())
 
     def noisy(scale):
         return lambda k, obs, p: ctrl(k, obs, p) + scale * jax.random.normal(k, (9, 2))
@@ -623,7 +614,6 @@ def test_bad_bounds_in_make_params():
         ({"a_max": 0.0}, "a_max"),
         ({"v_max": -1.0}, "v_max"),
         ({"reward": "dense"}, "reward"),
-        ({"obs_direction": "outward"}, "obs_direction"),
         ({"obs_rays": -1}, "obs_rays"),
         ({"obs_ray_range": 0.0}, "obs_ray_range"),
         ({"obs_ray_range": float("inf")}, "obs_ray_range"),  # a missed ray would read inf
@@ -635,9 +625,6 @@ def test_bad_env_config(kw, match):
 
 
 def test_bad_controller_config_and_random_area():
-    """A misspelt direction would silently flip the force outside the domain."""
-    with pytest.raises(ValueError, match="obs_direction must be 'paper' or 'inward'"):
-        controller.ControllerConfig(obs_direction="inwards")
     with pytest.raises(ValueError, match="noise"):
         controller.ControllerConfig(noise=-0.1)
     for area in (0.0, -5.0, float("nan")):

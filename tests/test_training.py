@@ -224,8 +224,8 @@ def test_planner_expert_is_built_only_when_bc_runs(monkeypatch):
 
 
 def test_init_from_refuses_settings_that_change_what_the_weights_compute(tmp_path, jitted, trainer):
-    """Same shapes, another function: a policy trained with one input scale, observation
-    direction or residual base is refused under another, unless init_from_strict is false."""
+    """Same shapes, another function: a policy trained with one input scale, range-sensor cap
+    or residual base is refused under another, unless init_from_strict is false."""
     from jaxcover.config import to_dict
 
     key = jax.random.PRNGKey(4)
@@ -238,7 +238,7 @@ def test_init_from_refuses_settings_that_change_what_the_weights_compute(tmp_pat
     for change, key_name in (
         ("network.input_scale=0.5", "network.input_scale"),
         ("network.residual=true", "network.residual"),
-        ("env.obs_direction=inward", "env.obs_direction"),
+        ("env.obs_ray_range=10.0", "env.obs_ray_range"),
     ):
         cfg = load_config(None, TINY + [change])
         with pytest.raises(ValueError, match=f"was trained with {re.escape(key_name)}="):
@@ -651,7 +651,10 @@ def test_train_cli_end_to_end(tmp_path, capsys):
         [*bad, f"init_from={out}", "--set", "network.input_scale=0.5"],
         "was trained with network.input_scale=0.2, this run sets 0.5",
     )
-    fails([*bad, f"init_from={out}", "--set", "env.obs_direction=inward"], "env.obs_direction")
+    fails(
+        [*bad, f"init_from={out}", "--set", "env.obs_ray_range=10.0"],
+        "was trained with env.obs_ray_range=20.0, this run sets 10.0",
+    )
     assert not (bad_out / "checkpoints").exists()
     assert not (bad_out / "checkpoints").exists()
     fails([*bad, "init_from=/nonexistent"], "no such checkpoint")
@@ -776,3 +779,18 @@ def test_config_refuses_bools_for_numbers():
     for key in ("ppo.iterations", "ppo.gamma", "env.max_agents"):
         with pytest.raises(ConfigError, match=re.escape(key)):
             load_config(None, [f"{key}=true"])
+
+
+def test_config_obs_direction_paper_is_dropped_other_values_refused(tmp_path):
+    """s^i's unit vector is always d/|d|: a saved config's obs_direction: paper (env and
+    controller sections, as policy files hold it) reads as the default; any other value is a
+    one-line error naming the key."""
+    f = tmp_path / "old.yaml"
+    f.write_text("env:\n  obs_direction: paper\ncontroller:\n  obs_direction: paper\n")
+    assert load_config(str(f)) == load_config(None)
+    for key in ("env.obs_direction", "controller.obs_direction"):
+        assert load_config(None, [f"{key}=paper"]) == load_config(None)
+        msg = f"config key '{key}' sets a removed option to 'inward': only its default 'paper'"
+        with pytest.raises(ConfigError, match=re.escape(msg)) as e:
+            load_config(None, [f"{key}=inward"])
+        assert "\n" not in str(e.value)
