@@ -31,7 +31,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 WORKER = os.path.join(ROOT, "tests", "dist_worker.py")
 # the compile-speed XLA flags conftest chose for this run ("" when the suite runs optimised)
 COMPILE_SPEED_FLAGS = os.environ.get("JAXCOVER_TEST_XLA_FLAGS", "")
-TIMEOUT = 240
+TIMEOUT = 900  # a hang detector: six worker processes share the CPU
 # Row fields that must match exactly; the others (Phi medians, lower bounds) are continuous.
 EXACT = {
     "success_rate",
