@@ -12,7 +12,9 @@
 #    1e-3, 3 critic-only iterations first;
 #  - ppo.fail_penalty: 150: an episode that ends at Phi >= 0.15 costs 150 steps more. Discounted
 #    at 0.995, a failure otherwise costs about as much as 5 s of a success, and PPO trades
-#    success for time (without it: 8 agents 56.2% -> 45.1%).
+#    success for time (without it: 8 agents 56.2% -> 45.1%);
+#  - ppo.episodes_per_env: 8 (96 episodes per iteration): with 4, 250 iterations lost 6 points
+#    of success at 8 agents; with 8, 200 iterations gain 5.6 (docs/results.md).
 # python train.py --config configs/mappo_unit.yaml
 seed: 0
 env:
@@ -39,8 +41,8 @@ bc:
   steps: 500
   batch_size: 256
 ppo:
-  iterations: 250
-  episodes_per_env: 4
+  iterations: 200
+  episodes_per_env: 8
   actor_lr: 1.0e-3
   critic_lr: 5.0e-4
   gamma: 0.995

@@ -87,7 +87,7 @@ bc:
   dagger_steps: 2000
   expert: controller
 ppo:
-  iterations: 250
+  iterations: 200
   envs:
   - square:9
   - pentagon:9
@@ -101,7 +101,7 @@ ppo:
   - pentagon:6
   - hexagon:6
   - hexagon:6
-  episodes_per_env: 4
+  episodes_per_env: 8
   actor_lr: 0.001
   critic_lr: 0.0005
   clip_eps: 0.2
