@@ -122,24 +122,36 @@ def narrowed(policy, width: int):
     return run
 
 
+def controller_name(cfg: ControllerConfig) -> str:
+    """A controller column's method name: ``controller`` for the calibrated gains,
+    ``controller (paper gains)`` for the unit-gain preset, else the gains."""
+    kw = {k: getattr(cfg, k) for k in CONTROLLER_KEYS}
+    for name, preset in CONTROLLER_PRESETS.items():
+        if kw == {k: preset.get(k, getattr(ControllerConfig(), k)) for k in CONTROLLER_KEYS}:
+            return "controller" if name == "calibrated" else f"controller ({name} gains)"
+    return "controller (" + ", ".join(f"{k}={v:g}" for k, v in kw.items()) + ")"
+
+
 def load_columns(columns):
     """The default table's methods: {name: policy} for each (name, file) of ``columns``, run in
     the widest of their environments, and that environment's (EnvConfig, ControllerConfig).
-    Their environments may differ in the reward and the range sensor only, and their
-    controllers not at all."""
+    Their environments may differ in the reward and the range sensor only. A residual column
+    built on other controller gains than that environment's is preceded by its base
+    controller's column (:func:`controller_name`)."""
     loaded = [(name, path, *load_policy_for_eval(path)) for name, path in columns]
     strip = lambda e: dataclasses.replace(  # noqa: E731
         e, obs_rays=0, **{f: getattr(EnvConfig(), f) for f in _REWARD_FIELDS}
     )
     _, wide_path, _, wide = max(loaded, key=lambda x: x[3].env.obs_rays)
-    for name, path, _, c in loaded:
-        if strip(c.env) != strip(wide.env) or c.controller != wide.controller:
+    pols = {}
+    for name, path, pol, c in loaded:
+        if strip(c.env) != strip(wide.env):
             raise ValueError(
-                f"{path!r} ({name}) was trained with other env/controller settings than "
+                f"{path!r} ({name}) was trained with other env settings than "
                 f"{wide_path!r}; evaluate it with --policy"
             )
-    pols = {}
-    for name, _, pol, c in loaded:
+        if c.controller != wide.controller:
+            pols[controller_name(c.controller)] = make_controller_policy(c.controller)
         width = own_width(c.env)
         pols[name] = pol if width == own_width(wide.env) else narrowed(pol, width)
     return pols, wide.env, wide.controller

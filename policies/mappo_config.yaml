@@ -15,9 +15,9 @@ env:
   obs_rays: 0
   obs_ray_range: 20.0
 controller:
-  c: 2.0
-  a_h: 8.0
-  a_i: 8.0
+  c: 0.5
+  a_h: 1.0
+  a_i: 1.0
   noise: 0.0
   obs_direction: paper
 planner:
@@ -50,9 +50,9 @@ network:
   critic_ff: 128
   critic_head: 128
   input_scale: 0.2
-  init_log_std: -0.69
-  min_log_std: -4.6
-  max_log_std: -0.69
+  init_log_std: -1.9
+  min_log_std: -1.9
+  max_log_std: -1.9
   a_max: 2.0
   use_ld: true
   residual: true
@@ -60,11 +60,12 @@ network:
   residual_scale: 2.0
   residual_gate: 0.5
   residual_gate_on_action: true
+  residual_frame: controller
   obs_plan: false
   plan_anchor: false
 bc:
   enabled: true
-  trajectories: 1200
+  trajectories: 400
   envs:
   - square:9
   - pentagon:9
@@ -76,7 +77,7 @@ bc:
   - train_random108:8
   - pentagon:6
   - hexagon:6
-  steps: 1500
+  steps: 500
   batch_size: 256
   actor_lr: 0.001
   critic_lr: 0.001
@@ -86,7 +87,7 @@ bc:
   dagger_steps: 2000
   expert: controller
 ppo:
-  iterations: 300
+  iterations: 200
   envs:
   - square:9
   - pentagon:9
@@ -100,8 +101,8 @@ ppo:
   - pentagon:6
   - hexagon:6
   - hexagon:6
-  episodes_per_env: 4
-  actor_lr: 0.0005
+  episodes_per_env: 8
+  actor_lr: 0.001
   critic_lr: 0.0005
   clip_eps: 0.2
   gamma: 0.995
@@ -111,16 +112,18 @@ ppo:
   ent_coef: 0.0
   actor_grad_clip: 200.0
   critic_grad_clip: 500.0
-  advantage: mc
+  advantage: gae
   gae_lambda: 0.95
   normalize_advantage: true
   advantage_norm: env
-  eval_every: 5
+  eval_every: 10
   eval_seed: 12345
   reward_scale: 1.0
   objective: time
+  phi_shaping: 17.0
+  fail_penalty: 150.0
   anneal_lr: false
-  actor_warmup: 0
+  actor_warmup: 3
 eval:
   episodes: 1000
   agents:

@@ -821,6 +821,36 @@ def test_eval_default_columns(tmp_path, monkeypatch):
         main(args + ["--layout", "switch"])
 
 
+def test_controller_names():
+    from jaxcover.controller import ControllerConfig
+    from jaxcover.methods import controller_name
+
+    assert controller_name(ControllerConfig()) == "controller"
+    assert controller_name(ControllerConfig(c=0.5, a_h=1, a_i=1)) == "controller (paper gains)"
+    assert controller_name(ControllerConfig(c=1.0)) == "controller (c=1, a_h=8, a_i=8, noise=0)"
+
+
+@pytest.mark.slow
+def test_eval_default_columns_with_another_base(tmp_path, monkeypatch):
+    """A residual column on other controller gains than the table's controller comes with its
+    base controller's column, whose row is the one ``--policy`` alone gives."""
+    from jaxcover import evalcli
+    from jaxcover.methods import MAPPO_POLICY, RESIDUAL_POLICY
+
+    cols = (("M (BC + PPO)", MAPPO_POLICY), ("R", RESIDUAL_POLICY))
+    monkeypatch.setattr(evalcli, "DEFAULT_COLUMNS", cols)
+    args = ["--episodes", "4", "--agents", "6", "--domains", "pentagon", "--no-figures"]
+    both, alone = tmp_path / "both.json", tmp_path / "alone.json"
+    main(args + ["--out", str(tmp_path / "o1"), "--json", str(both)])
+    main(args + ["--policy", MAPPO_POLICY, "--out", str(tmp_path / "o2"), "--json", str(alone)])
+    rows = {r["method"]: r for r in json.loads(both.read_text())["rows"]}
+    assert list(rows) == ["controller", "controller (paper gains)", "M (BC + PPO)", "R"]
+    single = {r["method"]: r for r in json.loads(alone.read_text())["rows"]}
+    for k in ("success_rate", "convergence_time_mean"):
+        assert rows["controller (paper gains)"][k] == single["controller"][k]
+        assert rows["M (BC + PPO)"][k] == single["policy"][k]
+
+
 def test_compilation_cache_dir_follows_the_environment():
     assert parallel.compilation_cache_dir({"JAXCOVER_XLA_CACHE": "/x/y"}) == "/x/y"
     for off in ("off", "", "0", " OFF "):

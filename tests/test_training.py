@@ -537,7 +537,7 @@ def test_shipped_configs_load():
         load_config(os.path.join(ROOT, "configs", name))
     # the shipped policies were trained with these configs as they stand
     pairs = (("shipped", "plan_obs"), ("residual", "planner"), ("fast_ppo", "fast_ppo"))
-    pairs += (("mappo", "mappo"), ("mappo_unit", "mappo_unit"))
+    pairs += (("mappo", "mappo"), ("mappo_bc", "mappo"))
     for policy, config in pairs:
         shipped = load_config(os.path.join(ROOT, "policies", f"{policy}_config.yaml"))
         assert to_dict(shipped) == to_dict(
