@@ -35,7 +35,9 @@ from jaxcover.networks import make_actor_policy
 
 
 def measure(config_path, overrides, iters, frozen=False):
-    extra = ["ppo.actor_warmup=1000000"] if frozen else []
+    # every timed iteration updates the actor, or (frozen) none does: a config's
+    # ppo.actor_warmup would otherwise freeze it in the first iterations, which are timed here
+    extra = [f"ppo.actor_warmup={1000000 if frozen else 0}"]
     cfg = load_config(config_path, list(overrides) + ["bc.enabled=false"] + extra)
     tr = ppo.make_train(cfg)
     rs = jax.jit(tr.init_bc_free)(jax.random.PRNGKey(0))
