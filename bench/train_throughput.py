@@ -9,7 +9,7 @@ One env-step = one environment advancing one step with all its agents. Prints a 
 ``--frozen-actor`` adds, for each config, a row with every iteration inside ``ppo.actor_warmup``
 (the critic alone is updated), which is what the warm-up iterations of a fine-tuning run cost.
 
-``--scratch``: PPO from a random initialisation, no BC, with configs/mappo.yaml's PPO settings
+``--scratch``: PPO from a random initialisation, no BC: configs/mappo.yaml with ``SETTINGS``
 (small networks, a non-residual actor, the paper's reward as the released code scales it) on
 the square with 2 and 3 agents. It compares the mean action's final Phi with the classical
 controller's on the same start states and with the estimated minimum of Phi
@@ -74,7 +74,7 @@ def measure(config_path, overrides, iters, frozen=False):
     }
 
 
-SETTINGS = [  # configs/mappo.yaml, but a plain actor from random init on the released reward
+SETTINGS = [  # on configs/mappo.yaml: a plain actor from random init on the released reward
     "bc.enabled=false",
     "controller.c=2",  # the calibrated controller (the table's reference)
     "controller.a_h=8",
