@@ -34,6 +34,7 @@ from jaxcover.methods import (  # noqa: F401  (also re-exported: the library par
     evaluate_policy_file,
     expand_policy_paths,
     feasibility_table,
+    gains_text,
     load_columns,
     load_policy_for_eval,
     narrowed,
@@ -355,8 +356,9 @@ def main(argv=None):
         extra.update(policies=dict(zip(labels, paths, strict=True)), across_policies=summary)
     notes = [f"Every method with {avoid.describe()} (jaxcover.safety)."] if avoid else []
     if baseline is not None:
-        gains = ", ".join(f"{k}={getattr(ctrl_cfg, k):g}" for k in CONTROLLER_KEYS)
-        notes.append(f"The controller column runs eqn:fi with {gains} (--controller).")
+        notes.append(
+            f"The controller column runs eqn:fi with {gains_text(ctrl_cfg)} (--controller)."
+        )
     if noise:
         notes.append(f"Every method under {noise.describe()} (jaxcover.robustness).")
     try:  # every file is attempted; the tables are printed below either way

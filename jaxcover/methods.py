@@ -122,14 +122,18 @@ def narrowed(policy, width: int):
     return run
 
 
+def gains_text(cfg: ControllerConfig) -> str:
+    """``c=0.5, a_h=1, a_i=1, noise=0``: a controller's settings as eval.py prints them."""
+    return ", ".join(f"{k}={getattr(cfg, k):g}" for k in CONTROLLER_KEYS)
+
+
 def controller_name(cfg: ControllerConfig) -> str:
     """A controller column's method name: ``controller`` for the calibrated gains,
     ``controller (paper gains)`` for the unit-gain preset, else the gains."""
-    kw = {k: getattr(cfg, k) for k in CONTROLLER_KEYS}
     for name, preset in CONTROLLER_PRESETS.items():
-        if kw == {k: preset.get(k, getattr(ControllerConfig(), k)) for k in CONTROLLER_KEYS}:
+        if cfg == ControllerConfig(**preset):
             return "controller" if name == "calibrated" else f"controller ({name} gains)"
-    return "controller (" + ", ".join(f"{k}={v:g}" for k, v in kw.items()) + ")"
+    return f"controller ({gains_text(cfg)})"
 
 
 def load_columns(columns):
