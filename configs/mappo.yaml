@@ -15,8 +15,8 @@
 #    success gets no signal;
 #  - ppo.fail_penalty: 150: an episode that ends at Phi >= 0.15 costs 150 steps more (without
 #    it PPO trades success for time: 8 agents 56.2% -> 45.1%);
-#  - std fixed at 0.15 (min = max log-std), no entropy bonus: at 0.5 PPO lowers the time
-#    faster, but success at 8 and 9 agents falls below the start;
+#  - std fixed at 0.15 (min = max log-std), no entropy bonus: at 0.2-0.5 PPO lowers the time
+#    faster, but success at 8 agents falls 3-7 points below the start;
 #  - ppo.advantage_norm: env (per environment, as the released code); network.use_ld /
 #    critic_time: the critic sees l_d and t / T (fixed 30 s horizon);
 #  - BC on the training environments, not the square alone; 96 episodes per iteration, 16 Adam
