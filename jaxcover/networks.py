@@ -25,8 +25,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import linen as nn
 
-from jaxcover.controller import ControllerConfig, controller_action
+from jaxcover.controller import ControllerConfig, controller_action, potential_force
 from jaxcover.env import OWN_FEATURES
+from jaxcover.envdefs import clip_norm
 from jaxcover.geometry import safe_norm
 
 PLAN_FEATURES = 2  # network.obs_plan: the offset to the agent's layout target
@@ -72,6 +73,13 @@ class NetworkConfig:
     # then a gain on the controller's force, not a drift of the whole team in one world direction,
     # which is what a noisy gradient's largest component (the output bias) otherwise moves.
     residual_frame: str = "world"
+    # Beyond the paper, with residual: the base is eqn:fi with learned gains,
+    #   clip(exp(w_h) a_h (-grad U_h) + exp(w_I) a_I (-sum grad U_I) - exp(w_c) c v, a_max),
+    # w = gain_rate * theta, theta (3,) an actor parameter starting at 0 (the controller's own
+    # gains). PPO can then move the controller's stiffness and damping as well as the correction
+    # on top of it; gain_rate makes Adam's step of about lr move log-gains gain_rate x faster.
+    learn_gains: bool = False
+    gain_rate: float = 4.0
     # Beyond the paper: the actor also reads its offset to its own target in a per-episode Lloyd
     # layout (jaxcover.layout.plan_features: PLAN_FEATURES more columns at the end of s^i, in
     # input_scale metres), planned once from the start line with the config's layout section
@@ -93,6 +101,10 @@ class NetworkConfig:
             raise ValueError(
                 f"residual_frame must be 'world' or 'controller', got {self.residual_frame!r}"
             )
+        if self.learn_gains and not self.residual:
+            raise ValueError("learn_gains needs a residual actor (residual: true)")
+        if self.gain_rate <= 0:
+            raise ValueError(f"gain_rate must be positive, got {self.gain_rate}")
         if self.residual_gate < 0:
             raise ValueError(f"residual_gate must be >= 0, got {self.residual_gate}")
         for name in (
@@ -184,10 +196,15 @@ class Actor(nn.Module):
     def __call__(self, own, others, others_mask, l_d=None, base=None):
         """own (..., 8 [+ obs_rays]), others (..., L, 2), others_mask (..., L) -> (mean, log_std).
 
-        ``base`` (..., 2) is the controller's action, used when ``cfg.residual``.
+        ``base`` (..., 2) is the controller's action, used when ``cfg.residual``; with
+        ``cfg.learn_gains`` it is (..., 3, 2), the three terms of eqn:fi (:func:`base_action`).
         """
         c = self.cfg
         s = c.input_scale
+        if c.learn_gains:
+            theta = self.param("gains", nn.initializers.zeros, (3,))
+            gains = jnp.exp(c.gain_rate * theta)
+            base = clip_norm(jnp.sum(gains[:, None] * base, axis=-2), c.a_max)
         framed = c.residual and c.residual_frame == "controller"
         if framed:
             e1, e2 = controller_frame(base, own[..., 4:6])
@@ -299,17 +316,30 @@ def init_networks(cfg: NetworkConfig, key, max_agents: int, own_features: int = 
     omask = jnp.ones((1, max_agents, max_agents - 1), bool)
     amask = jnp.ones((1, max_agents), bool)
     ld = jnp.ones((1,))
-    base = jnp.zeros((1, max_agents, 2))
+    base = jnp.zeros((1, max_agents) + ((3, 2) if cfg.learn_gains else (2,)))
     pa = actor.init(k1, own_actor, others, omask, ld[:, None], base)
     pc = critic.init(k2, own, amask, ld, jnp.zeros((1,)))
     return pa, pc
 
 
 def base_action(cfg: NetworkConfig, ctrl_cfg, obs, params):
-    """The residual actor's base: the controller's action (None for non-residual actors)."""
+    """The residual actor's base: the controller's action (None for non-residual actors);
+    with ``learn_gains`` the terms of eqn:fi that the actor weighs, (A, 3, 2): -a_h grad U_h,
+    -a_I sum_j grad U_I and -c v (zero for padded agents)."""
     if not cfg.residual:
         return None
-    return controller_action(obs, params, ctrl_cfg or ControllerConfig())
+    ctrl = ctrl_cfg or ControllerConfig()
+    if not cfg.learn_gains:
+        return controller_action(obs, params, ctrl)
+    terms = jnp.stack(
+        [
+            potential_force(obs, params.l_d, ctrl.a_h, 0.0),
+            potential_force(obs, params.l_d, 0.0, ctrl.a_i),
+            -ctrl.c * obs.own[:, 2:4],
+        ],
+        axis=1,
+    )
+    return jnp.where(obs.agent_mask[:, None, None], terms, 0.0)
 
 
 def make_actor_policy(cfg: NetworkConfig, actor_params, deterministic: bool = True, ctrl_cfg=None):

@@ -10,8 +10,16 @@ import pytest
 import reference_numpy as ref
 
 from jaxcover import domains
+from jaxcover.controller import ControllerConfig, controller_action
 from jaxcover.env import CoverageEnv, EnvConfig, make_params
-from jaxcover.networks import Actor, Critic, MaskedLSTM, NetworkConfig, init_networks
+from jaxcover.networks import (
+    Actor,
+    Critic,
+    MaskedLSTM,
+    NetworkConfig,
+    base_action,
+    init_networks,
+)
 
 CFG = NetworkConfig(lstm_hidden=8, lstm_embed=8, actor_hidden=(16, 16), critic_model=8,
                     critic_key=8, critic_ff=16, critic_head=16, use_ld=True)  # fmt: skip
@@ -142,6 +150,41 @@ def test_speed_gate_keeps_only_controller_rest_points(nets):
     assert np.abs(np.asarray(default - base)[:N]).max() > 1e-3
     moving = _apply(nets, obs, params, speed_only, base)[0]  # |v| > 0 opens it
     assert np.abs(np.asarray(moving - base)[:N]).max() > 1e-3
+
+
+def test_learned_gains_weigh_the_controller_terms(nets):
+    """learn_gains: at theta = 0 the base is the controller's action (the same mean as the plain
+    residual actor with the same weights); at theta = log(g) / gain_rate it is the controller
+    with its gains scaled by g, e.g. the unit-gain law becomes the calibrated one."""
+    obs, params = _obs(9)
+    unit, cal = ControllerConfig(c=0.5, a_h=1.0, a_i=1.0), ControllerConfig()
+    cfg = dataclasses.replace(CFG, residual=True, residual_scale=2.0, residual_frame="controller")
+    learned = dataclasses.replace(cfg, learn_gains=True)
+    pa, _ = nets
+    pg = init_networks(learned, jax.random.PRNGKey(0), 9)[0]
+    chex.assert_shape(pg["params"]["gains"], (3,))
+    assert np.all(np.asarray(pg["params"]["gains"]) == 0)
+    with_gains = {"params": {**pa["params"], "gains": jnp.zeros(3)}}
+    terms = base_action(learned, unit, obs, params)
+    chex.assert_shape(terms, (9, 3, 2))
+    ctrl = controller_action(obs, params, unit)
+    np.testing.assert_allclose(
+        Actor(learned).apply(with_gains, obs.own, obs.others, obs.others_mask, params.l_d, terms)[
+            0
+        ],
+        Actor(cfg).apply(pa, obs.own, obs.others, obs.others_mask, params.l_d, ctrl)[0],
+        atol=1e-5,
+    )
+    # zero correction: the mean is the base itself
+    head = pg["params"]["Dense_3"]
+    zeroed = {"params": {**pg["params"], "Dense_3": jax.tree.map(jnp.zeros_like, head)}}
+    theta = jnp.log(jnp.array([8.0, 8.0, 4.0])) / learned.gain_rate
+    scaled = {"params": {**zeroed["params"], "gains": theta}}
+    mean = Actor(learned).apply(scaled, obs.own, obs.others, obs.others_mask, params.l_d, terms)[0]
+    want = controller_action(obs, params, cal)
+    np.testing.assert_allclose(np.asarray(mean)[:N], np.asarray(want)[:N], atol=1e-5)
+    with pytest.raises(ValueError, match="learn_gains needs a residual"):
+        NetworkConfig(learn_gains=True)
 
 
 @pytest.mark.slow
