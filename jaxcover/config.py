@@ -148,6 +148,11 @@ class PPOConfig:
     # this many steps more (losses.failure_penalty), so that PPO does not buy a lower mean time
     # with fewer successes (0: off).
     fail_penalty: float = 0.0
+    # Beyond the paper, with network.learn_gains: each episode draws the controller's log-gains
+    # once, from N(gain_rate * theta, gain_noise^2), and the gains learn from an episodic
+    # clipped surrogate on its return (losses.episodic_gain_loss); 0: theta learns from the
+    # per-step surrogate alone.
+    gain_noise: float = 0.0
     anneal_lr: bool = False
     # Beyond the paper: the first actor_warmup iterations update the critic only (a fresh critic
     # learns the warm-started actor's values before the actor follows its advantages).
@@ -176,6 +181,8 @@ class PPOConfig:
             raise ConfigError(f"ppo.phi_shaping must be >= 0, got {self.phi_shaping}")
         if self.fail_penalty < 0:
             raise ConfigError(f"ppo.fail_penalty must be >= 0, got {self.fail_penalty}")
+        if self.gain_noise < 0:
+            raise ConfigError(f"ppo.gain_noise must be >= 0, got {self.gain_noise}")
         if self.eval_every < 0:
             raise ConfigError(f"ppo.eval_every must be >= 0, got {self.eval_every}")
         if self.advantage not in ("mc", "gae"):
@@ -309,6 +316,8 @@ class TrainConfig:
             raise ConfigError(
                 f"network.a_max ({self.network.a_max}) must equal env.a_max ({self.env.a_max})"
             )
+        if self.ppo.gain_noise > 0 and not self.network.learn_gains:
+            raise ConfigError("ppo.gain_noise needs network.learn_gains: true")
         if not 0 <= self.seed < 2**32:  # a PRNGKey keeps 32 bits: larger seeds repeat smaller ones
             raise ConfigError(f"seed must be in 0..{2**32 - 1}, got {self.seed}")
         if self.checkpoint_every <= 0:

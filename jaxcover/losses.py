@@ -150,6 +150,28 @@ def ppo_actor_loss(mean, log_std, action, old_logp, advantage, mask, clip_eps, e
     return loss, (entropy, approx_kl, clip_frac)
 
 
+def episodic_gain_loss(log_gains, mean_log_gains, old_mean, advantage, sigma, clip_eps):
+    """Clipped surrogate of the per-episode gains (``ppo.gain_noise``): each episode drew its
+    log-gains u ~ N(m_old, sigma^2 I) once, at its start; the ratio is N(u; m, sigma) /
+    N(u; m_old, sigma) with m the current mean. ``log_gains`` (B, 3), means (3,), advantage (B,).
+    Returns (loss, approx_kl)."""
+    z_new = (log_gains - mean_log_gains) / sigma
+    z_old = (log_gains - old_mean) / sigma
+    log_ratio = 0.5 * jnp.sum(z_old * z_old - z_new * z_new, axis=-1)
+    ratio = jnp.exp(log_ratio)
+    surr = jnp.minimum(ratio * advantage, jnp.clip(ratio, 1 - clip_eps, 1 + clip_eps) * advantage)
+    return -jnp.mean(surr), jnp.mean((ratio - 1) - log_ratio)
+
+
+def episode_advantages(returns, episodes_per_env: int):
+    """Episode returns (B,) standardised within each environment's ``episodes_per_env``
+    consecutive episodes (0 where they all agree)."""
+    x = returns.reshape(-1, episodes_per_env)
+    mu = jnp.mean(x, axis=1, keepdims=True)
+    sd = jnp.std(x, axis=1, keepdims=True)
+    return ((x - mu) / (sd + 1e-8)).reshape(returns.shape)
+
+
 def successive_cosine(g):
     """Mean cosine between successive rows of ``g`` (K, P): the actor's minibatch gradients of
     one update, in order. Near 1, the minibatches agree on the direction; near 0, each step is

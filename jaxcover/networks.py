@@ -193,18 +193,21 @@ class Actor(nn.Module):
     cfg: NetworkConfig
 
     @nn.compact
-    def __call__(self, own, others, others_mask, l_d=None, base=None):
+    def __call__(self, own, others, others_mask, l_d=None, base=None, log_gains=None):
         """own (..., 8 [+ obs_rays]), others (..., L, 2), others_mask (..., L) -> (mean, log_std).
 
         ``base`` (..., 2) is the controller's action, used when ``cfg.residual``; with
-        ``cfg.learn_gains`` it is (..., 3, 2), the three terms of eqn:fi (:func:`base_action`).
+        ``cfg.learn_gains`` it is (..., 3, 2), the three terms of eqn:fi (:func:`base_action`),
+        weighed by exp(gain_rate * theta), or by exp(``log_gains``) (..., 3) where given (the
+        gains an episode drew, ``ppo.gain_noise``).
         """
         c = self.cfg
         s = c.input_scale
         if c.learn_gains:
             theta = self.param("gains", nn.initializers.zeros, (3,))
-            gains = jnp.exp(c.gain_rate * theta)
-            base = clip_norm(jnp.sum(gains[:, None] * base, axis=-2), c.a_max)
+            if log_gains is None:
+                log_gains = c.gain_rate * theta
+            base = clip_norm(jnp.sum(jnp.exp(log_gains)[..., None] * base, axis=-2), c.a_max)
         framed = c.residual and c.residual_frame == "controller"
         if framed:
             e1, e2 = controller_frame(base, own[..., 4:6])

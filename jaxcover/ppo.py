@@ -42,6 +42,7 @@ from jaxcover.networks import (
 )
 from jaxcover.runner import (  # noqa: F401  (re-exported: ppo.RunnerState, ppo.seed_keys, ...)
     Batch,
+    Episodes,
     RoleKeys,
     RunnerState,
     optimizer,
@@ -214,6 +215,7 @@ def make_train(
 
     # ---------------------------------------------------------------- rollout
     ctrl_cfg = config.controller
+    gain_sigma = cfg_ppo.gain_noise
 
     def base_actions(obs: Observation):
         if not cfg_net.residual:
@@ -244,18 +246,28 @@ def make_train(
         bparams = env.batch_params(task)
         return bstate, bobs, bparams, env.potential_batch(bstate, bparams)
 
+    def draw_log_gains(pa, key):
+        """ppo.gain_noise: each environment's log-gains for its episode, (B, 1, 3) (None: the
+        actor's own)."""
+        if gain_sigma == 0:
+            return None
+        theta = cfg_net.gain_rate * pa["params"]["gains"]
+        return theta + gain_sigma * jax.random.normal(key, (n_env, 1, 3))
+
     def collect(pa, key):
+        """A rollout of every environment: (traj, Phi at t = 0, the drawn log-gains or None)."""
         k_reset, k_run = jax.random.split(key)
         bstate, bobs, bparams, phi0 = reset_envs(k_reset)
         plans = plan_envs(to_env_state(bstate))
         l_d = task.l_d[:, None]
+        log_gains = draw_log_gains(pa, jax.random.fold_in(key, 1))
 
         def body(carry, k):
             bstate, bobs = shard(carry, -1)  # environments split over devices
             obs = to_env_obs(bobs)  # (B, A, ...) for the networks
             base = base_actions(obs)
             own = actor_own(obs, plans)
-            mean, log_std = actor.apply(pa, own, obs.others, obs.others_mask, l_d, base)
+            mean, log_std = actor.apply(pa, own, obs.others, obs.others_mask, l_d, base, log_gains)
             action = mean + jnp.exp(log_std) * jax.random.normal(k, mean.shape)
             logp = gaussian_log_prob(mean, log_std, action)
             step = env.step_batch(bstate, from_env_action(action), bparams)
@@ -265,7 +277,7 @@ def make_train(
             return (bstate2, bobs2), shard(out)
 
         (_, _), traj = jax.lax.scan(body, (bstate, bobs), jax.random.split(k_run, T))
-        return traj, phi0
+        return traj, phi0, log_gains
 
     eval_key = jax.random.PRNGKey(cfg_ppo.eval_seed)  # the same start states at every iteration
 
@@ -300,9 +312,11 @@ def make_train(
             "eval_convergence_time": e_t,
         }
 
-    def prepare(critic_params, traj, phi0):
+    def prepare(critic_params, traj, phi0, log_gains=None, theta=None):
         """A rollout (:func:`collect`) -> the flat :class:`Batch` of the update, with its
-        advantages and value targets, and the statistics logged from it (dict)."""
+        advantages and value targets, the :class:`Episodes` of the gains' surrogate (None
+        without ``ppo.gain_noise``; ``theta``: the rollout actor's gains parameter) and the
+        statistics logged from it (dict)."""
         own, others, omask, action, base, logp, reward, phi = traj
         agent_mask = jnp.broadcast_to(jax.vmap(env.agent_mask)(task), reward.shape)  # (T, B, A)
         l_d = jnp.broadcast_to(task.l_d, reward.shape[:2])
@@ -329,6 +343,12 @@ def make_train(
                 adv, agent_mask, cfg_ppo.advantage_norm, cfg_ppo.episodes_per_env
             )
         flat = lambda x: x.reshape((-1,) + x.shape[2:])
+        drawn = jnp.zeros((n_env, 1, 3)) if log_gains is None else log_gains
+        episodes = None
+        if log_gains is not None:
+            ep_return = jnp.sum(logged, axis=(0, 2))  # (B,) the team's objective return
+            ep_adv = losses.episode_advantages(ep_return, cfg_ppo.episodes_per_env)
+            episodes = Episodes(log_gains[:, 0], theta, ep_adv)
         batch = Batch(
             own=flat(own),
             others=flat(others),
@@ -338,6 +358,7 @@ def make_train(
             tfrac=flat(tfrac),
             action=flat(action),
             base=flat(base),
+            log_gains=flat(jnp.broadcast_to(drawn, (T,) + drawn.shape)),
             logp=flat(logp),
             advantage=flat(adv),
             target=flat(target),
@@ -354,13 +375,16 @@ def make_train(
                 values, target, agent_mask & (own[..., 7] < 0)
             ),
         }
-        return batch, stats
+        return batch, episodes, stats
 
-    def actor_loss(pa, b: Batch):
-        """The clipped surrogate (eqn:clip) of ``pa`` on batch ``b``: (loss, (entropy, kl,
-        clip fraction))."""
-        mean, log_std = actor.apply(pa, b.own, b.others, b.others_mask, b.l_d[:, None], b.base)
-        return losses.ppo_actor_loss(
+    def actor_loss(pa, b: Batch, ep: Episodes | None = None):
+        """The clipped surrogate (eqn:clip) of ``pa`` on batch ``b``, plus the gains' episodic
+        surrogate on ``ep`` (``ppo.gain_noise``): (loss, (entropy, kl, clip fraction))."""
+        drawn = b.log_gains if ep is not None else None  # the episode's gains, not theta's
+        mean, log_std = actor.apply(
+            pa, b.own, b.others, b.others_mask, b.l_d[:, None], b.base, drawn
+        )
+        loss, aux = losses.ppo_actor_loss(
             mean,
             log_std,
             b.action,
@@ -370,6 +394,18 @@ def make_train(
             cfg_ppo.clip_eps,
             cfg_ppo.ent_coef,
         )
+        if ep is not None:
+            rate = cfg_net.gain_rate
+            gain_loss, _ = losses.episodic_gain_loss(
+                ep.log_gains,
+                rate * pa["params"]["gains"],
+                rate * ep.theta,
+                ep.advantage,
+                gain_sigma,
+                cfg_ppo.clip_eps,
+            )
+            loss = loss + gain_loss
+        return loss, aux
 
     # ---------------------------------------------------------------- update
     def update(rs: RunnerState, iteration=None):
@@ -377,7 +413,10 @@ def make_train(
         that under a vmap over seeds ``ppo.actor_warmup`` stays a real branch (see ``run``)."""
         it = rs.iteration if iteration is None else iteration
         key, k_roll, k_perm = jax.random.split(rs.key, 3)
-        batch, stats = prepare(rs.critic_params, *collect(rs.actor_params, k_roll))
+        theta = rs.actor_params["params"]["gains"] if gain_sigma > 0 else None
+        batch, episodes, stats = prepare(
+            rs.critic_params, *collect(rs.actor_params, k_roll), theta=theta
+        )
         n = batch.l_d.shape[0]
         assert n == n_env * T, (n, n_env, T)
         mb = n_states // cfg_ppo.minibatches  # n_states (checked above) are used per epoch
@@ -386,7 +425,7 @@ def make_train(
             pa, pc, oa, oc = carry
 
             def la(p):
-                return actor_loss(p, mb_batch)
+                return actor_loss(p, mb_batch, episodes)
 
             def lc(p):
                 b = mb_batch
@@ -441,6 +480,9 @@ def make_train(
             "grad_cosine": losses.successive_cosine(grads.reshape(-1, grads.shape[-1])),
             "log_std": jnp.mean(pa["params"]["log_std"]),
         }
+        if cfg_net.learn_gains:  # the base's gains on eqn:fi's terms: boundary, interaction, c
+            gains = jnp.exp(cfg_net.gain_rate * pa["params"]["gains"])
+            m.update({f"gain_{k}": gains[i] for i, k in enumerate(("h", "i", "c"))})
         if cfg_ppo.eval_every > 0:  # the mean action on fixed start states (readable curves)
             # the unbatched iteration, as for actor_warmup: under a vmap over seeds a batched
             # predicate turns the cond into a select that evaluates at every iteration

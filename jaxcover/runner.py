@@ -59,9 +59,18 @@ class Batch:
     tfrac: jax.Array  # (N,) t / T
     action: jax.Array  # (N, A, 2)
     base: jax.Array  # (N, A, 2) controller action (residual actors), zeros otherwise
+    log_gains: jax.Array  # (N, 1, 3) the episode's drawn log-gains (ppo.gain_noise), else 0
     logp: jax.Array  # (N, A)
     advantage: jax.Array  # (N, A)
     target: jax.Array  # (N, A)
+
+
+class Episodes(NamedTuple):
+    """Per-episode data of the gains' episodic surrogate (``ppo.gain_noise``)."""
+
+    log_gains: jax.Array  # (B, 3) drawn: gain_rate * theta_old + gain_noise * xi
+    theta: jax.Array  # (3,) theta_old, the actor's gains parameter in the rollout
+    advantage: jax.Array  # (B,) the episode's return, standardised per environment
 
 
 def optimizer(lr, clip, anneal_steps=None, inject=False):

@@ -101,3 +101,50 @@ def test_ppo_reaches_the_known_optimum():
 def test_broken_ppo_does_not(mutate):
     start, end = map(float, jax.jit(lambda k: _train(k, mutate=mutate))(jax.random.PRNGKey(0)))
     assert end < -0.02, (mutate, start, end)
+
+
+U_STAR = jnp.array([0.8, -0.5, 0.3])  # the optimal log-gains of the episodic bandit below
+
+
+def _train_gains(key, iterations=80, mutate=None):
+    """The gains' episodic surrogate (losses.episodic_gain_loss) on a bandit over log-gains:
+    episodes draw u ~ N(m, 0.3^2), return -|u - U_STAR|^2; 8 "environments" of 8 episodes,
+    advantages standardised per environment (losses.episode_advantages)."""
+    sigma, b = 0.3, 64
+    tx = ppo.optimizer(2e-2, 10.0)
+    m = jnp.zeros(3)
+    opt = tx.init(m)
+
+    def iteration(carry, k):
+        m, opt = carry
+        u = m + sigma * jax.random.normal(k, (b, 3))
+        adv = losses.episode_advantages(-jnp.sum(jnp.square(u - U_STAR), -1), 8)
+        if mutate == "advantage_sign":
+            adv = -adv
+        old = m if mutate != "ratio_of_new_to_new" else None
+
+        def step(carry, _):
+            p, o = carry
+            # the mutation: a ratio of the new mean to itself (1, with no gradient)
+            loss = lambda q: losses.episodic_gain_loss(
+                u, q, q if old is None else old, adv, sigma, 0.2
+            )[0]
+            g = jax.grad(loss)(p)
+            upd, o = tx.update(g, o, p)
+            return (optax.apply_updates(p, upd), o), None
+
+        return jax.lax.scan(step, (m, opt), None, length=4)[0], None
+
+    (m, _), _ = jax.lax.scan(iteration, (m, opt), jax.random.split(key, iterations))
+    return m
+
+
+def test_episodic_gains_reach_the_known_optimum():
+    m = jax.jit(_train_gains)(jax.random.PRNGKey(0))
+    assert float(jnp.max(jnp.abs(m - U_STAR))) < 0.1, m
+
+
+@pytest.mark.parametrize("mutate", ["advantage_sign", "ratio_of_new_to_new"])
+def test_broken_episodic_gains_do_not(mutate):
+    m = jax.jit(lambda k: _train_gains(k, mutate=mutate))(jax.random.PRNGKey(0))
+    assert float(jnp.max(jnp.abs(m - U_STAR))) > 0.3, (mutate, m)

@@ -323,6 +323,29 @@ def test_ppo_iteration_finite_and_changes_params(jitted):
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(rs2.critic_params))
 
 
+def test_gain_noise_draws_gains_per_episode_and_learns_them():
+    """ppo.gain_noise: every episode draws its own log-gains around gain_rate * theta, the
+    rollout's base uses them, and the episodic surrogate moves theta (logged as gain_*)."""
+    gains = ["network.residual=true", "network.learn_gains=true", "ppo.gain_noise=0.3"]
+    tr = ppo.make_train(
+        load_config(None, TINY + gains + ["ppo.episodes_per_env=4", "env.max_steps=100"])
+    )
+    rs = jax.jit(tr.init_bc_free)(jax.random.PRNGKey(0))
+    _, _, drawn = jax.jit(tr.collect)(rs.actor_params, rs.key)
+    chex.assert_shape(drawn, (8, 1, 3))
+    assert float(jnp.min(jnp.std(drawn[:, 0], axis=0))) > 0.1  # theta = 0: drawn ~ N(0, 0.3)
+    rs2, m = jax.jit(tr.run, static_argnums=1)(rs, 2)
+    theta0, theta2 = rs.actor_params["params"]["gains"], rs2.actor_params["params"]["gains"]
+    assert float(jnp.max(jnp.abs(theta2 - theta0))) > 1e-4  # exactly 0 without a signal
+    np.testing.assert_allclose(
+        np.exp(tr.config.network.gain_rate * np.asarray(theta2)),
+        [float(m[f"gain_{k}"][-1]) for k in "hic"],
+        rtol=1e-5,
+    )
+    with pytest.raises(ConfigError, match="learn_gains"):
+        load_config(None, ["ppo.gain_noise=0.3"])
+
+
 # The tiny task on which PPO learns (test_ppo_learns_a_tiny_task; its actor_lr is the rate that
 # test sets, the control there sets 0).
 PPO_TINY_TASK = [
