@@ -1,7 +1,7 @@
 # The paper's pipeline (Algorithm 1) made to learn on a 2-core CPU: BC from the paper's classical
 # controller (eqn:fi, unit gains, c = 0.5) on the 6-, 8- and 9-agent training environments, then
 # MAPPO on the paper's 12 training environments. No planner, no layout input.
-# python train.py --config configs/mappo.yaml   (~51 min; policies/mappo.msgpack, mappo_bc.msgpack)
+# python train.py --config configs/mappo.yaml   (~38 min; policies/mappo.msgpack, mappo_bc.msgpack)
 # Changes from configs/paper.yaml (docs/results.md, "MAPPO", measures them one at a time):
 #  - network.residual: the actor's mean is the controller's action plus a learned correction
 #    residual_scale * tanh(.), faded out at rest (residual_gate, m/s): PPO starts from the
@@ -9,6 +9,10 @@
 #  - network.residual_frame: controller. In world axes the largest, noisiest component of the
 #    policy gradient is the output bias, a drift of the whole team in one direction; in the
 #    controller's frame a constant output pushes along (or across) the controller's force;
+#  - network.learn_gains + ppo.gain_noise: the base is eqn:fi with learned gains on its three
+#    terms (boundary, interaction, damping). Each episode draws its log-gains once around the
+#    learned ones (std 0.3) and they learn from an episodic clipped surrogate on the episode's
+#    return. Per-step action noise alone moved them by less than 7% in 40 iterations;
 #  - ppo.objective: time: -1 per step with Phi >= 0.15, shared by the agents, gamma 0.995, shaped
 #    by log Phi (ppo.phi_shaping: 17, about the steps per e-fold of Phi) with GAE. Under the
 #    paper's reward the outside penalty M is ~99.6% of all reward and the phase that decides
@@ -40,6 +44,7 @@ network:
   residual_scale: 2.0
   residual_gate: 0.5
   residual_frame: controller
+  learn_gains: true
 bc:
   trajectories: 400
   envs: ["square:9", "pentagon:9", "train_random104:9", "heptagon:8", "square:8", "pentagon:8",
@@ -61,6 +66,7 @@ ppo:
   objective: time
   phi_shaping: 17.0
   fail_penalty: 150.0
+  gain_noise: 0.3
   actor_warmup: 3
   reward_scale: 1.0
   eval_every: 10

@@ -78,16 +78,9 @@ def potential_force(obs: Observation, l_d, a_h=1.0, a_i=1.0):
     return f_h + a_i * push
 
 
-def controller_action(
-    obs: Observation, params: EnvParams, cfg: ControllerConfig, key=None, force=None
-):
-    """Acceleration (A, 2) from the observation alone (eqn:fi), norm-clipped to a_max.
-
-    ``force`` (A, 2), if given, replaces the potential force :func:`potential_force` (the
-    settling base of :mod:`jaxcover.networks` passes it scaled); the damping c is unchanged.
-    """
-    if force is None:
-        force = potential_force(obs, params.l_d, cfg.a_h, cfg.a_i)
+def controller_action(obs: Observation, params: EnvParams, cfg: ControllerConfig, key=None):
+    """Acceleration (A, 2) from the observation alone (eqn:fi), norm-clipped to a_max."""
+    force = potential_force(obs, params.l_d, cfg.a_h, cfg.a_i)
     a = force - cfg.c * obs.own[:, 2:4]
     if cfg.noise > 0 and key is not None:
         a = a + cfg.noise * jax.random.normal(key, a.shape)

@@ -39,6 +39,9 @@ CURVES = (  # (metrics.jsonl key, title): the rows of fig_training_curves
     ("clip_frac", "clip fraction"),
     ("explained_variance", "explained variance (all)"),
     ("explained_variance_inside", "explained variance (inside)"),
+    ("gain_h", "learned gain: boundary (x a_h)"),  # network.learn_gains
+    ("gain_i", "learned gain: interaction (x a_I)"),
+    ("gain_c", "learned gain: damping (x c)"),
 )
 
 

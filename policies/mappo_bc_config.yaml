@@ -8,7 +8,6 @@ env:
   reward: released
   outside_penalty: 20.0
   inside_scale: 0.5
-  obs_direction: paper
   init_gap: 5.0
   init_span: 4.0
   init_jitter: 0.1
@@ -19,7 +18,6 @@ controller:
   a_h: 1.0
   a_i: 1.0
   noise: 0.0
-  obs_direction: paper
 planner:
   gain: 4.0
   alpha: 0.5
@@ -61,6 +59,8 @@ network:
   residual_gate: 0.5
   residual_gate_on_action: true
   residual_frame: controller
+  learn_gains: true
+  gain_rate: 4.0
   obs_plan: false
   plan_anchor: false
 bc:
@@ -122,6 +122,7 @@ ppo:
   objective: time
   phi_shaping: 17.0
   fail_penalty: 150.0
+  gain_noise: 0.3
   anneal_lr: false
   actor_warmup: 3
 eval:
