@@ -4,7 +4,9 @@ Actor (shared by all agents, parameter sharing): an LSTM reads the other agents'
 positions o~^i, sorted by descending norm (nearest last); padded entries leave the carry
 untouched. Its final hidden state h^i is embedded, concatenated
 with the internal state s^i and passed through an MLP to the mean of a Gaussian policy; the
-log-std is a learned vector.
+log-std is a learned vector. Beyond the paper, a residual actor's mean is the classical
+controller's action (eqn:fi, optionally with learned gains on its three terms) plus a learned
+correction.
 
 Critic: an embedding of every agent's internal state s^i (linear in the paper; a ReLU layer, as in
 the released code), scaled dot-product self-attention

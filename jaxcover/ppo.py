@@ -13,7 +13,10 @@ gradient all-reduce. Under ``jit`` the result equals the single-device one to fl
 One iteration: reset ``E * K`` environments (E tasks, K episodes each), roll the stochastic
 shared actor for ``max_steps`` steps in a ``lax.scan``, form the agents' individual Monte-Carlo
 returns (or GAE), individual advantages from the decomposed critic, then ``epochs`` passes of
-minibatch updates of the clipped surrogate (eqn:clip) and the critic MSE (eqn:cli).
+minibatch updates of the clipped surrogate (eqn:clip) and the critic MSE (eqn:cli). With
+``ppo.gain_noise`` each episode draws the base controller's log-gains once, and a second,
+episodic clipped surrogate on the episode's return updates them (PGPE-like; the residual keeps
+the per-step one).
 """
 
 from __future__ import annotations
@@ -60,9 +63,9 @@ class Trainer(NamedTuple):
     init: Callable  # key -> RunnerState (BC pre-training, or the ``init_from`` parameters)
     init_bc_free: Callable  # key -> RunnerState without BC
     pretrain: Callable  # (RunnerState, key) -> (RunnerState, bc_metrics)
-    collect: Callable  # (actor_params, key) -> (trajectory, phi0): one rollout
-    prepare: Callable  # (critic_params, trajectory, phi0) -> (Batch, statistics)
-    actor_loss: Callable  # (actor_params, Batch) -> (loss, (entropy, kl, clip fraction))
+    collect: Callable  # (actor_params, key) -> (trajectory, phi0, drawn log-gains or None)
+    prepare: Callable  # (critic_params, *collect's, theta) -> (Batch, Episodes | None, stats)
+    actor_loss: Callable  # (actor_params, Batch[, Episodes]) -> (loss, (entropy, kl, clip frac))
     update: Callable  # (RunnerState[, iteration]) -> (RunnerState, metrics)
     run: Callable  # (RunnerState, n_iterations[, start]) -> (RunnerState, stacked metrics)
     train: Callable  # key -> (RunnerState, metrics)
