@@ -1,7 +1,7 @@
 # The paper's pipeline (Algorithm 1) made to learn on a 2-core CPU: BC from the paper's classical
 # controller (eqn:fi, unit gains, c = 0.5) on the 6-, 8- and 9-agent training environments, then
 # MAPPO on the paper's 12 training environments. No planner, no layout input.
-# python train.py --config configs/mappo.yaml   (~38 min; policies/mappo.msgpack, mappo_bc.msgpack)
+# python train.py --config configs/mappo.yaml   (~33 min; policies/mappo.msgpack, mappo_bc.msgpack)
 # Changes from configs/paper.yaml (docs/results.md, "MAPPO", measures them one at a time):
 #  - network.residual: the actor's mean is the controller's action plus a learned correction
 #    residual_scale * tanh(.), faded out at rest (residual_gate, m/s): PPO starts from the
@@ -19,8 +19,8 @@
 #    success gets no signal;
 #  - ppo.fail_penalty: 150: an episode that ends at Phi >= 0.15 costs 150 steps more (without
 #    it PPO trades success for time: 8 agents 56.2% -> 45.1%);
-#  - std fixed at 0.15 (min = max log-std), no entropy bonus: at 0.2-0.5 PPO lowers the time
-#    faster, but success at 8 agents falls 3-7 points below the start;
+#  - std fixed at 0.3 (min = max log-std), no entropy bonus: with the learned gains it lets the
+#    residual add success at 9 agents and time at 6 and 8 (at 0.15 the residual adds nothing);
 #  - ppo.advantage_norm: env (per environment, as the released code); network.use_ld /
 #    critic_time: the critic sees l_d and t / T (fixed 30 s horizon);
 #  - BC on the training environments, not the square alone; 96 episodes per iteration, 16 Adam
@@ -37,9 +37,9 @@ controller:
 network:
   use_ld: true
   critic_time: true
-  init_log_std: -1.9
-  min_log_std: -1.9
-  max_log_std: -1.9
+  init_log_std: -1.2
+  min_log_std: -1.2
+  max_log_std: -1.2
   residual: true
   residual_scale: 2.0
   residual_gate: 0.5

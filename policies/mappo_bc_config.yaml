@@ -48,9 +48,9 @@ network:
   critic_ff: 128
   critic_head: 128
   input_scale: 0.2
-  init_log_std: -1.9
-  min_log_std: -1.9
-  max_log_std: -1.9
+  init_log_std: -1.2
+  min_log_std: -1.2
+  max_log_std: -1.2
   a_max: 2.0
   use_ld: true
   residual: true
