@@ -30,7 +30,7 @@ import numpy as np
 from flax import struct
 
 from jaxcover import subcover
-from jaxcover.config import PlannerConfig
+from jaxcover.config import PlannerConfig, TrainConfig
 from jaxcover.controller import ControllerConfig, controller_action
 from jaxcover.domains import unique_domains
 from jaxcover.env import Observation, clip_norm
@@ -164,3 +164,14 @@ def make_planner_policy(table: TargetTable, cfg: PlannerConfig, ctrl: Controller
     """The expert as ``policy(key, obs, params) -> action`` (rollouts, evaluation)."""
     expert = make_planner_expert(table, cfg, ctrl)
     return lambda key, obs, params: expert(obs, params)
+
+
+def make_bc_expert(config: TrainConfig, bc_pairs):
+    """The demonstrator of ``bc.expert`` as ``expert(obs, params) -> action``, or None for the
+    plain classical controller (:func:`jaxcover.bc.pretrain`'s default). ``bc_pairs``: the
+    (domain, n) pairs that get trajectories (the planner's targets are computed for them, on
+    the host)."""
+    if config.bc.expert != "planner":
+        return None
+    table = make_target_table(bc_pairs, config.env.max_agents, config.planner.seed)
+    return make_planner_expert(table, config.planner, config.controller)

@@ -79,17 +79,6 @@ class Trainer(NamedTuple):
 PLAN_CHUNK = 16  # environments planned at once under vmap (network.obs_plan)
 
 
-def make_bc_expert(config: TrainConfig, bc_pairs):
-    """The demonstrator of ``bc.expert`` as ``expert(obs, params) -> action``, or None for the
-    plain classical controller (:func:`jaxcover.bc.pretrain`'s default). ``bc_pairs``: the
-    (domain, n) pairs that get trajectories (the planner's targets are computed for them, on
-    the host)."""
-    if config.bc.expert != "planner":
-        return None
-    table = planner.make_target_table(bc_pairs, config.env.max_agents, config.planner.seed)
-    return planner.make_planner_expert(table, config.planner, config.controller)
-
-
 def make_train(
     config: TrainConfig,
     log_fn: Callable | None = None,
@@ -128,7 +117,7 @@ def make_train(
         if not cfg_bc.enabled or config.init_from:
             return None
         with jax.ensure_compile_time_eval():  # computed now, on the host, not traced
-            return make_bc_expert(config, bc_pairs)
+            return planner.make_bc_expert(config, bc_pairs)
 
     actor, critic = Actor(cfg_net), Critic(cfg_net)
     steps_per_iter = cfg_ppo.epochs * cfg_ppo.minibatches
