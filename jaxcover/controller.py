@@ -57,8 +57,8 @@ def coincident_ties(pos, agent_mask):
     return jnp.sum(jnp.where(same, sign, 0.0), axis=1)
 
 
-def potential_force(obs: Observation, l_d, a_h=1.0, a_i=1.0):
-    """-a_h grad U_h - a_I sum_j grad U_I (eqn:fi without the damping term), (A, 2).
+def potential_terms(obs: Observation, l_d, a_h=1.0, a_i=1.0):
+    """(-a_h grad U_h, -a_I sum_j grad U_I), (A, 2) each: eqn:fi's two potential terms.
 
     Agents at exactly one point are told apart by index (:data:`TIE_DIRECTION`; the agents'
     indices are the rows of ``obs``, their positions its ``own[:, :2]``); any other agent's
@@ -75,7 +75,13 @@ def potential_force(obs: Observation, l_d, a_h=1.0, a_i=1.0):
     tie = coincident_ties(own[:, :2], obs.agent_mask)
     tied = push + (l_d * tie)[:, None] * jnp.asarray(TIE_DIRECTION, push.dtype)
     push = jnp.where((tie != 0)[:, None], tied, push)
-    return f_h + a_i * push
+    return f_h, a_i * push
+
+
+def potential_force(obs: Observation, l_d, a_h=1.0, a_i=1.0):
+    """-a_h grad U_h - a_I sum_j grad U_I (eqn:fi without the damping term), (A, 2)."""
+    f_h, f_i = potential_terms(obs, l_d, a_h, a_i)
+    return f_h + f_i
 
 
 def controller_action(obs: Observation, params: EnvParams, cfg: ControllerConfig, key=None):

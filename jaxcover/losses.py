@@ -134,18 +134,24 @@ def value_loss(values, targets, mask):
     return masked_mean(jnp.square(targets - values), mask)
 
 
+def clipped_surrogate(log_ratio, advantage, clip_eps):
+    """Per-sample min(r A, clip(r, 1 -+ eps) A) of eqn:clip, the KL estimate (r - 1) - log r
+    and the ratio r = exp(log_ratio)."""
+    ratio = jnp.exp(log_ratio)
+    surr = jnp.minimum(ratio * advantage, jnp.clip(ratio, 1 - clip_eps, 1 + clip_eps) * advantage)
+    return surr, (ratio - 1) - log_ratio, ratio
+
+
 def ppo_actor_loss(mean, log_std, action, old_logp, advantage, mask, clip_eps, ent_coef):
     """Negative clipped surrogate J(theta) (eqn:clip) minus an entropy bonus.
 
     Returns (loss, aux) with aux = (entropy, approx_kl, clip_fraction).
     """
-    logp = gaussian_log_prob(mean, log_std, action)
-    log_ratio = logp - old_logp
-    ratio = jnp.exp(log_ratio)
-    surr = jnp.minimum(ratio * advantage, jnp.clip(ratio, 1 - clip_eps, 1 + clip_eps) * advantage)
+    log_ratio = gaussian_log_prob(mean, log_std, action) - old_logp
+    surr, kl, ratio = clipped_surrogate(log_ratio, advantage, clip_eps)
     entropy = masked_mean(gaussian_entropy(log_std), mask)
     loss = -masked_mean(surr, mask) - ent_coef * entropy
-    approx_kl = masked_mean((ratio - 1) - log_ratio, mask)
+    approx_kl = masked_mean(kl, mask)
     clip_frac = masked_mean((jnp.abs(ratio - 1) > clip_eps).astype(jnp.float32), mask)
     return loss, (entropy, approx_kl, clip_frac)
 
@@ -158,18 +164,15 @@ def episodic_gain_loss(log_gains, mean_log_gains, old_mean, advantage, sigma, cl
     z_new = (log_gains - mean_log_gains) / sigma
     z_old = (log_gains - old_mean) / sigma
     log_ratio = 0.5 * jnp.sum(z_old * z_old - z_new * z_new, axis=-1)
-    ratio = jnp.exp(log_ratio)
-    surr = jnp.minimum(ratio * advantage, jnp.clip(ratio, 1 - clip_eps, 1 + clip_eps) * advantage)
-    return -jnp.mean(surr), jnp.mean((ratio - 1) - log_ratio)
+    surr, kl, _ = clipped_surrogate(log_ratio, advantage, clip_eps)
+    return -jnp.mean(surr), jnp.mean(kl)
 
 
 def episode_advantages(returns, episodes_per_env: int):
     """Episode returns (B,) standardised within each environment's ``episodes_per_env``
-    consecutive episodes (0 where they all agree)."""
-    x = returns.reshape(-1, episodes_per_env)
-    mu = jnp.mean(x, axis=1, keepdims=True)
-    sd = jnp.std(x, axis=1, keepdims=True)
-    return ((x - mu) / (sd + 1e-8)).reshape(returns.shape)
+    consecutive episodes (:func:`normalize_advantages` "env" with one step and one agent)."""
+    one = returns[None, :, None]
+    return normalize_advantages(one, jnp.ones(one.shape, bool), "env", episodes_per_env)[0, :, 0]
 
 
 def successive_cosine(g):

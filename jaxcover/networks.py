@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import linen as nn
 
-from jaxcover.controller import ControllerConfig, controller_action, potential_force
+from jaxcover.controller import ControllerConfig, controller_action, potential_terms
 from jaxcover.env import OWN_FEATURES
 from jaxcover.envdefs import clip_norm
 from jaxcover.geometry import safe_norm
@@ -336,14 +336,8 @@ def base_action(cfg: NetworkConfig, ctrl_cfg, obs, params):
     ctrl = ctrl_cfg or ControllerConfig()
     if not cfg.learn_gains:
         return controller_action(obs, params, ctrl)
-    terms = jnp.stack(
-        [
-            potential_force(obs, params.l_d, ctrl.a_h, 0.0),
-            potential_force(obs, params.l_d, 0.0, ctrl.a_i),
-            -ctrl.c * obs.own[:, 2:4],
-        ],
-        axis=1,
-    )
+    f_h, f_i = potential_terms(obs, params.l_d, ctrl.a_h, ctrl.a_i)
+    terms = jnp.stack([f_h, f_i, -ctrl.c * obs.own[:, 2:4]], axis=1)
     return jnp.where(obs.agent_mask[:, None, None], terms, 0.0)
 
 
