@@ -1,7 +1,7 @@
 # The paper's pipeline (Algorithm 1) made to learn on a 2-core CPU: BC from the paper's classical
 # controller (eqn:fi, unit gains, c = 0.5) on the 6-, 8- and 9-agent training environments, then
 # MAPPO on the paper's 12 training environments. No planner, no layout input.
-# python train.py --config configs/mappo.yaml   (~30 min; policies/mappo.msgpack, mappo_bc.msgpack)
+# python train.py --config configs/mappo.yaml   (~33 min; policies/mappo.msgpack, mappo_bc.msgpack)
 # Changes from configs/paper.yaml (docs/results.md, "MAPPO", measures them one at a time):
 #  - network.residual: the actor's mean is the controller's action plus a learned correction
 #    residual_scale * tanh(.), faded out at rest (residual_gate, m/s): PPO starts from the
@@ -52,7 +52,7 @@ bc:
   steps: 500
   batch_size: 256
 ppo:
-  iterations: 180
+  iterations: 200
   episodes_per_env: 8
   actor_lr: 1.0e-3
   critic_lr: 5.0e-4
