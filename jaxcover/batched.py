@@ -16,8 +16,8 @@ maps a query over edges, the kernel unrolls it:
   gradient of [[d]] included);
 * sort of the others by descending norm: each slot's rank is counted by comparisons, with ties
   in index order (the order of a stable argsort);
-* values with many consumers (nearest edge, ranks) are "pinned" so that XLA computes them once
-  (see :func:`_pin`).
+* values with many consumers (nearest edge, ranks, the controller's force) are "pinned" so
+  that XLA computes them once (see :func:`_pin`).
 
 Padded agents (``n_agents < max_agents``) and padded polygon vertices (repeats of vertex 0)
 change nothing for the real agents. Conversions ``from_env_*`` / ``to_env_*``
@@ -373,7 +373,9 @@ def controller_action(bobs: BatchObservation, bparams: BatchParams, cfg: Control
 
     norm-clipped to a_max. ``key``: one PRNG key per environment, shape (*batch) typed or
     (*batch, 2) raw, used only when ``cfg.noise > 0``; the noise equals the per-env
-    controller's.
+    controller's. The tie term and the force (fx, fy) are pinned (:func:`_pin`): otherwise
+    XLA computes the force again in each of its consumers (both components, the clip's norm),
+    each copy rounding on its own, at about 3x the controller's cost.
     """
     own, l_d = bobs.own, bparams.l_d
     vx, vy, ux, uy, dist, ind = own[2:8]
@@ -385,7 +387,8 @@ def controller_action(bobs: BatchObservation, bparams: BatchParams, cfg: Control
         coef = jnp.where(m, jax.nn.relu(l_d - r) / jnp.maximum(r, 1e-9), 0.0)
         sx, sy = sx + coef * x, sy + coef * y
     # coincident agents, told apart by index (jaxcover.controller.coincident_ties)
-    tie = _coincident_ties(own[0], own[1], bobs.agent_mask)
+    one = _runtime_one(vx)
+    tie = _coincident_ties(own[0], own[1], bobs.agent_mask) / one
     ex, ey = TIE_DIRECTION
     sx = jnp.where(tie != 0, sx + (l_d * tie) * ex, sx)
     sy = jnp.where(tie != 0, sy + (l_d * tie) * ey, sy)
@@ -394,7 +397,7 @@ def controller_action(bobs: BatchObservation, bparams: BatchParams, cfg: Control
     if cfg.noise > 0 and key is not None:
         z = _agent_noise(key, vx.shape)
         fx, fy = fx + cfg.noise * z[0], fy + cfg.noise * z[1]
-    fx, fy = _clip_norm(fx, fy, bparams.a_max)
+    fx, fy = _clip_norm(fx / one, fy / one, bparams.a_max)
     m = bobs.agent_mask
     return jnp.stack([jnp.where(m, fx, 0.0), jnp.where(m, fy, 0.0)])
 
