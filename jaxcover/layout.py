@@ -255,11 +255,14 @@ def plan_observing(actor, cfg: LayoutConfig) -> PlannedPolicy:
     return PlannedPolicy("observe", cfg, actor=actor)
 
 
-def actor_policy(net, actor_params, ctrl_cfg=None, deterministic: bool = True, layout_cfg=None):
-    """A trained actor as a policy (:func:`jaxcover.networks.make_actor_policy`), planned
-    (:func:`plan_observing`) with ``layout_cfg`` (:class:`LayoutConfig`, the config's
-    ``layout`` section) when it reads its layout target (``net.obs_plan``)."""
-    policy = make_actor_policy(net, actor_params, deterministic, ctrl_cfg)
+def actor_policy(
+    net, actor_params, ctrl_cfg=None, deterministic: bool = True, layout_cfg=None, flat_vmap=False
+):
+    """A trained actor as a policy (:func:`jaxcover.networks.make_actor_policy`, with its
+    ``flat_vmap``), planned (:func:`plan_observing`) with ``layout_cfg``
+    (:class:`LayoutConfig`, the config's ``layout`` section) when it reads its layout target
+    (``net.obs_plan``)."""
+    policy = make_actor_policy(net, actor_params, deterministic, ctrl_cfg, flat_vmap)
     if not net.obs_plan:
         return policy
     if layout_cfg is None:

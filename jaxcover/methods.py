@@ -105,7 +105,9 @@ def load_policy_for_eval(path: str):
     """(policy fn, TrainConfig) for a policy file or run directory; an ``obs_plan`` actor plans
     its layouts with the file's ``layout`` section."""
     params, cfg, _ = ckpt.load_policy(path)
-    policy = actor_policy(cfg.network, params, ctrl_cfg=cfg.controller, layout_cfg=cfg.layout)
+    policy = actor_policy(
+        cfg.network, params, ctrl_cfg=cfg.controller, layout_cfg=cfg.layout, flat_vmap=True
+    )
     return policy, cfg
 
 

@@ -158,10 +158,58 @@ def _to_frame(own, e1, e2):
     return jnp.concatenate([*parts, own[..., 6:]], axis=-1)
 
 
+def _lstm(w_x, w_h, b, xs, mask):
+    """The LSTM of :class:`MaskedLSTM` on its parameters: (..., L, D), (..., L) -> (..., H)."""
+    h_dim = w_h.shape[0]
+    lead = xs.shape[:-2]
+    # One matmul per gate: on XLA:CPU, slicing the gates out of one (..., 4H) product makes
+    # the cell about 2x slower. The parameters keep one matrix (the policy-file format).
+    w_xg, w_hg, b_g = (jnp.split(w, 4, axis=-1) for w in (w_x, w_h, b))
+    xs_t = jnp.moveaxis(xs, -2, 0)  # (L, ..., D): time-major
+    gx = tuple(xs_t @ w + bb for w, bb in zip(w_xg, b_g, strict=True))
+    m = jnp.moveaxis(mask, -1, 0)[..., None]  # (L, ..., 1)
+    zeros = jnp.zeros(lead + (h_dim,), xs.dtype)
+
+    def cell(carry, inp):
+        c, h = carry
+        g, mk = inp
+        i, f, gg, o = (gk + h @ w for gk, w in zip(g, w_hg, strict=True))
+        c_new = nn.sigmoid(f + 1.0) * c + nn.sigmoid(i) * jnp.tanh(gg)
+        h_new = nn.sigmoid(o) * jnp.tanh(c_new)
+        return (jnp.where(mk, c_new, c), jnp.where(mk, h_new, h)), None
+
+    (_, h), _ = jax.lax.scan(cell, (zeros, zeros), (gx, m))
+    return h
+
+
+@jax.custom_batching.custom_vmap
+def _lstm_flat(w_x, w_h, b, xs, mask):
+    """:func:`_lstm` whose vmap over the inputs is the same LSTM on one batch axis: XLA:CPU
+    runs it about 1.8x faster on (N, L, D) than on (B, A, L, D), with the same results. No
+    reverse-mode autodiff (custom_vmap): for rollouts, not for losses."""
+    return _lstm(w_x, w_h, b, xs, mask)
+
+
+@_lstm_flat.def_vmap
+def _lstm_flat_vmap(axis_size, in_batched, w_x, w_h, b, xs, mask):
+    if any(in_batched[:3]):  # batched parameters: the plain vmap
+        axes = tuple(0 if bb else None for bb in in_batched)
+        return jax.vmap(_lstm, in_axes=axes)(w_x, w_h, b, xs, mask), True
+    if not in_batched[3]:
+        xs = jnp.broadcast_to(xs, (axis_size, *xs.shape))
+    if not in_batched[4]:
+        mask = jnp.broadcast_to(mask, (axis_size, *mask.shape))
+    flat = _lstm_flat(w_x, w_h, b, xs.reshape(-1, *xs.shape[-2:]), mask.reshape(-1, mask.shape[-1]))
+    return flat.reshape(xs.shape[:-2] + flat.shape[-1:]), True
+
+
 class MaskedLSTM(nn.Module):
-    """One-layer LSTM over (..., L, D) with a (..., L) mask; returns the final hidden state."""
+    """One-layer LSTM over (..., L, D) with a (..., L) mask; returns the final hidden state.
+    ``flat_vmap``: under ``jax.vmap`` the batch is flattened into one axis (:func:`_lstm_flat`;
+    the same results, faster, no reverse-mode autodiff)."""
 
     hidden: int
+    flat_vmap: bool = False
 
     @nn.compact
     def __call__(self, xs, mask):
@@ -170,29 +218,12 @@ class MaskedLSTM(nn.Module):
         w_x = self.param("w_x", nn.initializers.lecun_normal(), (d, 4 * h_dim))
         w_h = self.param("w_h", nn.initializers.orthogonal(), (h_dim, 4 * h_dim))
         b = self.param("b", nn.initializers.zeros, (4 * h_dim,))
-        lead = xs.shape[:-2]
-        # One matmul per gate: on XLA:CPU, slicing the gates out of one (..., 4H) product makes
-        # the cell about 2x slower. The parameters keep one matrix (the policy-file format).
-        w_xg, w_hg, b_g = (jnp.split(w, 4, axis=-1) for w in (w_x, w_h, b))
-        xs_t = jnp.moveaxis(xs, -2, 0)  # (L, ..., D): time-major
-        gx = tuple(xs_t @ w + bb for w, bb in zip(w_xg, b_g, strict=True))
-        m = jnp.moveaxis(mask, -1, 0)[..., None]  # (L, ..., 1)
-        zeros = jnp.zeros(lead + (h_dim,), xs.dtype)
-
-        def cell(carry, inp):
-            c, h = carry
-            g, mk = inp
-            i, f, gg, o = (gk + h @ w for gk, w in zip(g, w_hg, strict=True))
-            c_new = nn.sigmoid(f + 1.0) * c + nn.sigmoid(i) * jnp.tanh(gg)
-            h_new = nn.sigmoid(o) * jnp.tanh(c_new)
-            return (jnp.where(mk, c_new, c), jnp.where(mk, h_new, h)), None
-
-        (_, h), _ = jax.lax.scan(cell, (zeros, zeros), (gx, m))
-        return h
+        return (_lstm_flat if self.flat_vmap else _lstm)(w_x, w_h, b, xs, mask)
 
 
 class Actor(nn.Module):
     cfg: NetworkConfig
+    flat_vmap: bool = False  # MaskedLSTM.flat_vmap: for rollouts (no reverse-mode autodiff)
 
     @nn.compact
     def __call__(self, own, others, others_mask, l_d=None, base=None, log_gains=None):
@@ -218,7 +249,7 @@ class Actor(nn.Module):
                 _rotate(others, e1[..., None, :], e2[..., None, :]),
             )
         own_in = own * s
-        h = MaskedLSTM(c.lstm_hidden)(others * s, others_mask)
+        h = MaskedLSTM(c.lstm_hidden, self.flat_vmap)(others * s, others_mask)
         z = nn.Dense(c.lstm_embed)(h)
         feats = [z, own_in]
         if c.use_ld:
@@ -341,14 +372,18 @@ def base_action(cfg: NetworkConfig, ctrl_cfg, obs, params):
     return jnp.where(obs.agent_mask[:, None, None], terms, 0.0)
 
 
-def make_actor_policy(cfg: NetworkConfig, actor_params, deterministic: bool = True, ctrl_cfg=None):
+def make_actor_policy(
+    cfg: NetworkConfig, actor_params, deterministic: bool = True, ctrl_cfg=None, flat_vmap=False
+):
     """A trained actor as ``policy(key, obs, env_params) -> action`` (eval/rollouts).
+    ``flat_vmap``: vmapped over episodes, the LSTM runs on one batch axis (the same actions,
+    faster; no reverse-mode autodiff through the policy, :class:`MaskedLSTM`).
 
     ``own_extra`` (A, k) is appended to the actor's s^i (``obs_plan``:
     :func:`jaxcover.layout.plan_features`; the base and the controller read the observation as
     it is). An ``obs_plan`` actor needs it: run it as :func:`jaxcover.layout.plan_observing`,
     which plans each episode."""
-    actor = Actor(cfg)
+    actor = Actor(cfg, flat_vmap)
 
     def policy(key, obs, params, own_extra=None):
         if cfg.obs_plan and own_extra is None:

@@ -328,3 +328,28 @@ def test_masked_lstm_matches_numpy_cell():
         m = mask[:, t, None]
         c, h = np.where(m, c_new, c), np.where(m, h_new, h)
     np.testing.assert_allclose(got, h, atol=2e-6)
+
+
+def test_flat_vmap_lstm_is_the_vmapped_lstm():
+    """MaskedLSTM(flat_vmap=True) under one and two vmaps (episodes, then seeds with their own
+    parameters) gives exactly the plain LSTM's hidden states under the same transformations;
+    outside vmap it is the plain LSTM."""
+    rng = np.random.default_rng(1)
+    xs = jnp.asarray(rng.normal(size=(2, 4, 3, 5, 2)), jnp.float32)  # seeds, episodes, agents
+    mask = jnp.asarray(rng.random(size=(2, 4, 3, 5)) < 0.7)
+    plain, flat = MaskedLSTM(4), MaskedLSTM(4, flat_vmap=True)
+    p = _perturb(plain.init(jax.random.PRNGKey(0), xs[0, 0], mask[0, 0]), 3)
+
+    def over_eps(m):
+        return jax.jit(lambda pp, x, k: jax.vmap(lambda a, b: m.apply(pp, a, b))(x, k))
+
+    got, want = over_eps(flat)(p, xs[0], mask[0]), over_eps(plain)(p, xs[0], mask[0])
+    assert got.shape == (4, 3, 4)
+    chex.assert_trees_all_equal(got, want)
+    chex.assert_trees_all_equal(
+        flat.apply(p, xs[0, 0], mask[0, 0]), plain.apply(p, xs[0, 0], mask[0, 0])
+    )
+    seeds = jax.tree.map(lambda w: jnp.stack([w, 1.1 * w]), p)  # per-seed parameters
+    two = lambda m: jax.jit(jax.vmap(lambda pp, x, k: over_eps(m)(pp, x, k)))  # noqa: E731
+    chex.assert_trees_all_equal(two(flat)(seeds, xs, mask), two(plain)(seeds, xs, mask))
+    assert not np.allclose(two(flat)(seeds, xs, mask)[0], two(flat)(seeds, xs, mask)[1])
