@@ -40,6 +40,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxcover import batched, geometry
 from jaxcover.controller import ControllerConfig, controller_action
@@ -265,7 +266,6 @@ def shard_batch_minor(bstate, bobs, bparams, devices):
     """Split the batch (last) axis of a batch-minor state and observation over ``devices``;
     params replicated (batch-1) or split (per env). The jitted rollout then runs one shard per
     device."""
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     mesh = Mesh(np.asarray(devices), ("d",))
     b = bstate.px.shape[-1]

@@ -34,6 +34,18 @@ import subprocess
 import sys
 import time
 
+import jax
+import jax.numpy as jnp
+import numpy as np
+from env_throughput import time_call2
+
+from jaxcover import domains as D
+from jaxcover import parallel, ppo
+from jaxcover.config import load_config
+from jaxcover.controller import ControllerConfig, controller_action, make_controller_policy
+from jaxcover.env import CoverageEnv, EnvConfig, make_params, sort_others
+from jaxcover.networks import NetworkConfig, init_networks, make_actor_policy
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 AGENTS = (5, 9, 16, 32, 64)
@@ -58,26 +70,18 @@ def peak_rss_mb() -> float:
 
 
 def _setup_jax():
-    import jax
-    import jax.numpy as jnp
-
     jnp.zeros(1).block_until_ready()
-    return jax
 
 
 def _time(fn, *args, min_time=0.5, max_reps=20, cpu=False):
     """Median seconds per call after a warm-up call; with ``cpu``, also the median CPU seconds
-    (:func:`env_throughput.time_call2`; imported here, after this process has set up JAX)."""
-    from env_throughput import time_call2
-
+    (:func:`env_throughput.time_call2`)."""
     wall, proc = time_call2(fn, *args, min_time=min_time, max_reps=max_reps)
     return (wall, proc) if cpu else wall
 
 
 def _compile_update(tr, rs):
     """(compiled update, XLA's peak buffer MiB for it, rollout trajectory MiB, compile s)."""
-    import jax
-
     t0 = time.perf_counter()
     c = jax.jit(tr.update).lower(rs).compile()
     compile_s = time.perf_counter() - t0
@@ -92,23 +96,12 @@ def _compile_update(tr, rs):
 
 
 def _bcast(params, n):
-    import jax
-    import jax.numpy as jnp
-
     return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), params)
 
 
 def worker_agents(a):
     """Env-step (controller), sort_others and PPO-iteration cost at ``a.agents`` agents."""
-    jax = _setup_jax()
-    import jax.numpy as jnp
-
-    from jaxcover import domains as D
-    from jaxcover import ppo
-    from jaxcover.config import load_config
-    from jaxcover.controller import ControllerConfig, controller_action
-    from jaxcover.env import CoverageEnv, EnvConfig, make_params, sort_others
-
+    _setup_jax()
     base_rss = peak_rss_mb()
     n, B, T = a.agents, a.batch, a.steps
     env = CoverageEnv(EnvConfig(max_agents=n))
@@ -184,15 +177,7 @@ def worker_agents(a):
 
 def worker_envs(a):
     """Rollout (actor in the loop) and training throughput at ``a.batch`` parallel envs."""
-    jax = _setup_jax()
-
-    from jaxcover import domains as D
-    from jaxcover import ppo
-    from jaxcover.config import load_config
-    from jaxcover.controller import make_controller_policy
-    from jaxcover.env import CoverageEnv, EnvConfig, make_params
-    from jaxcover.networks import NetworkConfig, init_networks, make_actor_policy
-
+    _setup_jax()
     B = a.batch
     T = max(2, min(a.steps, (a.steps * 4096) // B))  # keep the biggest batches affordable
     out = {"envs": B, "rollout_steps": T}
@@ -251,11 +236,7 @@ def worker_envs(a):
 
 def worker_devices(a):
     """One global batch trained / rolled out data-parallel over all visible (emulated) devices."""
-    jax = _setup_jax()
-
-    from jaxcover import parallel, ppo
-    from jaxcover.config import load_config
-
+    _setup_jax()
     d = jax.device_count()
     cfg = load_config(
         None,
@@ -292,11 +273,7 @@ def worker_devices(a):
 
 def worker_big(a):
     """A 64-agent environment trains a few iterations (BC included) with small networks."""
-    jax = _setup_jax()
-
-    from jaxcover import ppo
-    from jaxcover.config import load_config
-
+    _setup_jax()
     n = a.agents
     sets = TINY_NET + [
         f"env.max_agents={n}",
@@ -377,8 +354,6 @@ def spawn(kind, args: dict, devices: int = 1, timeout=900):
 
 
 def loglog_slope(x, y):
-    import numpy as np
-
     x, y = np.log(np.asarray(x, float)), np.log(np.asarray(y, float))
     k, c = np.polyfit(x, y, 1)
     return float(k), float(c)
@@ -395,7 +370,6 @@ def plot(results, path):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
     fig, axes = plt.subplots(2, 2, figsize=(12, 9))
     ag = [r for r in results.get("agents", []) if "error" not in r]
