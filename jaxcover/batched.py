@@ -89,6 +89,7 @@ def _clip_norm_jvp(primals, tangents):
     return _clip_norm(x, y, max_norm), (dv[..., 0], dv[..., 1])
 
 
+@jax.jit  # traced once per shape (an environment calls it several times per program)
 def boundary_query(bparams: BatchParams, px, py):
     """Nearest boundary point (qx, qy), crossing parity and the nearest edge's outward unit
     normal (nx, ny) of points (A, *batch) (vertices are counter-clockwise,
@@ -171,6 +172,7 @@ def _pairs(px, py, mask):
     return xs, ys, ks
 
 
+@jax.jit
 def sort_others(px, py, mask):
     """o~^i: the relative positions p^i - p^j of the other real agents by descending norm, as
     A-1 columns (A, *batch) each of x, y and mask.

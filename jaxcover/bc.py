@@ -76,7 +76,7 @@ def generate_data(
     init_plan = getattr(policy, "init_plan", None)
     plans = None
     if init_plan is not None:
-        starts = jax.vmap(lambda k, p: env.reset(jax.random.split(k)[0], p)[0])(keys, task)
+        starts = jax.vmap(lambda k, p: env.start(jax.random.split(k)[0], p))(keys, task)
         plans = jax.lax.map(lambda sp: init_plan(*sp), (starts, task), batch_size=plan_chunk)
 
     # one batch-minor env step per time step (CoverageEnv.step_batch), the policy vmapped

@@ -123,11 +123,14 @@ class CoverageEnv:
         mask = self.agent_mask(params)
         return jnp.where(mask[:, None], pos, 0.0)
 
-    def reset(self, key, params: EnvParams):
-        mask = self.agent_mask(params)
+    def start(self, key, params: EnvParams) -> EnvState:
+        """The state :meth:`reset` returns, without the observation."""
         pos = self.initial_positions(key, params)
-        vel = jnp.zeros_like(pos)
-        state = EnvState(pos=pos, vel=vel, t=jnp.zeros((), jnp.int32), agent_mask=mask)
+        mask = self.agent_mask(params)
+        return EnvState(pos=pos, vel=jnp.zeros_like(pos), t=jnp.zeros((), jnp.int32), agent_mask=mask)
+
+    def reset(self, key, params: EnvParams):
+        state = self.start(key, params)
         return state, self.observe(state, params)
 
     def reset_to(self, pos, params: EnvParams, vel=None):

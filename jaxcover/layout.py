@@ -79,6 +79,10 @@ def lloyd(pos, agent_mask, points, weights, iters: int):
     points, weights = jnp.asarray(points), jnp.asarray(weights)
     x, y = points[:, 0], points[:, 1]
     inside = weights > 0
+    iota = jnp.arange(x.shape[0], dtype=jnp.int32)
+
+    def first_min(d):  # argmin as two plain min reductions: the same index, ~2x faster on a CPU
+        return jnp.min(jnp.where(d == jnp.min(d), iota, x.shape[0]))
 
     def body(p, _):
         best, owner, nearest = jnp.full_like(x, big), jnp.zeros(x.shape, jnp.int32), []
@@ -87,7 +91,7 @@ def lloyd(pos, agent_mask, points, weights, iters: int):
             closer = d2 < best
             best, owner = jnp.where(closer, d2, best), jnp.where(closer, a, owner)
             # for an empty cell: the nearest inside point
-            nearest.append(points[jnp.argmin(jnp.where(inside, d2, big))])
+            nearest.append(points[first_min(jnp.where(inside, d2, big))])
         new = []
         for a in range(p.shape[0]):
             w = jnp.where(owner == a, weights, 0.0)
@@ -151,16 +155,18 @@ def make_plan(pos0, agent_mask, params: EnvParams, cfg: LayoutConfig) -> Plan:
 
 @functools.lru_cache(maxsize=8)
 def _batch_fns(cfg: LayoutConfig, mesh=None):
-    """jit-compiled (restarts on gathered lanes, finish over the batch) for one config, the
-    lanes split over ``mesh``'s devices if given."""
+    """jit-compiled (lattices of polygons, restarts on gathered lanes, finish over the batch) for
+    one config, the lanes split over ``mesh``'s devices if given."""
     split = lambda fn: parallel.split_gathered(jax.vmap(fn), mesh)
-    picks = split(lambda p, m, prm, k: plan_restart(p, m, prm, cfg, k))
+    picks = split(lambda p, m, prm, lat, k: plan_restart(p, m, prm, cfg, k, lat))
 
-    def lanes(pos0, agent_mask, params, episode, k):
+    def lanes(pos0, agent_mask, params, lattices, polygon, episode, k):
         take = lambda x: x[episode]
-        return picks(take(pos0), take(agent_mask), jax.tree.map(take, params), k)
+        lat = jax.tree.map(lambda x: x[polygon[episode]], lattices)
+        return picks(take(pos0), take(agent_mask), jax.tree.map(take, params), lat, k)
 
     return (
+        jax.jit(jax.vmap(lambda poly: lattice(poly, cfg.grid))),
         jax.jit(lanes),
         jax.jit(split(lambda p, m, lay, phi, k: finish_plan(p, m, lay, phi, k, cfg))),
         jax.jit(split(lambda p, m, prm: make_plan(p, m, prm, cfg))),
@@ -188,7 +194,7 @@ def plan_batch(
         raise ValueError(f"plan_batch needs chunk >= 1, got {chunk}")
     devices = parallel.mesh_size(mesh)
     chunk += -chunk % devices  # lanes split evenly over the devices
-    lanes_fn, finish_fn, whole_fn = _batch_fns(cfg, mesh)
+    lattice_fn, lanes_fn, finish_fn, whole_fn = _batch_fns(cfg, mesh)
     # host values in, host values out (several processes: every process has the same ones)
     put, get = parallel.host_io(mesh)
     pos0, agent_mask, params = get((pos0, agent_mask, params))
@@ -199,7 +205,11 @@ def plan_batch(
     if cfg.select == "lowest":  # every episode draws every restart: one vmapped program
         plans = whole_fn(*put((take(pos0), take(agent_mask), jax.tree.map(take, params))))
         return jax.tree.map(lambda x: x[:n], get(plans))
-    batch_in = put((pos0, agent_mask, params))  # the same for every chunk
+    # one lattice per distinct polygon (a batch holds a few domains), not one per lane
+    flat = np.concatenate([np.reshape(x, (n, -1)) for x in jax.tree.leaves(params.polygon)], 1)
+    _, first, polygon = np.unique(flat, axis=0, return_index=True, return_inverse=True)
+    lattices = get(lattice_fn(*put((jax.tree.map(lambda x: x[first], params.polygon),))))
+    batch_in = put((pos0, agent_mask, params, lattices, polygon.reshape(-1).astype(np.int32)))
     phis = np.full((n, r), np.inf, np.float32)
     layouts = np.zeros((n, r, *pos0.shape[1:]), np.float32)
     drawn = np.zeros(n, np.int64)  # restarts drawn so far per episode

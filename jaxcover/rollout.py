@@ -37,7 +37,7 @@ class Trajectory:
 def start_state(env: CoverageEnv, key, params: EnvParams) -> EnvState:
     """The start state that :func:`rollout` with ``key`` runs from (``env.reset`` with the first
     half of ``key``): for planning or bounding episodes outside the rollout."""
-    return env.reset(jax.random.split(key)[0], params)[0]
+    return env.start(jax.random.split(key)[0], params)
 
 
 def rollout(
