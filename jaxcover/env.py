@@ -127,7 +127,9 @@ class CoverageEnv:
         """The state :meth:`reset` returns, without the observation."""
         pos = self.initial_positions(key, params)
         mask = self.agent_mask(params)
-        return EnvState(pos=pos, vel=jnp.zeros_like(pos), t=jnp.zeros((), jnp.int32), agent_mask=mask)
+        return EnvState(
+            pos=pos, vel=jnp.zeros_like(pos), t=jnp.zeros((), jnp.int32), agent_mask=mask
+        )
 
     def reset(self, key, params: EnvParams):
         state = self.start(key, params)

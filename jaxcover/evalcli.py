@@ -12,8 +12,10 @@ import dataclasses
 import importlib.util
 import os
 import sys
+import threading
 import time
 
+import jax
 import numpy as np
 
 from jaxcover import checkpoint as ckpt
@@ -90,6 +92,33 @@ def _seed(text: str) -> int:
     if not 0 <= seed < 2**32:
         raise argparse.ArgumentTypeError(f"must be in 0..{2**32 - 1}, got {seed}")
     return seed
+
+
+def _figures_beside(make):
+    """Start ``make()`` (the figures: their rollouts, then matplotlib) beside the evaluation,
+    in a daemon thread where there is one process (several processes start their programs in
+    the same order: there it runs when called). Returns ``wait()`` -> its result (or raises
+    its error)."""
+    if jax.process_count() > 1:
+        return make
+    out = {}
+
+    def run():
+        try:
+            out["result"] = make()
+        except BaseException as e:  # re-raised by wait()
+            out["error"] = e
+
+    thread = threading.Thread(target=run, name="figures", daemon=True)
+    thread.start()
+
+    def wait():
+        thread.join()
+        if "error" in out:
+            raise out["error"]
+        return out["result"]
+
+    return wait
 
 
 def _check_outputs(out_dir: str, out_json: str | None) -> None:
@@ -312,6 +341,19 @@ def main(argv=None):
             f"error: wrong agent count {max(a.agents)}: this policy supports at most "
             f"max_agents={env_cfg.max_agents}"
         )
+    draw = None
+    if not a.no_figures and main_proc and importlib.util.find_spec("matplotlib") is not None:
+        draw = _figures_beside(
+            lambda: figures.make_all_figures(
+                a.out,
+                env_cfg,
+                ctrl_cfg,
+                pols=fig_pols or pols,
+                domain_spec=a.domains,
+                seed=a.seed,
+                separation=avoid.distance or a.separation,
+            )
+        )
     t0 = time.perf_counter()
     rows, excluded = evaluate_methods(
         pols,
@@ -390,16 +432,8 @@ def main(argv=None):
     if write_error is not None:
         sys.exit(f"error: {write_error}")
     print(f"evaluation: {wall:.1f}s; results in {a.out}/")
-    if not a.no_figures and importlib.util.find_spec("matplotlib") is not None:
-        figures.make_all_figures(
-            a.out,
-            env_cfg,
-            ctrl_cfg,
-            pols=fig_pols or pols,
-            domain_spec=a.domains,
-            seed=a.seed,
-            separation=avoid.distance or a.separation,
-        )
+    if draw is not None:
+        draw()
         note = f" (first policy: {paths[0]})" if fig_pols and paths else ""
         if columns is not None:
             note = f" (policy: {columns[-1][0]}, {columns[-1][1]})"

@@ -15,6 +15,7 @@ effort, time outside), over all episodes.
 from __future__ import annotations
 
 import dataclasses
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import jax
@@ -228,6 +229,7 @@ def _planned_episode_fn(env: CoverageEnv, policy, mesh=None):
                     motion[k][idx] = v[: idx.size]
         return phi, lb, {"plan_usable": usable, "plan_draws": draws, **motion}
 
+    run.host_side = True  # it waits for its own results: evaluate runs it in a thread
     return run
 
 
@@ -262,7 +264,12 @@ def episode_params(config, domain_list, n_agents: int, episodes: int):
 def run_episodes(env, episode_fn, key, domain_list, n_agents, episodes) -> EpisodeResults:
     """``episodes`` episodes at ``n_agents``, domain i % len(domain_list) for episode i."""
     params = episode_params(env.config, domain_list, n_agents, episodes)
-    phi, lb, stats = episode_fn(key, params)  # motion; a planned policy's: its plans' too
+    return episode_results(env, domain_list, episodes, episode_fn(key, params))
+
+
+def episode_results(env, domain_list, episodes, out) -> EpisodeResults:
+    """:class:`EpisodeResults` of an episode function's output (waits for it)."""
+    phi, lb, stats = out  # motion; a planned policy's: its plans' too
     succ, t = metrics.success_and_time(phi, env.config.dt)
     return EpisodeResults(
         **{k: np.asarray(v) for k, v in stats.items()},
@@ -404,34 +411,65 @@ def evaluate(
     """
     rows, excluded = [], []
     fns = {m: make_episode_fn(env, p, mesh) for m, p in policies.items()}
+    # Every (n, method) is launched before any result is read: jitted programs run
+    # asynchronously, so the next one is traced while the last one runs, and a host-side
+    # (planned) method runs in a thread beside them. With several processes the programs must
+    # start in the same order everywhere: one after the other there.
+    concurrent = jax.process_count() == 1
+    pool = ThreadPoolExecutor(1) if concurrent else None
+    launched = []
     for n in agent_counts:
         keep, drop = feasible_domains(domain_list, n, feasibility)
         excluded += [{"domain": d.name, "agents": n} for d in drop]
         if not keep:
             continue
         k = count_key(key, n)
-        results = {}
+        jobs = []
         for method, fn in fns.items():
             env_n = env
             if trim_padding and n < env.config.max_agents and not _is_controller(fns[method]):
                 env_n = trimmed_env(env, n)
                 fn = make_episode_fn(env_n, policies[method], mesh)
-            res = run_episodes(env_n, fn, k, keep, n, episodes)
-            row = summarize_episodes(method, n, res, separation)
-            row["per_domain"] = per_domain_summary(keep, res)
-            # the domains evaluated: with fewer episodes than domains some get none
-            row["domains"] = sum(e["episodes"] > 0 for e in row["per_domain"].values())
-            for name, e in row["per_domain"].items():  # how close the pair is to infeasible
-                entry = (feasibility or {}).get(f"{name}:{n}")
-                if entry is not None:
-                    e["min_phi"] = float(entry["min_phi"])
-            rows.append(row)
-            results[method] = (res, row)
-        if "controller" in results:
-            ref, ref_row = results["controller"]
-            none = dataclasses.replace(ref, success=np.zeros_like(ref.success))  # NaN, 0 episodes
-            for method, (res, row) in results.items():
-                row.update(paired_times(res, none if method == "controller" else ref))
-                if method != "controller":
-                    row.update(versus_controller(row, ref_row))
+            params = episode_params(env_n.config, keep, n, episodes)
+            if not concurrent:
+                out = episode_results(env_n, keep, episodes, fn(k, params))
+            elif getattr(fn, "host_side", False):
+                out = pool.submit(fn, k, params)
+            else:
+                out = fn(k, params)
+            jobs.append((method, env_n, out))
+        launched.append((n, keep, jobs))
+    try:
+        for n, keep, jobs in launched:
+            rows += _rows(n, keep, jobs, episodes, feasibility, separation)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     return rows, excluded
+
+
+def _rows(n, keep, jobs, episodes, feasibility, separation) -> list[dict]:
+    """:func:`evaluate`'s rows at ``n`` from its launched (method, env, output) jobs."""
+    rows, results = [], {}
+    for method, env_n, out in jobs:
+        if not isinstance(out, EpisodeResults):  # a launched program or a thread's future
+            out = out.result() if isinstance(out, Future) else out
+            out = episode_results(env_n, keep, episodes, out)
+        row = summarize_episodes(method, n, out, separation)
+        row["per_domain"] = per_domain_summary(keep, out)
+        # the domains evaluated: with fewer episodes than domains some get none
+        row["domains"] = sum(e["episodes"] > 0 for e in row["per_domain"].values())
+        for name, e in row["per_domain"].items():  # how close the pair is to infeasible
+            entry = (feasibility or {}).get(f"{name}:{n}")
+            if entry is not None:
+                e["min_phi"] = float(entry["min_phi"])
+        rows.append(row)
+        results[method] = (out, row)
+    if "controller" in results:
+        ref, ref_row = results["controller"]
+        none = dataclasses.replace(ref, success=np.zeros_like(ref.success))  # NaN, 0 episodes
+        for method, (res, row) in results.items():
+            row.update(paired_times(res, none if method == "controller" else ref))
+            if method != "controller":
+                row.update(versus_controller(row, ref_row))
+    return rows
