@@ -261,6 +261,10 @@ def episode_params(config, domain_list, n_agents: int, episodes: int):
     return tasks.params_for(config, [(domain_list[i], n_agents) for i in idx])
 
 
+# one program for every row's Phi curves (eager, each of its operations would be one)
+_success_and_time = jax.jit(metrics.success_and_time, static_argnums=(1,))
+
+
 def run_episodes(env, episode_fn, key, domain_list, n_agents, episodes) -> EpisodeResults:
     """``episodes`` episodes at ``n_agents``, domain i % len(domain_list) for episode i."""
     params = episode_params(env.config, domain_list, n_agents, episodes)
@@ -270,7 +274,7 @@ def run_episodes(env, episode_fn, key, domain_list, n_agents, episodes) -> Episo
 def episode_results(env, domain_list, episodes, out) -> EpisodeResults:
     """:class:`EpisodeResults` of an episode function's output (waits for it)."""
     phi, lb, stats = out  # motion; a planned policy's: its plans' too
-    succ, t = metrics.success_and_time(phi, env.config.dt)
+    succ, t = _success_and_time(phi, env.config.dt)
     return EpisodeResults(
         **{k: np.asarray(v) for k, v in stats.items()},
         success=np.asarray(succ),
@@ -412,18 +416,16 @@ def evaluate(
     rows, excluded = [], []
     fns = {m: make_episode_fn(env, p, mesh) for m, p in policies.items()}
     # Every (n, method) is launched before any result is read: jitted programs run
-    # asynchronously, so the next one is traced while the last one runs, and a host-side
-    # (planned) method runs in a thread beside them. With several processes the programs must
-    # start in the same order everywhere: one after the other there.
+    # asynchronously, so the next one is traced while the last one runs, and the host-side
+    # (planned) methods, the longest chains, start first, in threads beside them. With several
+    # processes the programs must start in the same order everywhere: one after the other.
     concurrent = jax.process_count() == 1
-    pool = ThreadPoolExecutor(1) if concurrent else None
-    launched = []
+    launched, specs = [], []
     for n in agent_counts:
         keep, drop = feasible_domains(domain_list, n, feasibility)
         excluded += [{"domain": d.name, "agents": n} for d in drop]
         if not keep:
             continue
-        k = count_key(key, n)
         jobs = []
         for method, fn in fns.items():
             env_n = env
@@ -431,14 +433,16 @@ def evaluate(
                 env_n = trimmed_env(env, n)
                 fn = make_episode_fn(env_n, policies[method], mesh)
             params = episode_params(env_n.config, keep, n, episodes)
-            if not concurrent:
-                out = episode_results(env_n, keep, episodes, fn(k, params))
-            elif getattr(fn, "host_side", False):
-                out = pool.submit(fn, k, params)
-            else:
-                out = fn(k, params)
-            jobs.append((method, env_n, out))
+            jobs.append([method, env_n, None])
+            specs.append((jobs[-1], fn, count_key(key, n), params, keep))
         launched.append((n, keep, jobs))
+    pool = ThreadPoolExecutor(1) if concurrent else None
+    host = lambda fn: getattr(fn, "host_side", False)
+    for job, fn, k, params, keep in sorted(specs, key=lambda s: not host(s[1])):
+        if not concurrent:
+            job[2] = episode_results(job[1], keep, episodes, fn(k, params))
+        else:
+            job[2] = pool.submit(fn, k, params) if host(fn) else fn(k, params)
     try:
         for n, keep, jobs in launched:
             rows += _rows(n, keep, jobs, episodes, feasibility, separation)

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jaxcover import domains as D
-from jaxcover.env import EnvConfig, EnvParams, make_params, stack_params
+from jaxcover.env import EnvConfig, EnvParams, make_params
 
 
 def split_spec(spec: str) -> tuple[str, int]:
@@ -90,8 +91,9 @@ def params_for(config: EnvConfig, pairs, max_vertices: int | None = None) -> Env
             slot[key] = len(built)
             built.append(make_params(config, d.polygon(mv), n))
         index.append(slot[key])
-    stacked = stack_params(built)
-    return jax.tree.map(lambda x: x[np.asarray(index)], stacked)
+    # stacked and gathered on the host: eager device ops would each compile a program
+    host = jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *built)
+    return jax.tree.map(lambda x: jnp.asarray(x[np.asarray(index)]), host)
 
 
 def params_from_specs(config: EnvConfig, specs, repeat: int = 1) -> EnvParams:
