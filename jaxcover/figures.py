@@ -28,7 +28,7 @@ from jaxcover import tasks
 from jaxcover.controller import make_controller_policy
 from jaxcover.env import CoverageEnv
 from jaxcover.metrics import CLOSE_APPROACH
-from jaxcover.rollout import rollout
+from jaxcover.rollout import rollout_batch, start_state
 
 # Random training polygons shown at each agent count when the evaluated domain set contains
 # them: those jaxcover.config.PAPER_ENVS trains at 8 and 9 agents, which admit an l_d-subcover
@@ -83,6 +83,23 @@ def figure_cases(env_cfg, domain_spec: str = "train") -> dict:
     return {k: c for k, c in cases.items() if 1 <= c[1] <= env_cfg.max_agents}
 
 
+def _recorded(env, policy, keys, params):
+    """The figures' rollouts with positions (:func:`jaxcover.rollout.rollout_batch`); a planned
+    policy's plans made first, host-side, as the evaluation makes them
+    (:meth:`jaxcover.layout.PlannedPolicy.make_plans`)."""
+    if getattr(policy, "make_plans", None) is None:
+        run = jax.jit(lambda k, p: rollout_batch(env, policy, k, p, record_positions=True))
+        return run(keys, params)
+    starts = jax.jit(jax.vmap(lambda k, p: start_state(env, k, p)))(keys, params)
+    plans = policy.make_plans(starts, params)
+    run = jax.jit(
+        lambda k, p, s, pl: rollout_batch(
+            env, policy, k, p, record_positions=True, start=s, plan=pl
+        )
+    )
+    return run(keys, params, starts, plans)
+
+
 def make_all_figures(
     out_dir,
     env_cfg,
@@ -100,7 +117,7 @@ def make_all_figures(
     :data:`jaxcover.metrics.CLOSE_APPROACH`).
 
     ``pols`` maps method names to ``policy(key, obs, env_params) -> action`` (``"controller"``
-    and possibly ``"policy"``). One jit-compiled, vmapped rollout per method covers all cases
+    and possibly ``"policy"``). One jit-compiled batch rollout per method covers all cases
     (agent counts and domains are traced parameters), so compilation happens once per method.
     Cases with more agents than ``env_cfg.max_agents`` are skipped. Returns {figure: path}.
     """
@@ -127,10 +144,7 @@ def make_all_figures(
 
     trajs = {}
     for m in names:
-        fn = jax.jit(
-            jax.vmap(lambda k, p, pol=pols[m]: rollout(env, pol, k, p, record_positions=True))
-        )
-        out = jax.device_get(fn(keys, params))
+        out = jax.device_get(_recorded(env, pols[m], keys, params))
         trajs[m] = {
             t: (np.asarray(out.pos[i]), np.asarray(out.agent_mask[i]), np.asarray(out.phi[i]))
             for i, t in enumerate(tags)

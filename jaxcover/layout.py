@@ -158,13 +158,9 @@ def _batch_fns(cfg: LayoutConfig, mesh=None):
     """jit-compiled (lattices of polygons, restarts on gathered lanes, finish over the batch) for
     one config, the lanes split over ``mesh``'s devices if given."""
     split = lambda fn: parallel.split_gathered(jax.vmap(fn), mesh)
-    picks = split(lambda p, m, prm, lat, k: plan_restart(p, m, prm, cfg, k, lat))
-
-    def lanes(pos0, agent_mask, params, lattices, polygon, episode, k):
-        take = lambda x: x[episode]
-        lat = jax.tree.map(lambda x: x[polygon[episode]], lattices)
-        return picks(take(pos0), take(agent_mask), jax.tree.map(take, params), lat, k)
-
+    # the lanes' own inputs (gathered on the host): one program per chunk shape, whatever
+    # the batch size
+    lanes = split(lambda p, m, prm, lat, k: plan_restart(p, m, prm, cfg, k, lat))
     return (
         jax.jit(jax.vmap(lambda poly: lattice(poly, cfg.grid))),
         jax.jit(lanes),
@@ -209,7 +205,7 @@ def plan_batch(
     flat = np.concatenate([np.reshape(x, (n, -1)) for x in jax.tree.leaves(params.polygon)], 1)
     _, first, polygon = np.unique(flat, axis=0, return_index=True, return_inverse=True)
     lattices = get(lattice_fn(*put((jax.tree.map(lambda x: x[first], params.polygon),))))
-    batch_in = put((pos0, agent_mask, params, lattices, polygon.reshape(-1).astype(np.int32)))
+    polygon = polygon.reshape(-1)
     phis = np.full((n, r), np.inf, np.float32)
     layouts = np.zeros((n, r, *pos0.shape[1:]), np.float32)
     drawn = np.zeros(n, np.int64)  # restarts drawn so far per episode
@@ -227,7 +223,9 @@ def plan_batch(
             pad = chunk - e.size  # the last chunk: repeat its last lane
             ee = np.pad(e, (0, pad), mode="edge")
             kk_ = np.pad(k, (0, pad), mode="edge").astype(np.int32)
-            lay, phi = get(lanes_fn(*batch_in, *put((ee, kk_))))
+            lat = jax.tree.map(lambda x, ee=ee: x[polygon[ee]], lattices)
+            lane_in = jax.tree.map(lambda x, ee=ee: x[ee], (pos0, agent_mask, params))
+            lay, phi = get(lanes_fn(*put((*lane_in, lat, kk_))))
             layouts[e, k] = lay[: e.size]
             phis[e, k] = phi[: e.size]
         done = (drawn >= r) | (phis < cfg.usable_below).any(axis=1)
