@@ -436,7 +436,7 @@ def evaluate(
             jobs.append([method, env_n, None])
             specs.append((jobs[-1], fn, count_key(key, n), params, keep))
         launched.append((n, keep, jobs))
-    pool = ThreadPoolExecutor(1) if concurrent else None
+    pool = ThreadPoolExecutor(3) if concurrent else None  # the planned methods, by count
     host = lambda fn: getattr(fn, "host_side", False)
     for job, fn, k, params, keep in sorted(specs, key=lambda s: not host(s[1])):
         if not concurrent:
