@@ -400,6 +400,7 @@ def evaluate(
     mesh=None,
     trim_padding=True,
     separation=CLOSE_APPROACH,
+    concurrent=None,
 ):
     """Rows of the Table-1 comparison for several policies ({method: policy}).
 
@@ -411,6 +412,8 @@ def evaluate(
     With a method named ``"controller"``, every other method's row also carries
     :func:`paired_times` against it (the controller's own row: NaN, 0 episodes).
     ``separation`` (m) is the closest approach counted in ``close_approach_rate``.
+    ``concurrent`` (default: one process) launches every program before reading any result
+    and runs the planned methods in threads; the rows are the same either way.
     Returns (rows, excluded) where excluded lists the (domain, n) pairs left out as infeasible.
     """
     rows, excluded = [], []
@@ -419,7 +422,8 @@ def evaluate(
     # asynchronously, so the next one is traced while the last one runs, and the host-side
     # (planned) methods, the longest chains, start first, in threads beside them. With several
     # processes the programs must start in the same order everywhere: one after the other.
-    concurrent = jax.process_count() == 1
+    if concurrent is None:
+        concurrent = jax.process_count() == 1
     launched, specs = [], []
     for n in agent_counts:
         keep, drop = feasible_domains(domain_list, n, feasibility)

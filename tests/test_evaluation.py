@@ -856,3 +856,29 @@ def test_compilation_cache_dir_follows_the_environment():
     for off in ("off", "", "0", " OFF "):
         assert parallel.compilation_cache_dir({"JAXCOVER_XLA_CACHE": off}) is None
     assert parallel.compilation_cache_dir({"XDG_CACHE_HOME": "/c"}) == "/c/jaxcover/xla"
+
+
+def test_concurrent_evaluation_gives_the_sequential_rows():
+    """evaluate launches every (n, method) before reading results, planned methods in threads:
+    the rows are those of one-after-the-other evaluation, value for value."""
+    import jax
+
+    from jaxcover.controller import make_controller_policy
+    from jaxcover.env import CoverageEnv, EnvConfig
+    from jaxcover.layout import LayoutConfig, PlannedPolicy
+
+    env = CoverageEnv(EnvConfig(max_agents=6))
+    ctrl = make_controller_policy()
+    small = LayoutConfig(grid=16, lloyd_iters=8, descent_steps=40, restarts=4)
+    pols = {
+        "controller": ctrl,
+        "plain": lambda k, o, p: ctrl(k, o, p),  # the vmapped-env path
+        "planned": PlannedPolicy("switch", small, policy=ctrl),
+    }
+    doms, key = [D.pentagon(), D.hexagon()], jax.random.PRNGKey(3)
+    run = lambda c: EV.evaluate(env, pols, doms, (4, 6), 6, key, concurrent=c)[0]
+    seq, con = run(False), run(True)
+    assert [(r["method"], r["agents"]) for r in seq] == [(r["method"], r["agents"]) for r in con]
+    assert len(seq) == 6 and any(r["success_rate"] > 0 for r in seq)
+    for a, b in zip(seq, con, strict=True):
+        assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
