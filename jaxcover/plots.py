@@ -20,8 +20,8 @@ matplotlib.use("Agg")
 import jax  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
+from PIL import Image  # noqa: E402
 
 from jaxcover.metrics import min_separation  # noqa: E402
 
@@ -452,10 +452,24 @@ def animate_episode(
             out += p.update(k)
         return out
 
-    anim = FuncAnimation(fig, draw, frames=frames, blit=False)
+    # The still parts (outlines, axes, titles) drawn once; each frame restores them and draws
+    # only the moving artists (as FuncAnimation's blitting does on screen; its save redraws all).
+    fig.set_dpi(dpi)
+    for a in draw(frames[0]):
+        a.set_animated(True)
+    fig.canvas.draw()
+    still = fig.canvas.copy_from_bbox(fig.bbox)
+    images = []
+    for k in frames:
+        fig.canvas.restore_region(still)
+        for a in draw(k):
+            fig.draw_artist(a)
+        images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()))
+    plt.close(fig)
     d = os.path.dirname(os.fspath(path_gif))
     if d:
         os.makedirs(d, exist_ok=True)
-    anim.save(path_gif, writer=PillowWriter(fps=fps), dpi=dpi)
-    plt.close(fig)
+    images[0].save(
+        path_gif, save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0
+    )
     return path_gif
