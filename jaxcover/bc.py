@@ -28,6 +28,7 @@ from jaxcover.batch_layout import from_env_action, from_env_state, to_env_obs, t
 from jaxcover.controller import ControllerConfig, controller_action, make_controller_policy
 from jaxcover.env import CoverageEnv, EnvParams, EnvState, own_width
 from jaxcover.networks import Actor, Critic, NetworkConfig, base_action
+from jaxcover.rollout import start_state
 
 
 @struct.dataclass
@@ -76,7 +77,7 @@ def generate_data(
     init_plan = getattr(policy, "init_plan", None)
     plans = None
     if init_plan is not None:
-        starts = jax.vmap(lambda k, p: env.start(jax.random.split(k)[0], p))(keys, task)
+        starts = jax.vmap(lambda k, p: start_state(env, k, p))(keys, task)
         plans = jax.lax.map(lambda sp: init_plan(*sp), (starts, task), batch_size=plan_chunk)
 
     # one batch-minor env step per time step (CoverageEnv.step_batch), the policy vmapped

@@ -154,8 +154,11 @@ def make_params(
 
 
 def stack_params(params_list) -> EnvParams:
-    """Stack unbatched params (same max_vertices) along a leading environment axis."""
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *params_list)
+    """Stack unbatched params (same max_vertices) along a leading environment axis (on the
+    host: an eager device stack would compile a program per shape)."""
+    return jax.tree.map(
+        lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs])), *params_list
+    )
 
 
 @jax.custom_jvp

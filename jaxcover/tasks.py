@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxcover import domains as D
-from jaxcover.env import EnvConfig, EnvParams, make_params
+from jaxcover.env import EnvConfig, EnvParams, make_params, stack_params
 
 
 def split_spec(spec: str) -> tuple[str, int]:
@@ -91,9 +91,9 @@ def params_for(config: EnvConfig, pairs, max_vertices: int | None = None) -> Env
             slot[key] = len(built)
             built.append(make_params(config, d.polygon(mv), n))
         index.append(slot[key])
-    # stacked and gathered on the host: eager device ops would each compile a program
-    host = jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *built)
-    return jax.tree.map(lambda x: jnp.asarray(x[np.asarray(index)]), host)
+    # gathered on the host, as stack_params stacks: eager device ops each compile a program
+    idx = np.asarray(index)
+    return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[idx]), stack_params(built))
 
 
 def params_from_specs(config: EnvConfig, specs, repeat: int = 1) -> EnvParams:
