@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jaxcover import domains as D
@@ -91,9 +90,10 @@ def params_for(config: EnvConfig, pairs, max_vertices: int | None = None) -> Env
             slot[key] = len(built)
             built.append(make_params(config, d.polygon(mv), n))
         index.append(slot[key])
-    # gathered on the host, as stack_params stacks: eager device ops each compile a program
-    idx = np.asarray(index)
-    return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[idx]), stack_params(built))
+    # the distinct pairs copied to the host once, then stacked there by stack_params (an eager
+    # device gather would compile a program per shape)
+    host = [jax.tree.map(np.asarray, b) for b in built]
+    return stack_params([host[i] for i in index])
 
 
 def params_from_specs(config: EnvConfig, specs, repeat: int = 1) -> EnvParams:
