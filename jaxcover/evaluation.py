@@ -438,13 +438,13 @@ def evaluate(
                 fn = make_episode_fn(env_n, policies[method], mesh)
             params = episode_params(env_n.config, keep, n, episodes)
             jobs.append([method, env_n, None])
-            specs.append((jobs[-1], fn, count_key(key, n), params, keep))
+            specs.append((jobs[-1], fn, count_key(key, n), params))
         launched.append((n, keep, jobs))
     pool = ThreadPoolExecutor(3) if concurrent else None  # the planned methods, by count
     host = lambda fn: getattr(fn, "host_side", False)
-    for job, fn, k, params, keep in sorted(specs, key=lambda s: not host(s[1])):
-        if not concurrent:
-            job[2] = episode_results(job[1], keep, episodes, fn(k, params))
+    for job, fn, k, params in sorted(specs, key=lambda s: not host(s[1])):
+        if not concurrent:  # each program's results before the next one starts
+            job[2] = jax.block_until_ready(fn(k, params))
         else:
             job[2] = pool.submit(fn, k, params) if host(fn) else fn(k, params)
     try:
@@ -459,10 +459,9 @@ def evaluate(
 def _rows(n, keep, jobs, episodes, feasibility, separation) -> list[dict]:
     """:func:`evaluate`'s rows at ``n`` from its launched (method, env, output) jobs."""
     rows, results = [], {}
-    for method, env_n, out in jobs:
-        if not isinstance(out, EpisodeResults):  # a launched program or a thread's future
-            out = out.result() if isinstance(out, Future) else out
-            out = episode_results(env_n, keep, episodes, out)
+    for method, env_n, out in jobs:  # a program's output or a thread's future of it
+        out = out.result() if isinstance(out, Future) else out
+        out = episode_results(env_n, keep, episodes, out)
         row = summarize_episodes(method, n, out, separation)
         row["per_domain"] = per_domain_summary(keep, out)
         # the domains evaluated: with fewer episodes than domains some get none
